@@ -1,0 +1,128 @@
+"""Benchmarks (speed) and quality measurements of the greedy box; not tests.
+
+``vk bench box`` prints the median time per :func:`greedy_box` call for scenes
+of 3, 30 and 300 obstacles, and, on random cluttered scenes, how often each
+method leaves a free start outside its eroded box or returns a box with a face
+that could still grow.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+
+import numpy as np
+
+from vk.boxes import Box, ObstacleSet
+from vk.shrinking import greedy_box
+
+__all__ = ["bench_box", "box_quality", "can_grow", "random_scene"]
+
+
+def random_scene(
+    rng: np.random.Generator, n: int, extent: float = 5.0, size: tuple[float, float] = (0.2, 2.0)
+) -> ObstacleSet:
+    """``n`` random boxes with centres uniform in [-extent, extent]^3 and sides uniform in ``size``."""
+    c = rng.uniform(-extent, extent, (n, 3))
+    s = rng.uniform(*size, (n, 3))
+    return ObstacleSet(c - s / 2, c + s / 2)
+
+
+def free_position(rng: np.random.Generator, obstacles: ObstacleSet, extent: float = 3.0) -> np.ndarray:
+    """A uniform random position in [-extent, extent]^3 outside every obstacle."""
+    while True:
+        p = rng.uniform(-extent, extent, 3)
+        if not obstacles.containing(p).any():
+            return p
+
+
+def can_grow(box: Box, initial: Box, obstacles: ObstacleSet, step: float = 0.01) -> list[int]:
+    """Faces (indices in b order) that can move outward by ``step`` inside ``initial`` without overlap."""
+    out = []
+    for p in range(6):
+        lo, hi = box.lo.copy(), box.hi.copy()
+        a = p // 2
+        if p % 2:
+            hi[a] += step
+        else:
+            lo[a] -= step
+        grown = Box(lo, hi)
+        if initial.contains_box(grown) and not obstacles.overlapping(grown).any():
+            out.append(p)
+    return out
+
+
+def bench_box(sizes: Sequence[int] = (3, 30, 300), calls: int = 200, seed: int = 0) -> list[dict]:
+    """Median / p90 time per greedy_box call (microseconds) on random scenes of each size.
+
+    Scenes are sized so that the obstacles around p0 scale with n (extent grows
+    with n^(1/3) from 3 obstacles in a 4 m cube), one random free p0 per call.
+    """
+    rng = np.random.default_rng(seed)
+    rows = []
+    for n in sizes:
+        extent = 2.0 * (n / 3) ** (1 / 3)
+        scenes = []
+        for _ in range(calls):
+            obs = random_scene(rng, n, extent=extent)
+            scenes.append((obs, free_position(rng, obs, extent=min(extent, 3.0))))
+        times, overlapping, moves = [], [], []
+        for method in ("robust", "paper"):
+            times = []
+            for obs, p0 in scenes:
+                t0 = time.perf_counter()
+                g = greedy_box(p0, obs, 2.0, 0.557, method)
+                times.append(time.perf_counter() - t0)
+                if method == "robust":
+                    overlapping.append(int(obs.overlapping(g.initial).sum()))
+                    moves.append(len(g.moves))
+            t = np.array(times) * 1e6
+            rows.append(
+                {
+                    "obstacles": n,
+                    "method": method,
+                    "calls": calls,
+                    "median_us": float(np.median(t)),
+                    "p90_us": float(np.percentile(t, 90)),
+                    "mean_overlapping_initial_box": float(np.mean(overlapping)),
+                    "mean_moves_robust": float(np.mean(moves)),
+                }
+            )
+    return rows
+
+
+def box_quality(scenes: int = 2000, n: int = 30, extent: float = 4.0, r: float = 0.557, seed: int = 1) -> list[dict]:
+    """Rates of the paper's two weaknesses, per method, on random cluttered scenes.
+
+    ``core_lost``: among starts whose cube p0 +- r is free (so a box containing
+    p0 in its eroded form exists), the share of boxes whose eroded form misses p0.
+    ``not_tight``: the share of boxes with a face that could still move out 1 cm.
+    """
+    rng = np.random.default_rng(seed)
+    cases = []
+    for _ in range(scenes):
+        obs = random_scene(rng, n, extent=extent)
+        p0 = free_position(rng, obs, extent=3.0)
+        core = Box.around(p0, r)
+        cases.append((obs, p0, not obs.overlapping(core).any()))
+    rows = []
+    for method in ("paper", "robust"):
+        lost = loose = free = 0
+        for obs, p0, core_free in cases:
+            g = greedy_box(p0, obs, 2.0, r, method)
+            if core_free:
+                free += 1
+                eroded = g.eroded(r)
+                lost += eroded.is_empty or not eroded.contains(p0)
+            loose += bool(can_grow(g.box, g.initial, obs))
+        rows.append(
+            {
+                "method": method,
+                "scenes": scenes,
+                "obstacles": n,
+                "free_core_scenes": free,
+                "core_lost_rate": lost / max(free, 1),
+                "not_tight_rate": loose / scenes,
+            }
+        )
+    return rows

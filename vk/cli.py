@@ -1,0 +1,185 @@
+"""The ``vk`` command line: thin shells over the library and the service layer."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+
+import numpy as np
+
+from vk.config import ConfigError
+
+__all__ = ["main"]
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from vk.config import load_scenario
+    from vk.service.scene import default_out_dir, format_summary, run_scene
+
+    scenario = load_scenario(args.scenario)
+    summary = run_scene(scenario, args.out or default_out_dir(scenario.name))
+    print(json.dumps(summary, indent=2) if args.json else format_summary(summary))
+    return 0
+
+
+def _cmd_box(args: argparse.Namespace) -> int:
+    from vk.config import load_platform
+    from vk.layouts import load_obstacles
+    from vk.shrinking import greedy_box
+
+    obstacles = load_obstacles(args.obstacles)
+    r = args.radius if args.radius is not None else load_platform(args.platform).safety_radius
+    half = args.half_width[0] if len(args.half_width) == 1 else args.half_width
+    g = greedy_box(args.position, obstacles, half, r, args.method)
+    out = {"lo": g.box.lo.tolist(), "hi": g.box.hi.tolist(), "b": g.b.tolist()}
+    if args.verbose:
+        eroded = g.eroded(r)
+        out |= {
+            "method": g.method,
+            "radius": r,
+            "eroded_lo": eroded.lo.tolist(),
+            "eroded_hi": eroded.hi.tolist(),
+            "moves": [
+                {"face": m.face, "to": m.coordinate, "obstacles": list(m.obstacles), "kind": m.kind} for m in g.moves
+            ],
+        }
+    print(json.dumps(out))
+    return 0
+
+
+def _cmd_platform(args: argparse.Namespace) -> int:
+    from vk.config import load_platform
+    from vk.equilibria import hover_input, max_hover_tilt
+    from vk.platforms.hexarotor import hexarotor_model
+
+    cfg = load_platform(args.platform)
+    model = hexarotor_model(cfg)
+    info = {
+        "platform": cfg.model_dump(),
+        "fully_actuated": model.is_fully_actuated(),
+        "wrench_map_rank": int(np.linalg.matrix_rank(model.wrench_map)),
+        "F": model.F.tolist(),
+        "M": model.M.tolist(),
+        "hover_input_level_hz2": hover_input(model).tolist(),
+        "hover_tilt_limits_deg": max_hover_tilt(model).as_degrees(),
+    }
+    if args.json:
+        print(json.dumps(info, indent=2))
+    else:
+        tilt = info["hover_tilt_limits_deg"]
+        print(f"platform {cfg.name}: m = {cfg.mass} kg, {cfg.n_rotors} rotors, tilt {cfg.tilt_deg} deg")
+        print(f"rank [F; M] = {info['wrench_map_rank']} (fully actuated: {info['fully_actuated']})")
+        print(f"level hover input: {np.round(info['hover_input_level_hz2'], 1).tolist()} Hz^2 (u_max {cfg.u_max})")
+        print(f"hover-feasible roll  [{tilt['roll'][0]:.3f}, {tilt['roll'][1]:.3f}] deg (pitch 0)")
+        print(f"hover-feasible pitch [{tilt['pitch'][0]:.3f}, {tilt['pitch'][1]:.3f}] deg (roll 0)")
+        print(f"hover feasible for all |roll|, |pitch| <= {tilt['square']:.3f} deg")
+    return 0
+
+
+def _cmd_bench_box(args: argparse.Namespace) -> int:
+    from vk.bench import bench_box, box_quality
+
+    rows = bench_box(args.sizes, calls=args.calls, seed=args.seed)
+    quality = box_quality(scenes=args.scenes, seed=args.seed) if args.scenes else []
+    if args.json:
+        print(json.dumps({"timing": rows, "quality": quality}, indent=2))
+        return 0
+    print(f"{'obstacles':>9} {'method':>7} {'median us':>10} {'p90 us':>8} {'overlapping B0':>15}")
+    for r in rows:
+        print(
+            f"{r['obstacles']:>9} {r['method']:>7} {r['median_us']:>10.1f} {r['p90_us']:>8.1f} "
+            f"{r['mean_overlapping_initial_box']:>15.2f}"
+        )
+    for q in quality:
+        print(
+            f"{q['method']:>7}: start outside eroded box though a box exists {100 * q['core_lost_rate']:.1f} % "
+            f"of {q['free_core_scenes']}; box not tight {100 * q['not_tight_rate']:.1f} % of {q['scenes']}"
+        )
+    return 0
+
+
+def _cmd_layouts(args: argparse.Namespace) -> int:
+    from vk.config import load_platform
+    from vk.layouts import load_layouts
+
+    r = load_platform(args.platform).safety_radius
+    layouts = load_layouts(args.file, safety_radius=r)
+    print(json.dumps({"file": args.file, "layouts": len(layouts), "names": [lay.name for lay in layouts]}))
+    return 0
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="vk", description="Safe flight by learned viability kernels.")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    run = sub.add_parser("run", help="the main job on embedded defaults: the scenario's geometry, printed and drawn")
+    run.add_argument("--scenario", default="paper", help="scenario preset name or YAML file (default: paper)")
+    run.add_argument("--out", help="output folder (default: results/<scenario>-<UTC timestamp>)")
+    run.add_argument("--json", action="store_true", help="print the summary as JSON")
+    run.set_defaults(func=_cmd_run)
+
+    box = sub.add_parser("box", help="greedy obstacle-free box around a position, as JSON {lo, hi, b}")
+    box.add_argument("--obstacles", required=True, help="obstacles JSON file: [{center: [x,y,z], size: [lx,ly,lz]}]")
+    box.add_argument("--position", required=True, type=float, nargs=3, metavar=("X", "Y", "Z"))
+    box.add_argument(
+        "--half-width", type=float, nargs="+", default=[2.0], metavar="H", help="initial box p0 +- H (1 or 3 values)"
+    )
+    box.add_argument("--method", choices=("robust", "paper"), default="robust")
+    box.add_argument("--radius", type=float, help="safety radius r (default: the platform's)")
+    box.add_argument("--platform", default="alpha-ted6r", help="platform preset or YAML (for r)")
+    box.add_argument("--verbose", action="store_true", help="also print the eroded box and the moves")
+    box.set_defaults(func=_cmd_box)
+
+    plat = sub.add_parser("platform", help="allocation, hover input and hover-feasible tilts of a platform")
+    plat.add_argument("--platform", default="alpha-ted6r", help="platform preset or YAML file")
+    plat.add_argument("--json", action="store_true")
+    plat.set_defaults(func=_cmd_platform)
+
+    lay = sub.add_parser("layouts", help="validate a layout file")
+    lay.add_argument("file")
+    lay.add_argument("--platform", default="alpha-ted6r", help="platform preset or YAML (for r)")
+    lay.set_defaults(func=_cmd_layouts)
+
+    bench = sub.add_parser("bench", help="benchmarks (speed, not tests)")
+    bsub = bench.add_subparsers(dest="bench", required=True, metavar="WHAT")
+    bb = bsub.add_parser("box", help="greedy box time per call and quality on random scenes")
+    bb.add_argument("--sizes", type=int, nargs="+", default=[3, 30, 300])
+    bb.add_argument("--calls", type=int, default=500)
+    bb.add_argument("--scenes", type=int, default=2000, help="random scenes for the quality comparison (0: skip)")
+    bb.add_argument("--seed", type=int, default=0)
+    bb.add_argument("--json", action="store_true")
+    bb.set_defaults(func=_cmd_bench_box)
+    return p
+
+
+def _check(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
+    if getattr(args, "half_width", None) is not None:
+        if len(args.half_width) not in (1, 3):
+            parser.error("--half-width: give 1 or 3 values")
+        if any(h <= 0 for h in args.half_width):
+            parser.error("--half-width: must be > 0")
+    if getattr(args, "radius", None) is not None and args.radius < 0:
+        parser.error("--radius: must be >= 0")
+    for name in ("calls", "scenes"):
+        if getattr(args, name, 1) < (1 if name == "calls" else 0):
+            parser.error(f"--{name}: must be positive")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = _parser()
+    args = parser.parse_args(argv)
+    _check(args, parser)
+    try:
+        return args.func(args)
+    except ConfigError as exc:
+        print(f"vk: error: {exc}", file=sys.stderr)
+        return 2
+    except (ValueError, FileExistsError) as exc:
+        print(f"vk: error: {exc}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

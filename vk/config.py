@@ -1,0 +1,249 @@
+"""Typed, frozen, validated configuration loaded from YAML.
+
+Every problem in vk is described as data: a frozen pydantic model that rejects
+unknown keys, wrong types and out-of-range values when it is loaded.  Errors
+are raised as :class:`ConfigError`, which names the file, the dotted path of the
+offending field and the reason.
+
+Presets are YAML files under ``experiments/<kind>/<name>.yaml``; a reference to a
+config is either such a preset name (``"paper"``) or a path to a YAML file.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+from typing import Annotated, Any, Literal, TypeVar
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+__all__ = [
+    "BoxConfig",
+    "ConfigError",
+    "ObstacleSpec",
+    "PlatformConfig",
+    "ScenarioConfig",
+    "load_config",
+    "load_platform",
+    "load_scenario",
+    "preset_path",
+    "presets",
+]
+
+Real = Annotated[float, Field(strict=True, allow_inf_nan=False)]
+PosReal = Annotated[float, Field(strict=True, gt=0, allow_inf_nan=False)]
+Vec3 = tuple[Real, Real, Real]
+PosVec3 = tuple[PosReal, PosReal, PosReal]
+
+
+class ConfigError(ValueError):
+    """A configuration could not be loaded.
+
+    ``errors`` is a list of ``(field_path, reason)`` pairs; the message lists
+    them all, prefixed by the source (file path or object name).
+    """
+
+    def __init__(self, source: str, errors: list[tuple[str, str]]):
+        self.source = source
+        self.errors = errors
+        lines = [f"invalid configuration {source}:"]
+        lines += [f"  {path or '<root>'}: {reason}" for path, reason in errors]
+        super().__init__("\n".join(lines))
+
+
+class Frozen(BaseModel):
+    """Base of every config: immutable, unknown keys rejected."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", validate_default=True)
+
+
+class PlatformConfig(Frozen):
+    """A star-shaped tilted multirotor (defaults: the paper's alpha-Ted6R).
+
+    Units: kg, kg m^2, m, Hz^2 (squared spin rates), N/Hz^2, N m/Hz^2, deg, m/s^2.
+    """
+
+    name: str = "alpha-ted6r"
+    mass: PosReal = 3.5
+    inertia: PosVec3 = (0.155, 0.147, 0.251)
+    arm_length: PosReal = 0.385
+    propeller_radius: PosReal = 0.172
+    safety_radius: PosReal = 0.557
+    n_rotors: Annotated[int, Field(strict=True, ge=4, le=12)] = 6
+    u_max: PosReal = 108.0**2
+    thrust_coefficient: PosReal = 1.5e-3
+    torque_coefficient: PosReal = 4.59e-5
+    tilt_deg: Annotated[float, Field(strict=True, ge=0, lt=90)] = 20.0
+    gravity: PosReal = 9.81
+    attitude_max_deg: Annotated[float, Field(strict=True, gt=0, lt=90)] = 60.0
+
+    @field_validator("n_rotors")
+    @classmethod
+    def _even(cls, n: int) -> int:
+        if n % 2:
+            raise ValueError("must be even (adjacent rotors tilt and spin in opposite directions)")
+        return n
+
+    @property
+    def tilt(self) -> float:
+        """Tilt angle alpha in radians."""
+        return math.radians(self.tilt_deg)
+
+    @property
+    def attitude_max(self) -> float:
+        """Roll/pitch bound in radians."""
+        return math.radians(self.attitude_max_deg)
+
+
+class ObstacleSpec(Frozen):
+    """An axis-aligned box obstacle: centre and full side lengths, metres."""
+
+    center: Vec3
+    size: PosVec3
+
+
+class BoxConfig(Frozen):
+    """Greedy obstacle-free box settings.
+
+    ``half_width``: the initial box is p0 +- half_width (scalar or per axis), m.
+    ``method``: ``robust`` (default, vk's fixes) or ``paper`` (Sec. IV-A as written).
+    """
+
+    half_width: PosReal | PosVec3 = 2.0
+    method: Literal["robust", "paper"] = "robust"
+
+
+class ScenarioConfig(Frozen):
+    """A flight scenario: start at rest at ``start``, reach pose ``target``.
+
+    ``target`` is the pose xi_r = (p, eta) with eta in radians; ``duration`` in s.
+    ``obstacles`` is a list of obstacles or the path of an obstacles JSON file
+    (relative to the YAML file that names it).
+    """
+
+    name: str
+    platform: PlatformConfig = PlatformConfig()
+    start: Vec3 = (0.0, 0.0, 0.0)
+    target: tuple[Real, Real, Real, Real, Real, Real]
+    duration: PosReal = 5.0
+    obstacles: tuple[ObstacleSpec, ...] = ()
+    box: BoxConfig = BoxConfig()
+
+    @field_validator("platform", mode="before")
+    @classmethod
+    def _platform_preset(cls, value: Any) -> Any:
+        if isinstance(value, str):
+            return load_platform(value)
+        return value
+
+    @model_validator(mode="after")
+    def _start_free(self) -> ScenarioConfig:
+        for i, ob in enumerate(self.obstacles):
+            inside = all(abs(s - c) <= h / 2 for s, c, h in zip(self.start, ob.center, ob.size, strict=True))
+            if inside:
+                raise ValueError(f"start {list(self.start)} lies inside obstacles[{i}]")
+        return self
+
+
+ModelT = TypeVar("ModelT", bound=BaseModel)
+
+_KINDS: dict[type[BaseModel], str] = {PlatformConfig: "platform", ScenarioConfig: "scenario"}
+
+
+def _experiments_dirs() -> list[Path]:
+    dirs = []
+    if env := os.environ.get("VK_EXPERIMENTS"):
+        dirs.append(Path(env))
+    dirs.append(Path.cwd() / "experiments")
+    dirs.append(Path(__file__).resolve().parents[1] / "experiments")
+    return dirs
+
+
+def presets(kind: str) -> list[str]:
+    """Names of the presets of one kind (``platform``, ``scenario``, ...)."""
+    names: set[str] = set()
+    for d in _experiments_dirs():
+        names.update(p.stem for p in (d / kind).glob("*.yaml"))
+    return sorted(names)
+
+
+def preset_path(kind: str, ref: str | os.PathLike) -> Path:
+    """Resolve a preset name or a file path to an existing YAML file."""
+    path = Path(ref)
+    if path.suffix in (".yaml", ".yml") or path.exists():
+        if not path.is_file():
+            raise ConfigError(str(path), [("", "file not found")])
+        return path
+    for d in _experiments_dirs():
+        candidate = d / kind / f"{ref}.yaml"
+        if candidate.is_file():
+            return candidate
+    known = ", ".join(presets(kind)) or "none"
+    raise ConfigError(str(ref), [("", f"no {kind} preset or file named {ref!r} (presets: {known})")])
+
+
+def _read_yaml(path: Path) -> Any:
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError(str(path), [("", f"cannot read file: {exc.strerror}")]) from exc
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        raise ConfigError(str(path), [("", f"not valid YAML{where}: {getattr(exc, 'problem', exc)}")]) from exc
+
+
+def _resolve_files(data: Any, base: Path) -> Any:
+    """Inline an obstacles file named by path inside a scenario mapping."""
+    if isinstance(data, dict) and isinstance(data.get("obstacles"), str):
+        from vk.layouts import read_obstacles_json  # local: layouts imports this module
+
+        data = dict(data)
+        data["obstacles"] = read_obstacles_json(base / data["obstacles"])
+    return data
+
+
+def validate(cls: type[ModelT], data: Any, source: str) -> ModelT:
+    """Validate plain data into ``cls``; failures become :class:`ConfigError`."""
+    try:
+        return cls.model_validate(data)
+    except ValidationError as exc:
+        errors = []
+        for err in exc.errors():
+            path = ".".join(str(p) for p in err["loc"])
+            reason = err["msg"]
+            if err["type"] not in ("missing", "extra_forbidden") and "input" in err:
+                reason += f" (got {err['input']!r})"
+            if err["type"] == "extra_forbidden":
+                reason = "unknown key"
+            errors.append((path, reason))
+        raise ConfigError(source, errors) from None
+
+
+def load_config(cls: type[ModelT], ref: str | os.PathLike) -> ModelT:
+    """Load a config of type ``cls`` from a preset name or YAML path."""
+    path = preset_path(_KINDS.get(cls, cls.__name__.lower()), ref)
+    data = _read_yaml(path)
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(str(path), [("", f"top level must be a mapping, got {type(data).__name__}")])
+    try:
+        data = _resolve_files(data, path.parent)
+    except ConfigError as exc:
+        raise ConfigError(str(path), [("obstacles", str(exc))]) from None
+    return validate(cls, data, str(path))
+
+
+def load_platform(ref: str | os.PathLike = "alpha-ted6r") -> PlatformConfig:
+    """Load a platform preset (default: the paper's alpha-Ted6R) or YAML file."""
+    return load_config(PlatformConfig, ref)
+
+
+def load_scenario(ref: str | os.PathLike = "paper") -> ScenarioConfig:
+    """Load a scenario preset (default: the paper's flight) or YAML file."""
+    return load_config(ScenarioConfig, ref)

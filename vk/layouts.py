@@ -1,0 +1,140 @@
+"""Obstacle and layout files (JSON), validated on load.
+
+Obstacles file: a JSON list of ``{"center": [x, y, z], "size": [lx, ly, lz]}``
+(metres, full side lengths, every size > 0).
+
+Layout file: a JSON list of ``{"name", "start", "goal", "obstacles"}`` where
+``start`` and ``goal`` are positions [x, y, z] (the vehicle starts at rest, level)
+and ``obstacles`` is a list as in an obstacles file.  Names are unique; the
+r-sphere at ``start`` must be clear of every obstacle, and ``goal`` must not lie
+inside one.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+from pydantic import model_validator
+
+from vk.boxes import ObstacleSet
+from vk.config import ConfigError, Frozen, ObstacleSpec, Vec3, validate
+
+__all__ = [
+    "Layout",
+    "load_layouts",
+    "load_obstacles",
+    "read_obstacles_json",
+    "write_layouts",
+    "write_obstacles",
+]
+
+
+class Layout(Frozen):
+    """One scene: a start position, a goal position and obstacles."""
+
+    name: str
+    start: Vec3
+    goal: Vec3
+    obstacles: tuple[ObstacleSpec, ...] = ()
+
+    @model_validator(mode="after")
+    def _points_free(self) -> Layout:
+        obs = self.obstacle_set()
+        for what, point in (("start", self.start), ("goal", self.goal)):
+            hit = obs.containing(point) if len(obs) else []
+            for i, inside in enumerate(hit):
+                if inside:
+                    raise ValueError(f"{what} {list(point)} lies inside obstacles[{i}]")
+        return self
+
+    def obstacle_set(self) -> ObstacleSet:
+        return ObstacleSet.from_specs(self.obstacles)
+
+
+def _read_json(path: str | os.PathLike) -> Any:
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(str(path), [("", "file not found")])
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        reason = f"not valid JSON at line {exc.lineno}, column {exc.colno}: {exc.msg}"
+        raise ConfigError(str(path), [("", reason)]) from None
+
+
+def _expect_list(data: Any, path: str | os.PathLike, what: str) -> list:
+    if not isinstance(data, list):
+        raise ConfigError(str(path), [("", f"top level must be a JSON list of {what}, got {type(data).__name__}")])
+    return data
+
+
+def read_obstacles_json(path: str | os.PathLike) -> list:
+    """The raw list of an obstacles file (checked to be a list; entries validated by the caller)."""
+    return _expect_list(_read_json(path), path, "obstacles")
+
+
+def load_obstacles(path: str | os.PathLike) -> ObstacleSet:
+    """Read and validate an obstacles file."""
+    return ObstacleSet.from_specs(_validate_list(ObstacleSpec, read_obstacles_json(path), path))
+
+
+def _validate_list(cls: type[Frozen], data: list, path: str | os.PathLike) -> list:
+    items, errors = [], []
+    for i, entry in enumerate(data):
+        try:
+            items.append(validate(cls, entry, str(path)))
+        except ConfigError as exc:
+            errors += [(f"[{i}]" + (f".{p}" if p else ""), reason) for p, reason in exc.errors]
+    if errors:
+        raise ConfigError(str(path), errors)
+    return items
+
+
+def load_layouts(path: str | os.PathLike, safety_radius: float = 0.0) -> list[Layout]:
+    """Read and validate a layout file.
+
+    With ``safety_radius`` r > 0 the r-sphere at every start must also be clear of
+    every obstacle (an episode could not start collision-free otherwise).
+    """
+    layouts = _validate_list(Layout, _expect_list(_read_json(path), path, "layouts"), path)
+    errors = []
+    seen: dict[str, int] = {}
+    for i, lay in enumerate(layouts):
+        if lay.name in seen:
+            errors.append((f"[{i}].name", f"duplicate name {lay.name!r} (also [{seen[lay.name]}])"))
+        seen.setdefault(lay.name, i)
+        obs = lay.obstacle_set()
+        if safety_radius > 0 and len(obs):
+            c = obs.clearance(lay.start, safety_radius)
+            j = int(c.argmin())
+            if c[j] < 0:
+                errors.append(
+                    (f"[{i}].start", f"the r-sphere (r = {safety_radius} m) at the start overlaps obstacles[{j}]")
+                )
+    if errors:
+        raise ConfigError(str(path), errors)
+    return layouts
+
+
+def _write_json(path: str | os.PathLike, data: Any, overwrite: bool) -> Path:
+    path = Path(path)
+    if path.exists() and not overwrite:
+        raise FileExistsError(f"{path} exists; pass overwrite=True to replace it")
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(data, indent=2) + "\n")
+    os.replace(tmp, path)
+    return path
+
+
+def write_obstacles(path: str | os.PathLike, obstacles: ObstacleSet, overwrite: bool = False) -> Path:
+    """Write an obstacles file (atomic; refuses to replace an existing file unless asked)."""
+    data = [{"center": b.center.tolist(), "size": b.size.tolist()} for b in obstacles]
+    return _write_json(path, data, overwrite)
+
+
+def write_layouts(path: str | os.PathLike, layouts: list[Layout], overwrite: bool = False) -> Path:
+    """Write a layout file (atomic; refuses to replace an existing file unless asked)."""
+    return _write_json(path, [lay.model_dump(mode="json") for lay in layouts], overwrite)
