@@ -31,7 +31,12 @@ FACES = ("x_lo", "x_hi", "y_lo", "y_hi", "z_lo", "z_hi")
 
 
 def _vec3(value: Sequence[float] | np.ndarray | float, name: str) -> np.ndarray:
-    arr = np.array(np.broadcast_to(np.asarray(value, dtype=float), (3,)))
+    arr = np.array(value, dtype=float)
+    if arr.shape != (3,):
+        try:
+            arr = np.array(np.broadcast_to(arr, (3,)))
+        except ValueError:
+            raise ValueError(f"{name} must have 3 entries, got shape {arr.shape}") from None
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{name} must be finite, got {arr.tolist()}")
     arr.setflags(write=False)
@@ -184,12 +189,12 @@ class ObstacleSet:
 
     def overlapping(self, box: Box) -> np.ndarray:
         """Boolean mask of the obstacles whose interior meets the box's interior."""
-        return np.all(self.lo < box.hi, axis=1) & np.all(box.lo < self.hi, axis=1)
+        return (self.lo < box.hi).all(axis=1) & (box.lo < self.hi).all(axis=1)
 
     def containing(self, p: Sequence[float]) -> np.ndarray:
         """Boolean mask of the obstacles that contain p (closed boxes)."""
         p = np.asarray(p, dtype=float)
-        return np.all(self.lo <= p, axis=1) & np.all(p <= self.hi, axis=1)
+        return (self.lo <= p).all(axis=1) & (p <= self.hi).all(axis=1)
 
     def clearance(self, p: Sequence[float], r: float = 0.0) -> np.ndarray:
         """Signed clearance of the r-sphere at p to each obstacle: distance - r (< 0: collision)."""

@@ -132,7 +132,7 @@ def greedy_box(
     lo, hi = initial.lo.copy(), initial.hi.copy()
     moves: list[Move] = []
     while True:
-        over = np.all(o_lo < hi, axis=1) & np.all(lo < o_hi, axis=1)
+        over = (o_lo < hi).all(axis=1) & (lo < o_hi).all(axis=1)
         if not over.any():
             break
         crosses = np.empty((m, 6), dtype=bool)
@@ -153,10 +153,10 @@ def greedy_box(
         best = int(np.argmax(_volume_if(lo, hi, faces, coords)))
         p, c = int(faces[best]), float(coords[best])
         (lo if p % 2 == 0 else hi)[p // 2] = c
-        excluded = over & ~(np.all(o_lo < hi, axis=1) & np.all(lo < o_hi, axis=1))
+        excluded = over & ~((o_lo < hi).all(axis=1) & (lo < o_hi).all(axis=1))
         moves.append(Move(FACES[p], c, tuple(int(i) for i in ids[excluded]), "shrink"))
 
-    if robust:
+    if robust and moves:
         _regrow(lo, hi, initial, o_lo, o_hi, ids, moves)
     return GreedyBox(Box(lo, hi), initial, p0, tuple(moves), method)
 
@@ -178,7 +178,7 @@ def _regrow(
     for p in range(6):
         a = p // 2
         other = [k for k in range(3) if k != a]
-        shadow = np.all(o_lo[:, other] < hi[other], axis=1) & np.all(lo[other] < o_hi[:, other], axis=1)
+        shadow = (o_lo[:, other] < hi[other]).all(axis=1) & (lo[other] < o_hi[:, other]).all(axis=1)
         if p % 2:
             block = shadow & (o_lo[:, a] >= hi[a])
             new = min(initial.hi[a], o_lo[block, a].min(initial=np.inf))
