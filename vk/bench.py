@@ -55,39 +55,43 @@ def can_grow(box: Box, initial: Box, obstacles: ObstacleSet, step: float = 0.01)
 def bench_box(sizes: Sequence[int] = (3, 30, 300), calls: int = 200, seed: int = 0) -> list[dict]:
     """Median / p90 time per greedy_box call (microseconds) on random scenes of each size.
 
-    Scenes are sized so that the obstacles around p0 scale with n (extent grows
-    with n^(1/3) from 3 obstacles in a 4 m cube), one random free p0 per call.
+    Two scene families: ``sparse`` keeps the obstacle density constant (the
+    scene's extent grows with n^(1/3) from 3 obstacles in a 4 m cube, so few
+    obstacles reach the initial box), ``dense`` packs all n obstacles (sides
+    0.1-0.6 m) into the 6 m cube around p0, so most of them overlap it.
+    One random free p0 per call.
     """
     rng = np.random.default_rng(seed)
     rows = []
-    for n in sizes:
-        extent = 2.0 * (n / 3) ** (1 / 3)
-        scenes = []
-        for _ in range(calls):
-            obs = random_scene(rng, n, extent=extent)
-            scenes.append((obs, free_position(rng, obs, extent=min(extent, 3.0))))
-        times, overlapping, moves = [], [], []
-        for method in ("robust", "paper"):
-            times = []
-            for obs, p0 in scenes:
-                t0 = time.perf_counter()
-                g = greedy_box(p0, obs, 2.0, 0.557, method)
-                times.append(time.perf_counter() - t0)
-                if method == "robust":
-                    overlapping.append(int(obs.overlapping(g.initial).sum()))
+    for family in ("sparse", "dense"):
+        for n in sizes:
+            extent = 2.0 * (n / 3) ** (1 / 3) if family == "sparse" else 3.0
+            size = (0.2, 2.0) if family == "sparse" else (0.1, 0.6)
+            scenes = []
+            for _ in range(calls):
+                obs = random_scene(rng, n, extent=extent, size=size)
+                scenes.append((obs, free_position(rng, obs, extent=min(extent, 1.0))))
+            overlapping = [int(obs.overlapping(Box.around(p0, 2.0)).sum()) for obs, p0 in scenes]
+            for method in ("robust", "paper"):
+                times, moves = [], []
+                for obs, p0 in scenes:
+                    t0 = time.perf_counter()
+                    g = greedy_box(p0, obs, 2.0, 0.557, method)
+                    times.append(time.perf_counter() - t0)
                     moves.append(len(g.moves))
-            t = np.array(times) * 1e6
-            rows.append(
-                {
-                    "obstacles": n,
-                    "method": method,
-                    "calls": calls,
-                    "median_us": float(np.median(t)),
-                    "p90_us": float(np.percentile(t, 90)),
-                    "mean_overlapping_initial_box": float(np.mean(overlapping)),
-                    "mean_moves_robust": float(np.mean(moves)),
-                }
-            )
+                t = np.array(times) * 1e6
+                rows.append(
+                    {
+                        "family": family,
+                        "obstacles": n,
+                        "method": method,
+                        "calls": calls,
+                        "median_us": float(np.median(t)),
+                        "p90_us": float(np.percentile(t, 90)),
+                        "mean_overlapping_initial_box": float(np.mean(overlapping)),
+                        "mean_moves": float(np.mean(moves)),
+                    }
+                )
     return rows
 
 

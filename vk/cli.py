@@ -86,11 +86,13 @@ def _cmd_bench_box(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps({"timing": rows, "quality": quality}, indent=2))
         return 0
-    print(f"{'obstacles':>9} {'method':>7} {'median us':>10} {'p90 us':>8} {'overlapping B0':>15}")
+    print(
+        f"{'scene':>6} {'obstacles':>9} {'method':>7} {'median us':>10} {'p90 us':>8} {'overlap B0':>10} {'moves':>6}"
+    )
     for r in rows:
         print(
-            f"{r['obstacles']:>9} {r['method']:>7} {r['median_us']:>10.1f} {r['p90_us']:>8.1f} "
-            f"{r['mean_overlapping_initial_box']:>15.2f}"
+            f"{r['family']:>6} {r['obstacles']:>9} {r['method']:>7} {r['median_us']:>10.1f} {r['p90_us']:>8.1f} "
+            f"{r['mean_overlapping_initial_box']:>10.1f} {r['mean_moves']:>6.1f}"
         )
     for q in quality:
         print(

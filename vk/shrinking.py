@@ -177,6 +177,8 @@ def _regrow(
     """
     for p in range(6):
         a = p // 2
+        if (hi if p % 2 else lo)[a] == (initial.hi if p % 2 else initial.lo)[a]:
+            continue  # still at the initial box: cannot grow
         other = [k for k in range(3) if k != a]
         shadow = (o_lo[:, other] < hi[other]).all(axis=1) & (lo[other] < o_hi[:, other]).all(axis=1)
         if p % 2:
