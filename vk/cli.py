@@ -112,6 +112,98 @@ def _cmd_layouts(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_generate(args: argparse.Namespace) -> int:
+    from vk.config import load_vboc
+    from vk.service.generate import generate
+
+    cfg = load_vboc(args.config)
+    updates = {k: v for k, v in (("workers", args.workers), ("root", args.root)) if v is not None}
+    if updates:
+        cfg = cfg.model_validate(cfg.model_dump() | updates)
+    manifest = generate(cfg, address=args.address)
+    if args.json:
+        print(json.dumps({k: manifest[k] for k in ("path", "totals", "throughput", "horizon", "dt")}, indent=2))
+    return 0
+
+
+def _vboc_setup(args: argparse.Namespace):
+    from vk.config import load_vboc
+
+    cfg = load_vboc(args.config)
+    ocp = cfg.ocp.model_dump()
+    for key in ("horizon", "dt", "substeps"):
+        if getattr(args, key, None) is not None:
+            ocp[key] = getattr(args, key)
+    if getattr(args, "no_jit", False):
+        ocp["jit"] = False
+    return cfg.model_validate(cfg.model_dump() | {"ocp": ocp})
+
+
+def _cmd_vboc_solve(args: argparse.Namespace) -> int:
+    from vk.vboc import VbocProblem, VbocSolver
+
+    cfg = _vboc_setup(args)
+    problem = VbocProblem(np.array(args.eta), np.array(args.d), np.array(args.b))
+    r = cfg.platform.safety_radius
+    if np.any(problem.b[0::2] > -r) or np.any(problem.b[1::2] < r):
+        print(f"vk: warning: the box eroded by r = {r} m does not contain the origin", file=sys.stderr)
+    res = VbocSolver(cfg.platform, cfg.ocp).solve(problem)
+    out = {
+        "gamma": None if np.isnan(res.gamma) else res.gamma,
+        "success": res.success,
+        "status": res.status,
+        "iterations": res.iterations,
+        "attempts": res.attempts,
+        "solve_time_ms": res.solve_time * 1e3,
+        "horizon": cfg.ocp.horizon,
+        "dt": cfg.ocp.dt,
+    }
+    if args.json:
+        print(json.dumps(out))
+    else:
+        print(
+            f"gamma = {out['gamma']} ({res.status}, {res.iterations} iterations, {res.attempts} attempt(s), "
+            f"{out['solve_time_ms']:.1f} ms; M = {cfg.ocp.horizon}, dt = {cfg.ocp.dt} s)"
+        )
+    return 0 if res.success else 1
+
+
+def _cmd_vboc_slice(args: argparse.Namespace) -> int:
+    from vk.service.slice import run_slice
+
+    cfg = _vboc_setup(args)
+    out = run_slice(cfg, args.out, points=args.points)
+    print(json.dumps(out) if args.json else f"wrote {out['parquet']} and {out['png']}")
+    return 0
+
+
+def _cmd_vboc_horizon(args: argparse.Namespace) -> int:
+    from vk.vboc import VbocSolver, horizon_check, roll_pitch_range, sample_problem
+
+    cfg = _vboc_setup(args)
+    longer = args.longer or int(np.ceil(1.5 * cfg.ocp.horizon))
+    if longer <= cfg.ocp.horizon:
+        raise ValueError(f"--longer ({longer}) must exceed the horizon ({cfg.ocp.horizon})")
+    r = cfg.platform.safety_radius
+    rp = roll_pitch_range(cfg.platform, cfg.sampling)
+    problems = [
+        sample_problem(np.random.default_rng([args.seed, i]), cfg.sampling, r, rp) for i in range(args.problems)
+    ]
+    short = VbocSolver(cfg.platform, cfg.ocp)
+    long = VbocSolver(cfg.platform, cfg.ocp.model_copy(update={"horizon": longer}))
+    report = horizon_check(short, long, problems, threshold=args.threshold)
+    if args.json:
+        print(json.dumps(report))
+    else:
+        print(
+            f"M = {report['short_horizon']} vs {report['long_horizon']} (dt = {report['dt']} s), "
+            f"{report['compared']} of {report['problems']} problems: gamma grows by > "
+            f"{100 * args.threshold:.0f} % in {100 * report['grows_rate']:.1f} % "
+            f"(median ratio {report['median_ratio']:.4f}, p90 {report['p90_ratio']:.4f}, max {report['max_ratio']:.4f})"
+        )
+    return 0
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="vk", description="Safe flight by learned viability kernels.")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -144,6 +236,46 @@ def _parser() -> argparse.ArgumentParser:
     lay.add_argument("--platform", default="alpha-ted6r", help="platform preset or YAML (for r)")
     lay.set_defaults(func=_cmd_layouts)
 
+    gen = sub.add_parser("generate", help="generate (or resume) a VBOC dataset on Ray")
+    gen.add_argument("--config", default="quick", help="VBOC dataset preset (quick, paper) or YAML file")
+    gen.add_argument("--address", help="Ray address (default: RAY_ADDRESS, else a local Ray)")
+    gen.add_argument("--workers", type=int, help="Ray workers (default: the config's, else all CPUs)")
+    gen.add_argument("--root", help="output root folder (default: the config's)")
+    gen.add_argument("--json", action="store_true")
+    gen.set_defaults(func=_cmd_generate)
+
+    vb = sub.add_parser("vboc", help="single VBOC problems: solve, the y-axis slice, horizon adequacy")
+    vsub = vb.add_subparsers(dest="vboc", required=True, metavar="WHAT")
+
+    def ocp_options(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--config", default="quick", help="VBOC dataset preset or YAML (platform, OCP, sampling)")
+        p.add_argument("--horizon", type=int, help="M (default: the config's)")
+        p.add_argument("--dt", type=float, help="OCP step, s (default: the config's)")
+        p.add_argument("--substeps", type=int, help="RK4 substeps per step")
+        p.add_argument("--no-jit", action="store_true", help="skip compiling the NLP (faster start, slower solves)")
+        p.add_argument("--json", action="store_true")
+
+    vs = vsub.add_parser("solve", help="solve one problem (eta, d, b) and print gamma")
+    vs.add_argument("--eta", type=float, nargs=3, required=True, metavar="RAD", help="roll pitch yaw, rad")
+    vs.add_argument("--d", type=float, nargs=6, required=True, metavar="D", help="twist direction (normalised)")
+    vs.add_argument("--b", type=float, nargs=6, required=True, metavar="M", help="x_lo x_hi y_lo y_hi z_lo z_hi, m")
+    ocp_options(vs)
+    vs.set_defaults(func=_cmd_vboc_solve)
+
+    vl = vsub.add_parser("slice", help="the paper's Fig. 2 data: gamma along +-e_y across a box, PNG + Parquet")
+    vl.add_argument("--out", required=True, help="output folder")
+    vl.add_argument("--points", type=int, default=41, help="positions across the box (default 41)")
+    ocp_options(vl)
+    vl.set_defaults(func=_cmd_vboc_slice)
+
+    vh = vsub.add_parser("horizon-check", help="re-solve a sample with a longer horizon: does gamma still grow?")
+    vh.add_argument("--problems", type=int, default=60)
+    vh.add_argument("--longer", type=int, help="longer horizon (default 1.5 M)")
+    vh.add_argument("--threshold", type=float, default=0.02)
+    vh.add_argument("--seed", type=int, default=12345)
+    ocp_options(vh)
+    vh.set_defaults(func=_cmd_vboc_horizon)
+
     bench = sub.add_parser("bench", help="benchmarks (speed, not tests)")
     bsub = bench.add_subparsers(dest="bench", required=True, metavar="WHAT")
     bb = bsub.add_parser("box", help="greedy box time per call and quality on random scenes")
@@ -164,6 +296,12 @@ def _check(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
             parser.error("--half-width: must be > 0")
     if getattr(args, "radius", None) is not None and args.radius < 0:
         parser.error("--radius: must be >= 0")
+    for name in ("workers", "points", "problems", "horizon", "substeps"):
+        value = getattr(args, name, None)
+        if value is not None and value < 1:
+            parser.error(f"--{name}: must be >= 1")
+    if getattr(args, "dt", None) is not None and args.dt <= 0:
+        parser.error("--dt: must be > 0")
     for name in ("calls", "scenes"):
         if getattr(args, name, 1) < (1 if name == "calls" else 0):
             parser.error(f"--{name}: must be positive")
@@ -178,7 +316,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"vk: error: {exc}", file=sys.stderr)
         return 2
-    except (ValueError, FileExistsError) as exc:
+    except (ValueError, FileExistsError, FileNotFoundError) as exc:
         print(f"vk: error: {exc}", file=sys.stderr)
         return 1
 

@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Annotated, Any, Literal, TypeVar
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 __all__ = [
     "BoxConfig",
@@ -25,9 +25,13 @@ __all__ = [
     "ObstacleSpec",
     "PlatformConfig",
     "ScenarioConfig",
+    "VbocDatasetConfig",
+    "VbocOcpConfig",
+    "VbocSamplingConfig",
     "load_config",
     "load_platform",
     "load_scenario",
+    "load_vboc",
     "preset_path",
     "presets",
 ]
@@ -97,6 +101,14 @@ class PlatformConfig(Frozen):
         return math.radians(self.attitude_max_deg)
 
 
+def _platform_ref(value: Any) -> Any:
+    """A platform given by preset name or path is loaded; a mapping is validated in place."""
+    return load_platform(value) if isinstance(value, str) else value
+
+
+PlatformRef = Annotated[PlatformConfig, BeforeValidator(_platform_ref)]
+
+
 class ObstacleSpec(Frozen):
     """An axis-aligned box obstacle: centre and full side lengths, metres."""
 
@@ -124,19 +136,12 @@ class ScenarioConfig(Frozen):
     """
 
     name: str
-    platform: PlatformConfig = PlatformConfig()
+    platform: PlatformRef = PlatformConfig()
     start: Vec3 = (0.0, 0.0, 0.0)
     target: tuple[Real, Real, Real, Real, Real, Real]
     duration: PosReal = 5.0
     obstacles: tuple[ObstacleSpec, ...] = ()
     box: BoxConfig = BoxConfig()
-
-    @field_validator("platform", mode="before")
-    @classmethod
-    def _platform_preset(cls, value: Any) -> Any:
-        if isinstance(value, str):
-            return load_platform(value)
-        return value
 
     @model_validator(mode="after")
     def _start_free(self) -> ScenarioConfig:
@@ -147,9 +152,71 @@ class ScenarioConfig(Frozen):
         return self
 
 
+class VbocOcpConfig(Frozen):
+    """The VBOC optimal control problem (paper eq. 6-7) and its solver.
+
+    ``horizon`` M steps of ``dt`` seconds, each integrated by ``substeps`` RK4
+    steps, inputs held over each step.  Default: dt = 40 ms = 2 Ts with two
+    20 ms RK4 substeps, so every OCP trajectory is exactly one the MPC's 20 ms
+    prediction model can follow (each input held for two samples), and
+    M = 25 (1.0 s to come to rest), where gamma has converged with the horizon.
+    """
+
+    horizon: Annotated[int, Field(strict=True, ge=2, le=500)] = 25
+    dt: Annotated[float, Field(strict=True, gt=0, le=1.0)] = 0.04
+    substeps: Annotated[int, Field(strict=True, ge=1, le=100)] = 2
+    solver: Literal["ipopt"] = "ipopt"
+    tol: Annotated[float, Field(strict=True, gt=0, lt=1)] = 1e-6
+    max_iter: Annotated[int, Field(strict=True, ge=1)] = 500
+    retries: Annotated[int, Field(strict=True, ge=0, le=10)] = 2
+    gamma_max: PosReal = 60.0
+    jit: bool = True
+    mu_strategy: Literal["monotone", "adaptive"] = "adaptive"
+
+
+class VbocSamplingConfig(Frozen):
+    """Random VBOC problems (paper Sec. III).
+
+    Box faces: lo in [-b_max, -r], hi in [r, b_max]; roll and pitch uniform in
+    +-``roll_pitch_max_deg`` (default: the largest square range where hover is
+    feasible, computed from the platform), yaw uniform on the circle; d uniform
+    on the unit sphere in R^6.
+    """
+
+    b_max: PosReal = 2.0
+    roll_pitch_max_deg: Annotated[float, Field(strict=True, gt=0, lt=90)] | None = None
+
+
+class VbocDatasetConfig(Frozen):
+    """A VBOC dataset: ``problems`` random problems from ``seed``, in shards of ``shard_size``."""
+
+    name: Annotated[str, Field(pattern=r"^[A-Za-z0-9_.-]+$")]
+    seed: Annotated[int, Field(strict=True, ge=0)] = 0
+    problems: Annotated[int, Field(strict=True, ge=1)]
+    shard_size: Annotated[int, Field(strict=True, ge=1)] = 500
+    root: str = "data/vboc"
+    workers: Annotated[int, Field(strict=True, ge=1)] | None = None
+    platform: PlatformRef = PlatformConfig()
+    ocp: VbocOcpConfig = VbocOcpConfig()
+    sampling: VbocSamplingConfig = VbocSamplingConfig()
+
+    @model_validator(mode="after")
+    def _box_room(self) -> VbocDatasetConfig:
+        if self.sampling.b_max <= self.platform.safety_radius:
+            raise ValueError(
+                f"sampling.b_max ({self.sampling.b_max}) must exceed the safety radius "
+                f"({self.platform.safety_radius}): the eroded box would be empty"
+            )
+        return self
+
+
 ModelT = TypeVar("ModelT", bound=BaseModel)
 
-_KINDS: dict[type[BaseModel], str] = {PlatformConfig: "platform", ScenarioConfig: "scenario"}
+_KINDS: dict[type[BaseModel], str] = {
+    PlatformConfig: "platform",
+    ScenarioConfig: "scenario",
+    VbocDatasetConfig: "vboc",
+}
 
 
 def _experiments_dirs() -> list[Path]:
@@ -242,6 +309,11 @@ def load_config(cls: type[ModelT], ref: str | os.PathLike) -> ModelT:
 def load_platform(ref: str | os.PathLike = "alpha-ted6r") -> PlatformConfig:
     """Load a platform preset (default: the paper's alpha-Ted6R) or YAML file."""
     return load_config(PlatformConfig, ref)
+
+
+def load_vboc(ref: str | os.PathLike = "quick") -> VbocDatasetConfig:
+    """Load a VBOC dataset preset (``quick``, ``paper``) or YAML file."""
+    return load_config(VbocDatasetConfig, ref)
 
 
 def load_scenario(ref: str | os.PathLike = "paper") -> ScenarioConfig:

@@ -1,0 +1,230 @@
+"""VBOC datasets as Parquet shards with a manifest: schema, atomic writes, resume, loading.
+
+Layout: ``<root>/<name>-<config hash>/shard-NNNNN.parquet`` + ``manifest.json``
+(+ ``config.json``).  Shard k holds problems k*K .. (k+1)*K - 1; problem i is
+sampled from ``numpy.random.default_rng([seed, i])``, so a shard's content does
+not depend on which worker solved it or in what order.  Every problem is a row,
+solved or not; only rows with ``success`` are labels.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+import vk
+from vk.config import VbocDatasetConfig
+from vk.vboc import VbocSolver, roll_pitch_range, sample_problem
+
+__all__ = [
+    "INPUT_COLUMNS",
+    "SCHEMA",
+    "config_hash",
+    "dataset_dir",
+    "load_dataset",
+    "read_manifest",
+    "shard_ranges",
+    "solve_shard",
+    "verify_shard",
+]
+
+ETA = [f"eta_{i}" for i in range(3)]
+D = [f"d_{i}" for i in range(6)]
+B = [f"b_{i}" for i in range(6)]
+INPUT_COLUMNS = ETA + D + B  # the kernel's inputs: the public column names every tool reads
+CONTENT_COLUMNS = ["problem_id", "seed", *INPUT_COLUMNS, "gamma", "success", "status", "iterations", "attempts"]
+
+UNITS = {
+    "eta_0..eta_2": "rad (roll, pitch, yaw; ZYX Euler angles)",
+    "d_0..d_5": "1 (unit twist direction: v_x, v_y, v_z in m/s, omega_x..z in rad/s, body)",
+    "b_0..b_5": "m (face distances x_lo, x_hi, y_lo, y_hi, z_lo, z_hi from the state's position)",
+    "gamma": "twist norm ||[v; omega]|| (m/s and rad/s mixed); NaN when not solved",
+    "solve_time_s": "s (wall time of all attempts)",
+    "dt": "s (OCP step)",
+}
+
+SCHEMA = pa.schema(
+    [pa.field("problem_id", pa.int64()), pa.field("seed", pa.int64())]
+    + [pa.field(c, pa.float64()) for c in INPUT_COLUMNS]
+    + [
+        pa.field("gamma", pa.float64()),
+        pa.field("success", pa.bool_()),
+        pa.field("status", pa.string()),
+        pa.field("iterations", pa.int32()),
+        pa.field("attempts", pa.int32()),
+        pa.field("solve_time_s", pa.float64()),
+        pa.field("horizon", pa.int32()),
+        pa.field("dt", pa.float64()),
+        pa.field("provenance", pa.string()),
+    ],
+    metadata={"units": json.dumps(UNITS), "format": "vk-vboc/1"},
+)
+
+
+def config_hash(cfg: VbocDatasetConfig) -> str:
+    """Hash of everything that determines the dataset's content (not where or how many workers)."""
+    data = cfg.model_dump(mode="json", exclude={"root", "workers"})
+    return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:12]
+
+
+def dataset_dir(cfg: VbocDatasetConfig) -> Path:
+    return Path(cfg.root) / f"{cfg.name}-{config_hash(cfg)}"
+
+
+def shard_ranges(cfg: VbocDatasetConfig) -> list[range]:
+    K = cfg.shard_size
+    return [range(s, min(s + K, cfg.problems)) for s in range(0, cfg.problems, K)]
+
+
+def shard_name(index: int) -> str:
+    return f"shard-{index:05d}.parquet"
+
+
+def code_version() -> str:
+    """vk's version and, in a git checkout, the commit (``-dirty`` with local changes)."""
+    root = Path(__file__).resolve().parents[2]
+    try:
+        sha = subprocess.run(
+            ["git", "rev-parse", "--short=12", "HEAD"], cwd=root, capture_output=True, text=True, timeout=5
+        )
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=root,
+            capture_output=True,
+            text=True,
+            timeout=5,
+        )
+        if sha.returncode == 0:
+            return f"{vk.__version__}+g{sha.stdout.strip()}{'-dirty' if dirty.stdout.strip() else ''}"
+    except (OSError, subprocess.SubprocessError):
+        pass
+    return vk.__version__
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with path.open("rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def content_hash(table: pa.Table) -> str:
+    """Hash of the deterministic columns (everything but measured solve times)."""
+    df = table.select(CONTENT_COLUMNS).to_pandas()
+    return hashlib.sha256(pd.util.hash_pandas_object(df, index=False).to_numpy().tobytes()).hexdigest()
+
+
+def solve_shard(solver: VbocSolver, cfg: VbocDatasetConfig, index: int, out_dir: Path) -> dict:
+    """Solve shard ``index`` and write it atomically; returns its manifest entry."""
+    ids = shard_ranges(cfg)[index]
+    r = cfg.platform.safety_radius
+    rp = roll_pitch_range(cfg.platform, cfg.sampling)
+    rows = []
+    t0 = time.perf_counter()
+    for i in ids:
+        problem = sample_problem(np.random.default_rng([cfg.seed, i]), cfg.sampling, r, rp)
+        res = solver.solve(problem, key=(cfg.seed, i))
+        rows.append(
+            [
+                i,
+                cfg.seed,
+                *problem.vector,
+                res.gamma,
+                res.success,
+                res.status,
+                res.iterations,
+                res.attempts,
+                res.solve_time,
+            ]
+        )
+    seconds = time.perf_counter() - t0
+    df = pd.DataFrame(rows, columns=[*CONTENT_COLUMNS, "solve_time_s"])
+    df["horizon"] = cfg.ocp.horizon
+    df["dt"] = cfg.ocp.dt
+    df["provenance"] = "ocp"
+    meta = dict(SCHEMA.metadata)
+    meta[b"config_hash"] = config_hash(cfg).encode()
+    meta[b"shard"] = str(index).encode()
+    table = pa.Table.from_pandas(df, schema=SCHEMA.with_metadata(meta), preserve_index=False)
+    path = out_dir / shard_name(index)
+    tmp = out_dir / f".{shard_name(index)}.{os.getpid()}.tmp"
+    pq.write_table(table, tmp)
+    os.replace(tmp, path)
+    return {
+        "index": index,
+        "file": path.name,
+        "rows": table.num_rows,
+        "labelled": int(df["success"].sum()),
+        "sha256": _sha256(path),
+        "content_sha256": content_hash(table),
+        "seconds": seconds,
+        "solve_seconds": float(df["solve_time_s"].sum()),
+    }
+
+
+def verify_shard(cfg: VbocDatasetConfig, index: int, out_dir: Path) -> dict | None:
+    """The manifest entry of an existing complete shard, or None if missing or corrupt."""
+    path = out_dir / shard_name(index)
+    if not path.is_file():
+        return None
+    try:
+        table = pq.read_table(path)
+    except (OSError, pa.ArrowException):
+        return None
+    ids = shard_ranges(cfg)[index]
+    meta = table.schema.metadata or {}
+    if (
+        meta.get(b"config_hash") != config_hash(cfg).encode()
+        or table.num_rows != len(ids)
+        or table.column("problem_id").to_pylist() != list(ids)
+        or not table.schema.remove_metadata().equals(SCHEMA.remove_metadata())
+    ):
+        return None
+    return {
+        "index": index,
+        "file": path.name,
+        "rows": table.num_rows,
+        "labelled": int(pa.compute.sum(table.column("success")).as_py() or 0),
+        "sha256": _sha256(path),
+        "content_sha256": content_hash(table),
+        "seconds": None,
+        "solve_seconds": float(pa.compute.sum(table.column("solve_time_s")).as_py() or 0.0),
+    }
+
+
+def read_manifest(path: str | os.PathLike) -> dict:
+    """The manifest of a dataset folder (or of the manifest file itself)."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / "manifest.json"
+    if not path.is_file():
+        raise FileNotFoundError(f"no manifest.json at {path.parent}: not a vk dataset folder")
+    return json.loads(path.read_text())
+
+
+def load_dataset(path: str | os.PathLike, labelled_only: bool = True, verify: bool = True) -> pd.DataFrame:
+    """All rows of a dataset folder as a DataFrame (only labels by default).
+
+    With ``verify`` each shard's checksum is checked against the manifest.
+    The same files read as a Ray Dataset with ``ray.data.read_parquet(folder)``.
+    """
+    folder = Path(path)
+    manifest = read_manifest(folder)
+    frames = []
+    for entry in manifest["shards"]:
+        file = folder / entry["file"]
+        if verify and _sha256(file) != entry["sha256"]:
+            raise ValueError(f"{file}: checksum differs from the manifest (corrupt or replaced); re-run generation")
+        frames.append(pq.read_table(file).to_pandas())
+    df = pd.concat(frames, ignore_index=True) if frames else SCHEMA.empty_table().to_pandas()
+    return df[df["success"]].reset_index(drop=True) if labelled_only else df

@@ -1,0 +1,207 @@
+"""Distributed VBOC dataset generation on Ray.
+
+One Ray actor per worker builds the VBOC solver once and solves whole shards;
+the driver keeps one shard in flight per actor, records each finished shard in
+``manifest.json`` (atomically) and prints progress.  Re-running skips complete
+shards and rebuilds missing or corrupt ones; a dead worker is replaced and its
+shard resubmitted.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import ray
+
+from vk.config import ConfigError, VbocDatasetConfig
+from vk.service.datasets import (
+    code_version,
+    config_hash,
+    dataset_dir,
+    shard_ranges,
+    solve_shard,
+    verify_shard,
+)
+
+__all__ = ["ensure_ray", "generate"]
+
+MAX_SHARD_RETRIES = 3
+
+
+def ensure_ray(address: str | None = None, num_cpus: int | None = None) -> None:
+    """Connect to ``address`` (or ``RAY_ADDRESS``), else start a local Ray; no-op when connected."""
+    if ray.is_initialized():
+        return
+    address = address or os.environ.get("RAY_ADDRESS")
+    kwargs = {"address": address} if address else {"num_cpus": num_cpus}
+    ray.init(**kwargs, log_to_driver=False, include_dashboard=False if not address else None)
+
+
+@ray.remote(num_cpus=1)
+class ShardWorker:
+    """Holds one VBOC solver (built once, JIT-compiled) and solves shards with it."""
+
+    def __init__(self, config_json: str):
+        from vk.vboc import VbocSolver
+
+        self.cfg = VbocDatasetConfig.model_validate_json(config_json)
+        self.solver = VbocSolver(self.cfg.platform, self.cfg.ocp)
+
+    def build_time(self) -> float:
+        return self.solver.build_time
+
+    def solve(self, index: int, out_dir: str) -> dict:
+        return solve_shard(self.solver, self.cfg, index, Path(out_dir))
+
+
+def _write_json_atomic(path: Path, data: dict) -> None:
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(data, indent=2) + "\n")
+    os.replace(tmp, path)
+
+
+def _fmt_eta(seconds: float) -> str:
+    seconds = int(max(seconds, 0))
+    h, rem = divmod(seconds, 3600)
+    m, s = divmod(rem, 60)
+    return f"{h}h{m:02d}m{s:02d}s" if h else f"{m}m{s:02d}s"
+
+
+def generate(
+    cfg: VbocDatasetConfig,
+    address: str | None = None,
+    progress: Callable[[str], None] = print,
+) -> dict:
+    """Generate (or resume) the dataset of ``cfg``; returns the manifest."""
+    out = dataset_dir(cfg)
+    out.mkdir(parents=True, exist_ok=True)
+    cfg_json = cfg.model_dump_json()
+    cfg_file = out / "config.json"
+    stored = json.loads(cfg_file.read_text()) if cfg_file.exists() else None
+    content = cfg.model_dump(mode="json", exclude={"root", "workers"})
+    if stored is not None and {k: v for k, v in stored.items() if k not in ("root", "workers")} != content:
+        raise ConfigError(str(cfg_file), [("", "folder holds a dataset of another config; not overwriting")])
+    if stored is None:
+        _write_json_atomic(cfg_file, json.loads(cfg_json))
+
+    ranges = shard_ranges(cfg)
+    done: dict[int, dict] = {}
+    for k in range(len(ranges)):
+        entry = verify_shard(cfg, k, out)
+        if entry is not None:
+            done[k] = entry
+        elif (out / f"shard-{k:05d}.parquet").exists():
+            progress(f"shard {k}: corrupt or incomplete, rebuilding")
+    todo = [k for k in range(len(ranges)) if k not in done]
+    progress(
+        f"[{cfg.name}] {out}: {len(ranges)} shards of {cfg.shard_size} ({cfg.problems} problems), "
+        f"{len(done)} complete, {len(todo)} to solve (M = {cfg.ocp.horizon}, dt = {cfg.ocp.dt} s)"
+    )
+    manifest = {
+        "name": cfg.name,
+        "config_hash": config_hash(cfg),
+        "seed": cfg.seed,
+        "code_version": code_version(),
+        "config": json.loads(cfg_json),
+        "horizon": cfg.ocp.horizon,
+        "dt": cfg.ocp.dt,
+    }
+    t_start = time.perf_counter()
+    build_times: list[float] = []
+    if todo:
+        ensure_ray(address, cfg.workers)
+        n_workers = min(cfg.workers or int(ray.available_resources().get("CPU", 1)), len(todo))
+        n_workers = max(n_workers, 1)
+        actors = [ShardWorker.remote(cfg_json) for _ in range(n_workers)]
+        queue = list(todo)
+        inflight: dict[ray.ObjectRef, tuple[int, int]] = {}  # ref -> (actor slot, shard)
+        retries: dict[int, int] = {}
+
+        def submit(slot: int) -> None:
+            if queue:
+                k = queue.pop(0)
+                inflight[actors[slot].solve.remote(k, str(out))] = (slot, k)
+
+        for slot in range(n_workers):
+            submit(slot)
+        solved_now = labelled_now = 0
+        while inflight:
+            ready, _ = ray.wait(list(inflight), num_returns=1)
+            ref = ready[0]
+            slot, k = inflight.pop(ref)
+            try:
+                entry = ray.get(ref)
+            except (ray.exceptions.RayActorError, ray.exceptions.WorkerCrashedError) as exc:
+                retries[k] = retries.get(k, 0) + 1
+                if retries[k] > MAX_SHARD_RETRIES:
+                    raise RuntimeError(f"shard {k} failed {retries[k]} times; last error: {exc}") from exc
+                progress(f"shard {k}: worker died ({type(exc).__name__}); restarting it and resubmitting")
+                actors[slot] = ShardWorker.remote(cfg_json)
+                queue.insert(0, k)
+                submit(slot)
+                continue
+            done[k] = entry
+            solved_now += entry["rows"]
+            labelled_now += entry["labelled"]
+            submit(slot)
+            elapsed = time.perf_counter() - t_start
+            rate = solved_now / elapsed
+            left = sum(len(ranges[j]) for j in range(len(ranges)) if j not in done)
+            progress(
+                f"[{cfg.name}] shards {len(done)}/{len(ranges)}  {rate:.1f} OCP/s  "
+                f"success {100 * labelled_now / max(solved_now, 1):.1f} %  ETA {_fmt_eta(left / max(rate, 1e-9))}"
+            )
+            _write_json_atomic(out / "manifest.json", _manifest(manifest, done, ranges, elapsed, solved_now, n_workers))
+        build_times = ray.get([a.build_time.remote() for a in actors])
+        for a in actors:
+            ray.kill(a)
+        manifest["workers"] = n_workers
+        manifest["solver_build_seconds"] = build_times
+    elapsed = time.perf_counter() - t_start
+    solved_now = sum(len(ranges[k]) for k in todo)
+    final = _manifest(manifest, done, ranges, elapsed, solved_now, manifest.get("workers", 0))
+    _write_json_atomic(out / "manifest.json", final)
+    t = final["totals"]
+    progress(
+        f"[{cfg.name}] complete: {t['labelled']} labelled of {t['problems']} problems "
+        f"(success {100 * t['success_rate']:.2f} %), this run {elapsed:.1f} s -> {out}"
+    )
+    final["path"] = str(out)
+    return final
+
+
+def _manifest(
+    base: dict, done: dict[int, dict], ranges: list[range], elapsed: float, solved: int, workers: int
+) -> dict:
+    shards = [done[k] for k in sorted(done)]
+    problems = sum(s["rows"] for s in shards)
+    labelled = sum(s["labelled"] for s in shards)
+    solve_seconds = sum(s["solve_seconds"] for s in shards)
+    labelled_rate_run = None
+    if solved and elapsed > 0:
+        run_labelled = sum(s["labelled"] for s in shards if s["seconds"] is not None)
+        labelled_rate_run = run_labelled / elapsed
+    return base | {
+        "complete": len(done) == len(ranges),
+        "shards_total": len(ranges),
+        "shards": shards,
+        "totals": {
+            "problems": problems,
+            "labelled": labelled,
+            "failed": problems - labelled,
+            "success_rate": labelled / problems if problems else 0.0,
+            "solve_seconds": solve_seconds,
+            "labelled_per_solve_second": labelled / solve_seconds if solve_seconds else None,
+        },
+        "throughput": {
+            "run_wall_seconds": elapsed,
+            "run_problems": solved,
+            "workers": workers,
+            "labelled_per_second": labelled_rate_run,
+            "labelled_per_second_per_worker": labelled_rate_run / workers if labelled_rate_run and workers else None,
+        },
+    }

@@ -1,0 +1,288 @@
+"""Viability-Boundary Optimal Control (paper Sec. III, eq. 6-7).
+
+For one problem (eta0, d, b) the OCP
+
+    max   gamma
+    s.t.  x_0 = [0, eta0, gamma d],  gamma >= 0
+          x_{k+1} = F(x_k, u_k)                  k = 0..M-1   (RK4, inputs held over dt)
+          x_M = x_{M-1}                           (at rest in an equilibrium)
+          b_lo + r <= p_k <= b_hi - r             k = 1..M     (the box eroded by r, p_0 = 0)
+          |phi_k|, |theta_k| <= attitude bound,  0 <= u_k <= u_max
+
+gives the largest viable twist norm gamma along the unit twist direction d.
+Writing nu_0 = gamma d with gamma >= 0 is the paper's (I - d d') nu_0 = 0,
+d' nu_0 >= 0 with d' nu_0 maximised, written without the redundant equality.
+
+The NLP is built once, with (eta0, d, b) as parameters, and reused.  Inputs are
+scaled to u / u_max in [0, 1] inside the solver.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from vk.config import PlatformConfig, VbocOcpConfig, VbocSamplingConfig
+from vk.dynamics import NX, discretize, rk4
+from vk.equilibria import hover_input, max_hover_tilt
+from vk.platforms.hexarotor import hexarotor_model
+
+__all__ = [
+    "VbocProblem",
+    "VbocResult",
+    "VbocSolver",
+    "horizon_check",
+    "pad_solution",
+    "replay",
+    "roll_pitch_range",
+    "sample_problem",
+]
+
+NU = 6
+SUCCESS = ("Solve_Succeeded",)
+
+
+@dataclass(frozen=True)
+class VbocProblem:
+    """Initial attitude eta0 (rad), unit twist direction d (R^6), box b (m, order of vk.FACES)."""
+
+    eta0: np.ndarray
+    d: np.ndarray
+    b: np.ndarray
+
+    def __post_init__(self) -> None:
+        for name, n in (("eta0", 3), ("d", 6), ("b", 6)):
+            v = np.asarray(getattr(self, name), dtype=float).reshape(-1)
+            if v.shape != (n,) or not np.all(np.isfinite(v)):
+                raise ValueError(f"{name} must be {n} finite numbers, got {v.tolist()}")
+            object.__setattr__(self, name, v)
+        norm = np.linalg.norm(self.d)
+        if not 0.999 < norm < 1.001:
+            raise ValueError(f"d must be a unit vector, |d| = {norm:.6f}")
+        object.__setattr__(self, "d", self.d / norm)
+        if np.any(self.b[0::2] > 0) or np.any(self.b[1::2] < 0):
+            raise ValueError(f"b must have lo faces <= 0 <= hi faces, got {self.b.tolist()}")
+
+    @property
+    def vector(self) -> np.ndarray:
+        """The 15 kernel inputs [eta0, d, b]."""
+        return np.concatenate([self.eta0, self.d, self.b])
+
+
+def sample_problem(rng: np.random.Generator, sampling: VbocSamplingConfig, r: float, roll_pitch_max: float):
+    """One random problem per paper Sec. III (``roll_pitch_max`` in rad)."""
+    eta = np.array(
+        [
+            rng.uniform(-roll_pitch_max, roll_pitch_max),
+            rng.uniform(-roll_pitch_max, roll_pitch_max),
+            rng.uniform(-np.pi, np.pi),
+        ]
+    )
+    d = rng.normal(size=6)
+    d /= np.linalg.norm(d)
+    b = np.empty(6)
+    b[0::2] = rng.uniform(-sampling.b_max, -r, 3)
+    b[1::2] = rng.uniform(r, sampling.b_max, 3)
+    return VbocProblem(eta, d, b)
+
+
+@dataclass
+class VbocResult:
+    """Outcome of one VBOC solve; ``X`` (M+1, 12) and ``U`` (M, 6, Hz^2) are the last attempt's."""
+
+    gamma: float
+    success: bool
+    status: str
+    iterations: int
+    solve_time: float
+    attempts: int
+    X: np.ndarray = field(repr=False)
+    U: np.ndarray = field(repr=False)
+
+
+class VbocSolver:
+    """The parametric VBOC NLP of one platform and OCP config, built once and reused."""
+
+    def __init__(self, platform: PlatformConfig, ocp: VbocOcpConfig):
+        self.platform, self.ocp = platform, ocp
+        self.model = hexarotor_model(platform)
+        M, umax = ocp.horizon, platform.u_max
+
+        x, us = ca.SX.sym("x", NX), ca.SX.sym("u", NU)
+        step = ca.Function("step", [x, us], [rk4(self.model.f_casadi, x, us * umax, ocp.dt, ocp.substeps)])
+        X = ca.MX.sym("X", NX, M)  # x_1 .. x_M
+        U = ca.MX.sym("U", NU, M)  # u_0 .. u_{M-1}, scaled by u_max
+        gamma = ca.MX.sym("gamma")
+        P = ca.MX.sym("P", 15)  # eta0, d, b
+        x0 = ca.vertcat(ca.MX.zeros(3), P[0:3], gamma * P[3:9])
+        Xin = ca.horzcat(x0, X[:, : M - 1])
+        Xnext = step.map(M, "serial")(Xin, U)
+        g = ca.vertcat(ca.vec(X - Xnext), X[:, M - 1] - X[:, M - 2])  # dynamics; x_M = x_{M-1}
+        w = ca.veccat(gamma, X, U)
+        opts = {
+            "ipopt.print_level": 0,
+            "print_time": False,
+            "ipopt.sb": "yes",
+            "ipopt.tol": ocp.tol,
+            "ipopt.max_iter": ocp.max_iter,
+            "ipopt.mu_strategy": ocp.mu_strategy,
+        }
+        if ocp.jit:
+            opts |= {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O1"], "verbose": False}}
+        t0 = time.perf_counter()
+        self._nlp = ca.nlpsol("vboc", "ipopt", {"x": w, "p": P, "f": -gamma, "g": g}, opts)
+        self.build_time = time.perf_counter() - t0
+        self._ng = NX * (M + 1)
+        self._nw = 1 + NX * M + NU * M
+
+        lbw = np.full(self._nw, -np.inf)
+        ubw = np.full(self._nw, np.inf)
+        lbw[0], ubw[0] = 0.0, ocp.gamma_max
+        xi = self._x_index()
+        att = platform.attitude_max
+        lbw[xi[:, 3:5]], ubw[xi[:, 3:5]] = -att, att
+        ui = 1 + NX * M + np.arange(NU * M)
+        lbw[ui], ubw[ui] = 0.0, 1.0
+        self._lbw, self._ubw = lbw, ubw
+
+    def _x_index(self) -> np.ndarray:
+        """Indices of x_1..x_M in w, shape (M, 12)."""
+        return 1 + np.arange(NX * self.ocp.horizon).reshape(self.ocp.horizon, NX)
+
+    def _bounds(self, problem: VbocProblem, fixed_gamma: float | None):
+        r = self.platform.safety_radius
+        lbw, ubw = self._lbw.copy(), self._ubw.copy()
+        xi = self._x_index()
+        lbw[xi[:, 0:3]] = problem.b[0::2] + r
+        ubw[xi[:, 0:3]] = problem.b[1::2] - r
+        if fixed_gamma is not None:
+            lbw[0] = ubw[0] = fixed_gamma
+        return lbw, ubw
+
+    def initial_guess(
+        self, problem: VbocProblem, perturb: float = 0.0, rng: np.random.Generator | None = None
+    ) -> np.ndarray:
+        """At rest at (0, eta0), hovering, gamma = 0.1; ``perturb`` adds noise from ``rng`` (retries)."""
+        M = self.ocp.horizon
+        try:
+            uh = hover_input(self.model, problem.eta0) / self.platform.u_max
+        except ValueError:
+            uh = hover_input(self.model) / self.platform.u_max
+        X = np.tile(np.concatenate([np.zeros(3), problem.eta0, np.zeros(6)]), (M, 1))
+        U = np.tile(uh, (M, 1))
+        gamma = 0.1
+        if perturb:
+            rng = rng or np.random.default_rng()
+            X[:, 6:] += perturb * rng.normal(size=(M, 6))
+            U = np.clip(U + 0.2 * perturb * rng.normal(size=U.shape), 0, 1)
+            gamma = float(rng.uniform(0.05, 1.0))
+        return np.concatenate([[gamma], X.ravel(), U.ravel()])
+
+    def solve(
+        self,
+        problem: VbocProblem,
+        w0: np.ndarray | None = None,
+        fixed_gamma: float | None = None,
+        key: tuple[int, ...] = (0,),
+    ) -> VbocResult:
+        """Solve; on failure retry ``ocp.retries`` times from perturbed starts.
+
+        The perturbations are drawn from ``default_rng([*key, attempt])``, so a
+        problem's result does not depend on what the solver solved before.
+        A solution with gamma at its upper bound ``ocp.gamma_max`` is not a label
+        (status ``gamma_at_bound``).
+        """
+        lbw, ubw = self._bounds(problem, fixed_gamma)
+        p = problem.vector
+        total, attempts = 0.0, 0
+        start = w0 if w0 is not None else self.initial_guess(problem)
+        while True:
+            attempts += 1
+            t0 = time.perf_counter()
+            sol = self._nlp(x0=np.clip(start, lbw, ubw), p=p, lbx=lbw, ubx=ubw, lbg=0.0, ubg=0.0)
+            total += time.perf_counter() - t0
+            stats = self._nlp.stats()
+            status = stats["return_status"]
+            w = np.asarray(sol["x"]).ravel()
+            ok = status in SUCCESS
+            if ok and fixed_gamma is None and w[0] >= self.ocp.gamma_max * (1 - 1e-6):
+                ok, status = False, "gamma_at_bound"
+                break
+            if ok or attempts > self.ocp.retries:
+                break
+            start = self.initial_guess(problem, 0.5 * attempts, np.random.default_rng([*key, attempts]))
+        M = self.ocp.horizon
+        X = np.vstack([np.concatenate([np.zeros(3), problem.eta0, w[0] * problem.d]), w[1 : 1 + NX * M].reshape(M, NX)])
+        U = w[1 + NX * M :].reshape(M, NU) * self.platform.u_max
+        return VbocResult(
+            gamma=float(w[0]) if ok else float("nan"),
+            success=ok,
+            status=status,
+            iterations=int(stats["iter_count"]),
+            solve_time=total,
+            attempts=attempts,
+            X=X,
+            U=U,
+        )
+
+
+def roll_pitch_range(platform: PlatformConfig, sampling: VbocSamplingConfig) -> float:
+    """Sampling range for roll and pitch, rad: configured, or the hover-feasible square."""
+    if sampling.roll_pitch_max_deg is not None:
+        return float(np.radians(sampling.roll_pitch_max_deg))
+    return max_hover_tilt(hexarotor_model(platform)).square
+
+
+def replay(platform: PlatformConfig, ocp: VbocOcpConfig, x0: np.ndarray, U: np.ndarray, plant_dt: float = 1e-4):
+    """Apply U (Hz^2, held over each dt) to the plant (RK4 at ``plant_dt``); states at each dt, (M+1, 12)."""
+    model = hexarotor_model(platform)
+    n = max(1, round(ocp.dt / plant_dt))
+    F = discretize(model, ocp.dt, n)
+    xs = [np.asarray(x0, dtype=float)]
+    for u in U:
+        xs.append(np.asarray(F(xs[-1], u)).ravel())
+    return np.array(xs)
+
+
+def pad_solution(result: VbocResult, solver: VbocSolver) -> np.ndarray:
+    """A start for ``solver`` (a longer horizon) from a shorter solution, held at its final equilibrium."""
+    M_new, u_max = solver.ocp.horizon, solver.platform.u_max
+    X, U = result.X[1:], result.U / u_max
+    extra = M_new - len(U)
+    if extra < 0:
+        raise ValueError(f"cannot pad a horizon-{len(U)} solution to {M_new}")
+    X = np.vstack([X, np.repeat(X[-1:], extra, axis=0)])
+    U = np.vstack([U, np.repeat(U[-1:], extra, axis=0)])
+    return np.concatenate([[result.gamma], X.ravel(), U.ravel()])
+
+
+def horizon_check(short: VbocSolver, long: VbocSolver, problems: list[VbocProblem], threshold: float = 0.02) -> dict:
+    """Re-solve problems with a longer horizon (warm-started from the padded short solution).
+
+    Reports how often gamma still grows by more than ``threshold``: a horizon too
+    short to come to rest makes the kernel conservative.
+    """
+    ratios = []
+    for pr in problems:
+        a = short.solve(pr)
+        if not a.success:
+            continue
+        b = long.solve(pr, w0=pad_solution(a, long))
+        if b.success and a.gamma > 1e-6:
+            ratios.append(b.gamma / a.gamma)
+    ratios = np.array(ratios)
+    return {
+        "short_horizon": short.ocp.horizon,
+        "long_horizon": long.ocp.horizon,
+        "dt": short.ocp.dt,
+        "problems": len(problems),
+        "compared": len(ratios),
+        "grows_rate": float(np.mean(ratios > 1 + threshold)) if len(ratios) else float("nan"),
+        "threshold": threshold,
+        "median_ratio": float(np.median(ratios)) if len(ratios) else float("nan"),
+        "p90_ratio": float(np.percentile(ratios, 90)) if len(ratios) else float("nan"),
+        "max_ratio": float(ratios.max()) if len(ratios) else float("nan"),
+    }
