@@ -22,3 +22,14 @@ def platform() -> PlatformConfig:
 @pytest.fixture(scope="session")
 def model(platform):
     return hexarotor_model(platform)
+
+
+@pytest.fixture(scope="session")
+def ray_session():
+    """One local Ray for the whole test session (starting Ray costs ~5 s)."""
+    import ray
+
+    if not ray.is_initialized():
+        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    yield ray
+    ray.shutdown()

@@ -114,3 +114,8 @@ def test_platform_preset_reference_inside_scenario(tmp_path):
 def test_validation_is_the_same_in_python():
     with pytest.raises(Exception, match="greater than 0"):
         ScenarioConfig(name="s", target=(0, 0, 1, 0, 0, 0), duration=0)
+
+
+def test_scientific_notation_is_a_number(tmp_path):
+    cfg = load_platform(write(tmp_path, "thrust_coefficient: 1.5e-3\ntorque_coefficient: 5e-5\nmass: 3\n"))
+    assert cfg.torque_coefficient == 5e-5 and cfg.mass == 3.0

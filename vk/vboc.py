@@ -39,6 +39,7 @@ __all__ = [
     "replay",
     "roll_pitch_range",
     "sample_problem",
+    "slice_problems",
 ]
 
 NU = 6
@@ -216,7 +217,7 @@ class VbocSolver:
             start = self.initial_guess(problem, 0.5 * attempts, np.random.default_rng([*key, attempts]))
         M = self.ocp.horizon
         X = np.vstack([np.concatenate([np.zeros(3), problem.eta0, w[0] * problem.d]), w[1 : 1 + NX * M].reshape(M, NX)])
-        U = w[1 + NX * M :].reshape(M, NU) * self.platform.u_max
+        U = np.clip(w[1 + NX * M :].reshape(M, NU), 0.0, 1.0) * self.platform.u_max  # IPOPT may overshoot ~1e-9
         return VbocResult(
             gamma=float(w[0]) if ok else float("nan"),
             success=ok,
@@ -286,3 +287,20 @@ def horizon_check(short: VbocSolver, long: VbocSolver, problems: list[VbocProble
         "p90_ratio": float(np.percentile(ratios, 90)) if len(ratios) else float("nan"),
         "max_ratio": float(ratios.max()) if len(ratios) else float("nan"),
     }
+
+
+def slice_problems(b_max: float, r: float, points: int) -> tuple[np.ndarray, list[VbocProblem]]:
+    """The paper's Fig. 2 problems: motion along y only.
+
+    eta0 = 0, d = +e_y and -e_y, x and z faces at +-b_max, and the vehicle at
+    each of ``points`` positions y0 across the box y in [-b_max, b_max] eroded by
+    r, so that b_y = [-b_max - y0, b_max - y0].  Returns y0 and the problems
+    (for each y0: +e_y, then -e_y).
+    """
+    y0 = np.linspace(-b_max + r, b_max - r, points)
+    problems = []
+    for y in y0:
+        b = np.array([-b_max, b_max, -b_max - y, b_max - y, -b_max, b_max])
+        for sign in (1.0, -1.0):
+            problems.append(VbocProblem(np.zeros(3), np.array([0, sign, 0, 0, 0, 0]), b))
+    return y0, problems

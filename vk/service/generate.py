@@ -55,7 +55,17 @@ class ShardWorker:
         return self.solver.build_time
 
     def solve(self, index: int, out_dir: str) -> dict:
+        _fault_injection(index, Path(out_dir))
         return solve_shard(self.solver, self.cfg, index, Path(out_dir))
+
+
+def _fault_injection(index: int, out_dir: Path) -> None:
+    """Test hook: ``VK_TEST_KILL_SHARD=k`` kills the worker process once, when it starts shard k."""
+    if os.environ.get("VK_TEST_KILL_SHARD") == str(index):
+        marker = out_dir / f".killed-{index}"
+        if not marker.exists():
+            marker.touch()
+            os._exit(1)
 
 
 def _write_json_atomic(path: Path, data: dict) -> None:
@@ -116,7 +126,10 @@ def generate(
         ensure_ray(address, cfg.workers)
         n_workers = min(cfg.workers or int(ray.available_resources().get("CPU", 1)), len(todo))
         n_workers = max(n_workers, 1)
-        actors = [ShardWorker.remote(cfg_json) for _ in range(n_workers)]
+        # VK_* settings of the driver (e.g. VK_EXPERIMENTS) reach the workers too.
+        env = {k: v for k, v in os.environ.items() if k.startswith("VK_")}
+        worker = ShardWorker.options(runtime_env={"env_vars": env}) if env else ShardWorker
+        actors = [worker.remote(cfg_json) for _ in range(n_workers)]
         queue = list(todo)
         inflight: dict[ray.ObjectRef, tuple[int, int]] = {}  # ref -> (actor slot, shard)
         retries: dict[int, int] = {}
@@ -140,7 +153,7 @@ def generate(
                 if retries[k] > MAX_SHARD_RETRIES:
                     raise RuntimeError(f"shard {k} failed {retries[k]} times; last error: {exc}") from exc
                 progress(f"shard {k}: worker died ({type(exc).__name__}); restarting it and resubmitting")
-                actors[slot] = ShardWorker.remote(cfg_json)
+                actors[slot] = worker.remote(cfg_json)
                 queue.insert(0, k)
                 submit(slot)
                 continue
