@@ -63,7 +63,7 @@ def test_generation_writes_shards_and_manifest(first):
 
 
 def test_same_seed_same_dataset_and_resume(first, tmp_path):
-    cfg, manifest, _ = first
+    cfg, _, _ = first
     again = tiny(tmp_path)
     generate(again, progress=lambda m: None)
     assert contents(dataset_dir(again)) == contents(dataset_dir(cfg))

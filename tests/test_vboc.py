@@ -70,7 +70,7 @@ def test_more_twist_than_gamma_is_not_viable(solver):
 def test_gamma_grows_with_room_along_d_and_vanishes_without_room():
     # The default 1 s horizon: at 0.48 s (M = 12) gamma is limited by the horizon, not by the room.
     solver = VbocSolver(PLATFORM, OCP.model_copy(update={"horizon": 25}))
-    y0, probs = slice_problems(2.0, R, 9)
+    _, probs = slice_problems(2.0, R, 9)
     gammas = np.array([solver.solve(p, key=(k,)).gamma for k, p in enumerate(probs)])
     up, down = gammas[0::2], gammas[1::2]  # room along +y shrinks as y0 grows, along -y it grows
     assert np.all(np.diff(up) < 0) and np.all(np.diff(down) > 0)
