@@ -114,3 +114,38 @@ def test_console_script_and_job_entrypoint(tmp_path):
     assert res.returncode == 0, res.stderr
     assert json.loads(res.stdout)["scenario"] == "paper"
     assert (tmp_path / "j" / "scene.png").exists()
+
+
+def test_vboc_solve_json(capsys):
+    args = ["vboc", "solve", "--eta", "0", "0", "0", "--d", "0", "2", "0", "0", "0", "0"]
+    args += ["--b", "-2", "2", "-2", "2", "-2", "2", "--horizon", "10", "--no-jit", "--json"]
+    assert main(args) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["success"] and out["gamma"] > 0 and out["horizon"] == 10
+    assert {"status", "solve_time_ms", "iterations", "dt"} <= set(out)
+
+
+def test_vboc_solve_rejects_bad_input(capsys):
+    args = ["vboc", "solve", "--eta", "0", "0", "0", "--d", "0", "0", "0", "0", "0", "0"]
+    assert main([*args, "--b", "-2", "2", "-2", "2", "-2", "2", "--no-jit"]) == 1
+    assert "--d: the twist direction must be non-zero" in capsys.readouterr().err
+    args[7] = "1"
+    assert main([*args, "--b", "-2", "2", "-0.3", "2", "-2", "2", "--no-jit"]) == 1
+    assert "--b: y_lo = -0.3 must be <= -0.557" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main([*args[:5], "--b", "1", "2", "--no-jit"])
+    with pytest.raises(SystemExit):
+        main([*args, "--b", "-2", "2", "-2", "2", "-2", "2", "--horizon", "0"])
+
+
+def test_vboc_slice_writes_points_and_png(tmp_path, capsys):
+    out = tmp_path / "slice"
+    assert main(["vboc", "slice", "--out", str(out), "--points", "5", "--horizon", "10", "--no-jit", "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["points"] == 10 and info["solved"] == 10
+    import pandas as pd
+
+    df = pd.read_parquet(out / "slice.parquet")
+    assert set(df["direction"]) == {1.0, -1.0} and (df["b_1"] == 2.0).all() and (df["eta_0"] == 0).all()
+    assert (out / "slice.png").read_bytes()[:4] == b"\x89PNG"
+    assert main(["vboc", "slice", "--out", str(out), "--points", "5", "--no-jit"]) == 1  # never overwrites

@@ -53,6 +53,7 @@ def test_generation_writes_shards_and_manifest(first):
     assert manifest["horizon"] == 8 and manifest["dt"] == 0.04 and manifest["seed"] == 7
     assert manifest["code_version"].startswith("0.1.0")
     assert any("OCP/s" in m and "ETA" in m for m in messages)
+    assert (folder / "report.png").read_bytes()[:4] == b"\x89PNG"
     table = pq.read_table(folder / "shard-00000.parquet")
     assert table.schema.remove_metadata().equals(SCHEMA.remove_metadata())
     assert "units" in json.loads(json.dumps({k.decode(): v.decode() for k, v in table.schema.metadata.items()}))

@@ -130,3 +130,51 @@ def box_quality(scenes: int = 2000, n: int = 30, extent: float = 4.0, r: float =
             }
         )
     return rows
+
+
+def bench_vboc(
+    config: str = "quick", problems: int = 400, workers: Sequence[int] = (1, 2), root: str | None = None
+) -> dict:
+    """Labelled VBOC samples per second with 1, 2, ... Ray workers, and the speed-up.
+
+    Each worker count generates a fresh dataset of ``problems`` problems (the
+    config's OCP and sampling, seed varied per run) in a temporary folder.
+    ``labelled_per_s`` excludes the one-off solver build (JIT compile) per worker.
+    """
+    import tempfile
+
+    from vk.config import load_vboc
+    from vk.service.generate import ensure_ray, generate
+
+    base = load_vboc(config)
+    ensure_ray(num_cpus=max(workers))
+    rows = []
+    with tempfile.TemporaryDirectory(dir=root) as tmp:
+        for w in workers:
+            shard = max(1, problems // (4 * w))
+            cfg = base.model_validate(
+                base.model_dump()
+                | {"problems": problems, "shard_size": shard, "workers": w, "root": tmp, "seed": 1000 + w}
+            )
+            t0 = time.perf_counter()
+            m = generate(cfg, progress=lambda _m: None)
+            wall = time.perf_counter() - t0
+            build = float(np.mean(m.get("solver_build_seconds") or [0.0]))
+            labelled = m["totals"]["labelled"]
+            rows.append(
+                {
+                    "workers": w,
+                    "problems": problems,
+                    "labelled": labelled,
+                    "success_rate": m["totals"]["success_rate"],
+                    "wall_s": wall,
+                    "build_s": build,
+                    "labelled_per_s": labelled / max(wall - build, 1e-9),
+                    "labelled_per_solve_s": m["totals"]["labelled_per_solve_second"],
+                }
+            )
+    one = next((r for r in rows if r["workers"] == 1), None)
+    for r in rows:
+        r["speedup"] = r["labelled_per_s"] / one["labelled_per_s"] if one else None
+        r["labelled_per_s_per_worker"] = r["labelled_per_s"] / r["workers"]
+    return {"config": config, "horizon": base.ocp.horizon, "dt": base.ocp.dt, "rows": rows}

@@ -102,6 +102,26 @@ def _cmd_bench_box(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bench_vboc(args: argparse.Namespace) -> int:
+    from vk.bench import bench_vboc
+
+    report = bench_vboc(args.config, args.problems, args.workers)
+    if args.json:
+        print(json.dumps(report, indent=2))
+        return 0
+    print(f"VBOC ({args.config}: M = {report['horizon']}, dt = {report['dt']} s), {args.problems} problems per run")
+    print(
+        f"{'workers':>7} {'labelled/s':>10} {'per worker':>10} {'speed-up':>8} {'success':>8} "
+        f"{'wall s':>7} {'build s':>7}"
+    )
+    for r in report["rows"]:
+        print(
+            f"{r['workers']:>7} {r['labelled_per_s']:>10.2f} {r['labelled_per_s_per_worker']:>10.2f} "
+            f"{r['speedup']:>8.2f} {100 * r['success_rate']:>7.1f}% {r['wall_s']:>7.1f} {r['build_s']:>7.1f}"
+        )
+    return 0
+
+
 def _cmd_layouts(args: argparse.Namespace) -> int:
     from vk.config import load_platform
     from vk.layouts import load_layouts
@@ -140,13 +160,19 @@ def _vboc_setup(args: argparse.Namespace):
 
 
 def _cmd_vboc_solve(args: argparse.Namespace) -> int:
+    from vk.boxes import FACES
     from vk.vboc import VbocProblem, VbocSolver
 
     cfg = _vboc_setup(args)
-    problem = VbocProblem(np.array(args.eta), np.array(args.d), np.array(args.b))
+    d = np.array(args.d)
+    if not np.linalg.norm(d) > 0:
+        raise ValueError("--d: the twist direction must be non-zero")
+    problem = VbocProblem(np.array(args.eta), d / np.linalg.norm(d), np.array(args.b))
     r = cfg.platform.safety_radius
-    if np.any(problem.b[0::2] > -r) or np.any(problem.b[1::2] < r):
-        print(f"vk: warning: the box eroded by r = {r} m does not contain the origin", file=sys.stderr)
+    for i, face in enumerate(FACES):
+        if (problem.b[i] > -r) if i % 2 == 0 else (problem.b[i] < r):
+            bound = f"<= -{r}" if i % 2 == 0 else f">= {r}"
+            raise ValueError(f"--b: {face} = {problem.b[i]} must be {bound} (the box eroded by r must contain p0)")
     res = VbocSolver(cfg.platform, cfg.ocp).solve(problem)
     out = {
         "gamma": None if np.isnan(res.gamma) else res.gamma,
@@ -285,6 +311,12 @@ def _parser() -> argparse.ArgumentParser:
     bb.add_argument("--seed", type=int, default=0)
     bb.add_argument("--json", action="store_true")
     bb.set_defaults(func=_cmd_bench_box)
+    bv = bsub.add_parser("vboc", help="labelled VBOC samples per second with 1 and 2 Ray workers")
+    bv.add_argument("--config", default="quick")
+    bv.add_argument("--problems", type=int, default=400)
+    bv.add_argument("--workers", type=int, nargs="+", default=[1, 2])
+    bv.add_argument("--json", action="store_true")
+    bv.set_defaults(func=_cmd_bench_vboc)
     return p
 
 
@@ -298,7 +330,8 @@ def _check(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
         parser.error("--radius: must be >= 0")
     for name in ("workers", "points", "problems", "horizon", "substeps"):
         value = getattr(args, name, None)
-        if value is not None and value < 1:
+        values = value if isinstance(value, list) else [value]
+        if value is not None and min(values) < 1:
             parser.error(f"--{name}: must be >= 1")
     if getattr(args, "dt", None) is not None and args.dt <= 0:
         parser.error("--dt: must be > 0")

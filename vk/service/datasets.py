@@ -228,3 +228,38 @@ def load_dataset(path: str | os.PathLike, labelled_only: bool = True, verify: bo
         frames.append(pq.read_table(file).to_pandas())
     df = pd.concat(frames, ignore_index=True) if frames else SCHEMA.empty_table().to_pandas()
     return df[df["success"]].reset_index(drop=True) if labelled_only else df
+
+
+def plot_dataset(folder: str | os.PathLike) -> Path:
+    """``report.png`` in a dataset folder: gamma, solve time and iterations histograms, success by status."""
+    import matplotlib.pyplot as plt
+
+    from vk import plotting  # noqa: F401  (selects the Agg backend)
+
+    folder = Path(folder)
+    manifest = read_manifest(folder)
+    df = load_dataset(folder, labelled_only=False, verify=False)
+    ok = df[df["success"]]
+    fig, axes = plt.subplots(2, 2, figsize=(10, 7))
+    axes[0, 0].hist(ok["gamma"], bins=80, color="tab:blue")
+    axes[0, 0].set_xlabel("gamma = max viable twist norm")
+    axes[0, 0].set_ylabel("labelled samples")
+    axes[0, 1].hist(df["solve_time_s"] * 1e3, bins=80, color="tab:orange")
+    axes[0, 1].set_xlabel("solve time per problem [ms] (all attempts)")
+    axes[0, 1].set_yscale("log")
+    axes[1, 0].hist(df["iterations"], bins=60, color="tab:green")
+    axes[1, 0].set_xlabel("IPOPT iterations (last attempt)")
+    counts = df["status"].value_counts()
+    axes[1, 1].barh(counts.index.astype(str), counts.to_numpy(), color="0.5")
+    axes[1, 1].set_xscale("log")
+    axes[1, 1].set_xlabel("problems by solver status")
+    t = manifest["totals"]
+    fig.suptitle(
+        f"{manifest['name']} ({manifest['config_hash']}): {t['labelled']} labelled of {t['problems']} "
+        f"({100 * t['success_rate']:.2f} %), M = {manifest['horizon']}, dt = {manifest['dt']} s"
+    )
+    fig.tight_layout()
+    path = folder / "report.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -22,6 +22,7 @@ from vk.service.datasets import (
     code_version,
     config_hash,
     dataset_dir,
+    plot_dataset,
     shard_ranges,
     solve_shard,
     verify_shard,
@@ -178,10 +179,12 @@ def generate(
     solved_now = sum(len(ranges[k]) for k in todo)
     final = _manifest(manifest, done, ranges, elapsed, solved_now, manifest.get("workers", 0))
     _write_json_atomic(out / "manifest.json", final)
+    if final["complete"]:
+        plot_dataset(out)
     t = final["totals"]
     progress(
         f"[{cfg.name}] complete: {t['labelled']} labelled of {t['problems']} problems "
-        f"(success {100 * t['success_rate']:.2f} %), this run {elapsed:.1f} s -> {out}"
+        f"(success {100 * t['success_rate']:.2f} %), this run {elapsed:.1f} s -> {out} (report.png)"
     )
     final["path"] = str(out)
     return final
