@@ -264,7 +264,11 @@ def _parser() -> argparse.ArgumentParser:
 
     gen = sub.add_parser("generate", help="generate (or resume) a VBOC dataset on Ray")
     gen.add_argument("--config", default="quick", help="VBOC dataset preset (quick, paper) or YAML file")
-    gen.add_argument("--address", help="Ray address (default: RAY_ADDRESS, else a local Ray)")
+    gen.add_argument(
+        "--address",
+        help="Ray address, or 'auto' for the cluster started on this machine "
+        "(default: RAY_ADDRESS, else a new local Ray)",
+    )
     gen.add_argument("--workers", type=int, help="Ray workers (default: the config's, else all CPUs)")
     gen.add_argument("--root", help="output root folder (default: the config's)")
     gen.add_argument("--json", action="store_true")

@@ -34,12 +34,15 @@ MAX_SHARD_RETRIES = 3
 
 
 def ensure_ray(address: str | None = None, num_cpus: int | None = None) -> None:
-    """Connect to ``address`` (or ``RAY_ADDRESS``), else start a local Ray; no-op when connected."""
+    """Connect to ``address`` (or ``RAY_ADDRESS``; ``auto``: the cluster started on this machine),
+    else start a fresh local Ray with ``num_cpus``; no-op when already connected."""
     if ray.is_initialized():
         return
     address = address or os.environ.get("RAY_ADDRESS")
-    kwargs = {"address": address} if address else {"num_cpus": num_cpus}
-    ray.init(**kwargs, log_to_driver=False, include_dashboard=False if not address else None)
+    if address:
+        ray.init(address=address, log_to_driver=False)
+    else:
+        ray.init(address="local", num_cpus=num_cpus, include_dashboard=False, log_to_driver=False)
 
 
 @ray.remote(num_cpus=1)
