@@ -163,3 +163,39 @@ def test_job_entrypoint_and_cli_against_the_running_cluster(first, tmp_path):
     assert res.returncode == 0, res.stderr[-2000:]
     out = json.loads(res.stdout[res.stdout.index("{") :])
     assert out["totals"]["problems"] == 4 and out["horizon"] == 8
+
+
+@pytest.mark.slow
+def test_killing_the_whole_job_and_rerunning_gives_the_same_dataset(ray_session, tmp_path):
+    import signal
+    import time
+
+    base = {"problems": 24, "shard_size": 1, "ocp": {"horizon": 25, "dt": 0.04, "substeps": 2, "jit": False}}
+    cfg_path = tmp_path / "k.yaml"
+    killed_cfg = tiny(tmp_path / "killed", **base)
+    cfg_path.write_text(json.dumps(killed_cfg.model_dump(mode="json")))
+    env = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}
+    proc = subprocess.Popen(
+        [sys.executable, str(ROOT / "jobs" / "generate.py"), "--config", str(cfg_path)],
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
+    folder = dataset_dir(killed_cfg)
+    deadline = time.time() + 240
+    while len(list(folder.glob("shard-*.parquet"))) < 3 and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    written = len(list(folder.glob("shard-*.parquet")))
+    assert 3 <= written < 24, f"the job was not interrupted mid-way ({written} shards)"
+    assert not read_manifest(folder)["complete"]
+
+    messages = []
+    resumed = generate(killed_cfg, progress=messages.append)
+    assert resumed["complete"] and resumed["throughput"]["run_problems"] < 24
+    reference = tiny(tmp_path / "reference", **base)
+    generate(reference, progress=lambda m: None)
+    assert contents(folder) == contents(dataset_dir(reference))
+    assert not list(folder.glob(".shard-*.tmp"))

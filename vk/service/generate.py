@@ -102,6 +102,8 @@ def generate(
     if stored is None:
         _write_json_atomic(cfg_file, json.loads(cfg_json))
 
+    for stale in out.glob(".shard-*.tmp"):  # left by a run killed while writing
+        stale.unlink()
     ranges = shard_ranges(cfg)
     done: dict[int, dict] = {}
     for k in range(len(ranges)):
