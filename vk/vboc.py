@@ -136,7 +136,6 @@ class VbocSolver:
         t0 = time.perf_counter()
         self._nlp = ca.nlpsol("vboc", "ipopt", {"x": w, "p": P, "f": -gamma, "g": g}, opts)
         self.build_time = time.perf_counter() - t0
-        self._ng = NX * (M + 1)
         self._nw = 1 + NX * M + NU * M
 
         lbw = np.full(self._nw, -np.inf)
