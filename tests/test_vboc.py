@@ -98,3 +98,10 @@ def test_problem_validation():
         VbocProblem(np.zeros(3), np.eye(6)[0], np.array([0.5, 1, -1, 1, -1, 1.0]))
     with pytest.raises(ValueError, match="eta0 must be 3"):
         VbocProblem(np.zeros(2), np.eye(6)[0], np.array([-1, 1, -1, 1, -1, 1.0]))
+
+
+def test_jit_build_leaves_no_files_in_the_working_directory(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    jit = VbocSolver(PLATFORM, OCP.model_copy(update={"horizon": 4, "jit": True}))
+    assert jit.solve(problems(1)[0]).success
+    assert list(tmp_path.iterdir()) == []

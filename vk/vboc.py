@@ -19,6 +19,10 @@ scaled to u / u_max in [0, 1] inside the solver.
 
 from __future__ import annotations
 
+import atexit
+import contextlib
+import shutil
+import tempfile
 import time
 from dataclasses import dataclass, field
 
@@ -104,6 +108,17 @@ class VbocResult:
     U: np.ndarray = field(repr=False)
 
 
+_JIT_DIR: list[str] = []
+
+
+def _jit_dir() -> str:
+    """A per-process temp folder for CasADi's JIT files, removed at exit."""
+    if not _JIT_DIR:
+        _JIT_DIR.append(tempfile.mkdtemp(prefix="vk-jit-"))
+        atexit.register(shutil.rmtree, _JIT_DIR[0], True)
+    return _JIT_DIR[0]
+
+
 class VbocSolver:
     """The parametric VBOC NLP of one platform and OCP config, built once and reused."""
 
@@ -134,7 +149,9 @@ class VbocSolver:
         if ocp.jit:
             opts |= {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O1"], "verbose": False}}
         t0 = time.perf_counter()
-        self._nlp = ca.nlpsol("vboc", "ipopt", {"x": w, "p": P, "f": -gamma, "g": g}, opts)
+        # CasADi's JIT writes its C source to the working directory: build in a per-process temp folder.
+        with contextlib.chdir(_jit_dir()) if ocp.jit else contextlib.nullcontext():
+            self._nlp = ca.nlpsol("vboc", "ipopt", {"x": w, "p": P, "f": -gamma, "g": g}, opts)
         self.build_time = time.perf_counter() - t0
         self._nw = 1 + NX * M + NU * M
 
