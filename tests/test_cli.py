@@ -127,10 +127,10 @@ def test_vboc_solve_json(capsys):
 
 def test_vboc_solve_rejects_bad_input(capsys):
     args = ["vboc", "solve", "--eta", "0", "0", "0", "--d", "0", "0", "0", "0", "0", "0"]
-    assert main([*args, "--b", "-2", "2", "-2", "2", "-2", "2", "--no-jit"]) == 1
+    assert main([*args, "--b", "-2", "2", "-2", "2", "-2", "2", "--no-jit"]) == 2
     assert "--d: the twist direction must be non-zero" in capsys.readouterr().err
     args[7] = "1"
-    assert main([*args, "--b", "-2", "2", "-0.3", "2", "-2", "2", "--no-jit"]) == 1
+    assert main([*args, "--b", "-2", "2", "-0.3", "2", "-2", "2", "--no-jit"]) == 2
     assert "--b: y_lo = -0.3 must be <= -0.557" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main([*args[:5], "--b", "1", "2", "--no-jit"])

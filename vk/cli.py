@@ -14,6 +14,10 @@ from vk.config import ConfigError
 __all__ = ["main"]
 
 
+class UsageError(ValueError):
+    """A command-line argument that is well-formed but not acceptable (exit code 2)."""
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     from vk.config import load_scenario
     from vk.service.scene import default_out_dir, format_summary, run_scene
@@ -166,13 +170,13 @@ def _cmd_vboc_solve(args: argparse.Namespace) -> int:
     cfg = _vboc_setup(args)
     d = np.array(args.d)
     if not np.linalg.norm(d) > 0:
-        raise ValueError("--d: the twist direction must be non-zero")
+        raise UsageError("--d: the twist direction must be non-zero")
     problem = VbocProblem(np.array(args.eta), d / np.linalg.norm(d), np.array(args.b))
     r = cfg.platform.safety_radius
     for i, face in enumerate(FACES):
         if (problem.b[i] > -r) if i % 2 == 0 else (problem.b[i] < r):
             bound = f"<= -{r}" if i % 2 == 0 else f">= {r}"
-            raise ValueError(f"--b: {face} = {problem.b[i]} must be {bound} (the box eroded by r must contain p0)")
+            raise UsageError(f"--b: {face} = {problem.b[i]} must be {bound} (the box eroded by r must contain p0)")
     res = VbocSolver(cfg.platform, cfg.ocp).solve(problem)
     out = {
         "gamma": None if np.isnan(res.gamma) else res.gamma,
@@ -209,7 +213,7 @@ def _cmd_vboc_horizon(args: argparse.Namespace) -> int:
     cfg = _vboc_setup(args)
     longer = args.longer or int(np.ceil(1.5 * cfg.ocp.horizon))
     if longer <= cfg.ocp.horizon:
-        raise ValueError(f"--longer ({longer}) must exceed the horizon ({cfg.ocp.horizon})")
+        raise UsageError(f"--longer ({longer}) must exceed the horizon ({cfg.ocp.horizon})")
     r = cfg.platform.safety_radius
     rp = roll_pitch_range(cfg.platform, cfg.sampling)
     problems = [
@@ -350,7 +354,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     _check(args, parser)
     try:
         return args.func(args)
-    except ConfigError as exc:
+    except (ConfigError, UsageError) as exc:
         print(f"vk: error: {exc}", file=sys.stderr)
         return 2
     except (ValueError, FileExistsError, FileNotFoundError) as exc:
