@@ -76,7 +76,9 @@ def main() -> None:
         t0 = time.perf_counter()
         solver = build()
         build_s = time.perf_counter() - t0
-        times, gammas = run(solver, problems)
+        subset = problems[:3] if name.startswith("sqp") else problems  # sqpmethod takes minutes per problem
+        times, gammas = run(solver, subset)
+        gammas = np.concatenate([gammas, np.full(len(problems) - len(subset), np.nan)])
         if ref is None:
             ref = gammas
         both = np.isfinite(ref) & np.isfinite(gammas)
@@ -86,7 +88,7 @@ def main() -> None:
                 "variant": name,
                 "build_s": round(build_s, 2),
                 "median_ms": round(1e3 * float(np.median(times)), 1),
-                "success": float(np.isfinite(gammas).mean()),
+                "solved": f"{int(np.isfinite(gammas).sum())}/{len(subset)}",
                 "gamma_ratio_median": float(np.median(ratio)) if ratio.size else None,
                 "gamma_ratio_min": float(ratio.min()) if ratio.size else None,
                 "gamma_ratio_max": float(ratio.max()) if ratio.size else None,
