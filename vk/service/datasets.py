@@ -160,16 +160,7 @@ def solve_shard(solver: VbocSolver, cfg: VbocDatasetConfig, index: int, out_dir:
     tmp = out_dir / f".{shard_name(index)}.{os.getpid()}.tmp"
     pq.write_table(table, tmp)
     os.replace(tmp, path)
-    return {
-        "index": index,
-        "file": path.name,
-        "rows": table.num_rows,
-        "labelled": int(df["success"].sum()),
-        "sha256": _sha256(path),
-        "content_sha256": content_hash(table),
-        "seconds": seconds,
-        "solve_seconds": float(df["solve_time_s"].sum()),
-    }
+    return _shard_entry(index, path, table, seconds)
 
 
 def verify_shard(cfg: VbocDatasetConfig, index: int, out_dir: Path) -> dict | None:
@@ -190,6 +181,11 @@ def verify_shard(cfg: VbocDatasetConfig, index: int, out_dir: Path) -> dict | No
         or not table.schema.remove_metadata().equals(SCHEMA.remove_metadata())
     ):
         return None
+    return _shard_entry(index, path, table, None)
+
+
+def _shard_entry(index: int, path: Path, table: pa.Table, seconds: float | None) -> dict:
+    """A shard's manifest entry; ``seconds`` is the wall time when solved in this run, else None."""
     return {
         "index": index,
         "file": path.name,
@@ -197,7 +193,7 @@ def verify_shard(cfg: VbocDatasetConfig, index: int, out_dir: Path) -> dict | No
         "labelled": int(pa.compute.sum(table.column("success")).as_py() or 0),
         "sha256": _sha256(path),
         "content_sha256": content_hash(table),
-        "seconds": None,
+        "seconds": seconds,
         "solve_seconds": float(pa.compute.sum(table.column("solve_time_s")).as_py() or 0.0),
     }
 
