@@ -33,3 +33,24 @@ def ray_session():
         ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
     yield ray
     ray.shutdown()
+
+
+@pytest.fixture(scope="session")
+def small_dataset(tmp_path_factory, ray_session):
+    """A real VBOC dataset small enough to solve in seconds (short horizon, no JIT): 240 labelled problems."""
+    from vk.config import VbocDatasetConfig
+    from vk.service.generate import generate
+
+    cfg = VbocDatasetConfig.model_validate(
+        {
+            "name": "small",
+            "seed": 3,
+            "problems": 240,
+            "shard_size": 60,
+            "root": str(tmp_path_factory.mktemp("datasets")),
+            "workers": 2,
+            "ocp": {"horizon": 8, "dt": 0.04, "substeps": 2, "jit": False},
+        }
+    )
+    manifest = generate(cfg, progress=lambda _: None)
+    return manifest["path"]

@@ -16,7 +16,7 @@ import numpy as np
 from vk.boxes import Box, ObstacleSet
 from vk.shrinking import greedy_box
 
-__all__ = ["bench_box", "box_quality", "can_grow", "random_scene"]
+__all__ = ["bench_box", "bench_kernel", "box_quality", "can_grow", "random_scene"]
 
 
 def random_scene(
@@ -178,3 +178,37 @@ def bench_vboc(
         r["speedup"] = r["labelled_per_s"] / one["labelled_per_s"] if one else None
         r["labelled_per_s_per_worker"] = r["labelled_per_s"] / r["workers"]
     return {"config": config, "horizon": base.ocp.horizon, "dt": base.ocp.dt, "rows": rows}
+
+
+def bench_kernel(kernel, calls: int = 2000, seed: int = 0) -> dict:
+    """Time per call of phi and its input Jacobian at single points (the MPC's terminal use)."""
+    import casadi as ca
+
+    rng = np.random.default_rng(seed)
+    X = rng.normal(size=(max(calls, 1), 15)) * kernel.in_std + kernel.in_mean
+    x = ca.MX.sym("x", 15)
+    f_explicit = kernel.casadi(explicit_jacobian=True)
+    f_ad = kernel.casadi(explicit_jacobian=False)
+    # the kernel composed with an expression of the input, as in the MPC's terminal constraint
+    jac_explicit = ca.Function("J", [x], [ca.jacobian(f_explicit(x + 0.0), x)])
+    jac_ad = ca.Function("J", [x], [ca.jacobian(f_ad(x + 0.0), x)])
+    cases = {
+        "numpy value": lambda v: kernel(v),
+        "numpy value + gradient": lambda v: kernel.value_and_grad(v),
+        "casadi value": lambda v: f_explicit(v),
+        "casadi jacobian (hand-written reverse)": lambda v: jac_explicit(v),
+        "casadi jacobian (casadi AD)": lambda v: jac_ad(v),
+    }
+    out = {}
+    for name, fn in cases.items():
+        n = calls if "AD" not in name else max(1, calls // 4)
+        for v in X[:20]:
+            fn(v)
+        times = []
+        for v in X[:n]:
+            t0 = time.perf_counter()
+            fn(v)
+            times.append(time.perf_counter() - t0)
+        t = np.array(times) * 1e6
+        out[name] = {"median": float(np.median(t)), "p99": float(np.quantile(t, 0.99)), "calls": n}
+    return {"architecture": kernel.arch.model_dump(), "n_params": kernel.n_params, "per_call_us": out}

@@ -10,6 +10,8 @@ from collections.abc import Sequence
 import numpy as np
 
 from vk.config import ConfigError
+from vk.kernel import KernelFormatError
+from vk.service.models import ModelRefError
 
 __all__ = ["main"]
 
@@ -234,6 +236,141 @@ def _cmd_vboc_horizon(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_train(args: argparse.Namespace) -> int:
+    from vk.config import load_train
+    from vk.service.training import run_sweep
+
+    cfg = load_train(args.config)
+    if args.dataset:
+        cfg = cfg.model_validate(cfg.model_dump() | {"dataset": args.dataset})
+    result = run_sweep(cfg, address=args.address, tracking_uri=args.tracking_uri)
+    if args.json:
+        print(json.dumps(result.to_json(), indent=2, default=str))
+    else:
+        print(_sweep_table(result))
+        print(f"MLflow: {result.tracking_uri} (experiment {cfg.mlflow.experiment}, parent run {result.parent_run_id})")
+        if result.tracking_uri.startswith("sqlite:"):
+            print(f"  browse: mlflow ui --backend-store-uri {result.tracking_uri}   (then open http://127.0.0.1:5000)")
+    return 0 if result.champion is not None else 1
+
+
+def _sweep_table(result) -> str:
+    lines = [
+        f"{'trial':<16} {'status':<9} {'val rel err':>11} {'val over@5%':>11} "
+        f"{'test median':>11} {'test p99':>9} {'test over@5%':>12}"
+    ]
+    for t in result.trials:
+        if t["status"] == "FINISHED":
+            v, s = t["val"], t["test"]
+            lines.append(
+                f"{t['name']:<16} {'FINISHED':<9} {100 * v['rel_err_mean']:>10.2f}% {100 * v['overest_5']:>10.2f}% "
+                f"{100 * s['rel_err_median']:>10.2f}% {100 * s['rel_err_p99']:>8.1f}% {100 * s['overest_5']:>11.2f}%"
+            )
+        else:
+            lines.append(f"{t['name']:<16} FAILED    {t.get('error', '')}")
+    c = result.champion
+    if c:
+        lines.append(
+            f"champion: {c['name']} -> models:/{c['model']}@{c['alias']} (version {c['version']}, run {c['run_id']})"
+        )
+    else:
+        lines.append("no champion: no finished trial met the over-estimation bound")
+    return "\n".join(lines)
+
+
+def _cmd_kernel_predict(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from vk.service.models import load_kernel
+    from vk.vboc import INPUT_COLUMNS
+
+    out = Path(args.output)
+    if out.exists():
+        raise UsageError(f"--output {out}: file exists (never overwritten); choose another path")
+    try:
+        table = pq.read_table(args.input)
+    except (OSError, pa.ArrowInvalid) as exc:
+        raise UsageError(f"--input {args.input}: cannot read as Parquet ({exc})") from None
+    missing = [c for c in INPUT_COLUMNS if c not in table.column_names]
+    if missing:
+        raise UsageError(f"--input {args.input}: missing input columns {missing} (needs {', '.join(INPUT_COLUMNS)})")
+    if "phi" in table.column_names:
+        raise UsageError(f"--input {args.input}: already has a 'phi' column")
+    X = np.column_stack([table[c].to_numpy(zero_copy_only=False).astype(float) for c in INPUT_COLUMNS])
+    bad = ~np.all(np.isfinite(X), axis=1)
+    if bad.any():
+        raise UsageError(
+            f"--input {args.input}: {int(bad.sum())} rows have missing or non-finite inputs "
+            f"(first: row {int(np.argmax(bad))})"
+        )
+    kernel = load_kernel(args.model, args.tracking_uri)
+    phi = kernel(X) if len(X) else np.zeros(0)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.name}.tmp")
+    pq.write_table(table.append_column("phi", pa.array(phi, pa.float64())), tmp)
+    tmp.replace(out)
+    print(json.dumps({"output": str(out), "rows": len(phi), "model": args.model or "shipped"}))
+    return 0
+
+
+def _cmd_kernel_info(args: argparse.Namespace) -> int:
+    from vk.service.models import load_kernel
+
+    kernel = load_kernel(args.model, args.tracking_uri)
+    info = {"model": args.model or "shipped", **kernel.info()}
+    if args.json:
+        print(json.dumps(info, indent=2))
+        return 0
+    a, d = info["architecture"], info.get("dataset", {})
+    print(
+        f"kernel {info['model']}: {a['depth']} x {a['width']} {a['activation']}, features {a.get('features', 'raw')}, "
+        f"output {a['output']}, {info['n_params']} parameters"
+    )
+    if d:
+        print(
+            f"trained on dataset {d.get('name')} ({d.get('config_hash')}, {d.get('labelled')} labels) "
+            f"at {d.get('path')}\n"
+            f"  labelled with OCP horizon M = {d.get('horizon')}, dt = {d.get('dt')} s; platform {d.get('platform')}"
+        )
+    test = info.get("metrics", {}).get("test")
+    if test:
+        print(
+            f"test ({int(test['n'])} samples): RMSE {test['rmse']:.4f}, MAE {test['mae']:.4f}, R2 {test['r2']:.4f}, "
+            f"rel err median {100 * test['rel_err_median']:.2f} % / p99 {100 * test['rel_err_p99']:.1f} % "
+            f"/ max {100 * test['rel_err_max']:.0f} %"
+        )
+        print(
+            "  over-estimation rate at alpha 0 / 2 / 5 / 10 %: "
+            + " / ".join(f"{100 * test[f'overest_{k}']:.2f} %" for k in (0, 2, 5, 10))
+        )
+    return 0
+
+
+def _cmd_kernel_export(args: argparse.Namespace) -> int:
+    from vk.service.models import load_kernel
+
+    kernel = load_kernel(args.model, args.tracking_uri)
+    out = kernel.save(args.out)
+    print(json.dumps({"exported": str(out), "model": args.model, "n_params": kernel.n_params}))
+    return 0
+
+
+def _cmd_bench_kernel(args: argparse.Namespace) -> int:
+    from vk.bench import bench_kernel
+    from vk.service.models import load_kernel
+
+    report = bench_kernel(load_kernel(args.model, args.tracking_uri), calls=args.calls)
+    if args.json:
+        print(json.dumps(report, indent=2))
+    else:
+        for name, row in report["per_call_us"].items():
+            print(f"{name:<40} median {row['median']:8.1f} us   p99 {row['p99']:8.1f} us")
+    return 0
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="vk", description="Safe flight by learned viability kernels.")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -277,6 +414,45 @@ def _parser() -> argparse.ArgumentParser:
     gen.add_argument("--root", help="output root folder (default: the config's)")
     gen.add_argument("--json", action="store_true")
     gen.set_defaults(func=_cmd_generate)
+
+    tr = sub.add_parser("train", help="a kernel training sweep: trials on Ray, runs in MLflow, the best registered")
+    tr.add_argument("--config", default="quick", help="training preset (quick, paper) or YAML file")
+    tr.add_argument("--dataset", help="dataset preset, YAML or folder (default: the config's)")
+    tr.add_argument("--address", help="Ray address (default: RAY_ADDRESS, else a new local Ray)")
+    tr.add_argument(
+        "--tracking-uri",
+        help="MLflow tracking URI (default: the config's, MLFLOW_TRACKING_URI, else sqlite:///mlflow.db)",
+    )
+    tr.add_argument("--json", action="store_true")
+    tr.set_defaults(func=_cmd_train)
+
+    kn = sub.add_parser("kernel", help="use a trained kernel: predict, info, export")
+    ksub = kn.add_subparsers(dest="kernel", required=True, metavar="WHAT")
+
+    def model_options(p: argparse.ArgumentParser) -> None:
+        p.add_argument(
+            "--model",
+            help="kernel folder, runs:/<run_id>, models:/vk-kernel@champion or models:/vk-kernel/<version> "
+            "(default: the shipped kernel)",
+        )
+        p.add_argument(
+            "--tracking-uri",
+            help="MLflow tracking URI for runs:/ and models:/ (default: MLFLOW_TRACKING_URI, else sqlite:///mlflow.db)",
+        )
+
+    kp = ksub.add_parser("predict", help="add a phi column to a Parquet file with the 15 input columns")
+    kp.add_argument("--input", required=True, help="Parquet file with eta_0..2, d_0..5, b_0..5")
+    kp.add_argument("--output", required=True, help="Parquet file to write (must not exist)")
+    model_options(kp)
+    kp.set_defaults(func=_cmd_kernel_predict)
+    ki = ksub.add_parser("info", help="architecture, training data (horizon M, dt) and test metrics")
+    ki.add_argument("--json", action="store_true")
+    model_options(ki)
+    ki.set_defaults(func=_cmd_kernel_info)
+    ke = ksub.add_parser("export", help="copy a kernel (e.g. the champion) into a new folder")
+    ke.add_argument("--out", required=True, help="new or empty folder")
+    model_options(ke)
+    ke.set_defaults(func=_cmd_kernel_export)
 
     vb = sub.add_parser("vboc", help="single VBOC problems: solve, the y-axis slice, horizon adequacy")
     vsub = vb.add_subparsers(dest="vboc", required=True, metavar="WHAT")
@@ -325,6 +501,11 @@ def _parser() -> argparse.ArgumentParser:
     bv.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     bv.add_argument("--json", action="store_true")
     bv.set_defaults(func=_cmd_bench_vboc)
+    bk = bsub.add_parser("kernel", help="kernel value and Jacobian time per call: numpy, CasADi")
+    bk.add_argument("--calls", type=int, default=2000)
+    bk.add_argument("--json", action="store_true")
+    model_options(bk)
+    bk.set_defaults(func=_cmd_bench_kernel)
     return p
 
 
@@ -354,7 +535,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     _check(args, parser)
     try:
         return args.func(args)
-    except (ConfigError, UsageError) as exc:
+    except (ConfigError, UsageError, ModelRefError, KernelFormatError) as exc:
         print(f"vk: error: {exc}", file=sys.stderr)
         return 2
     except (ValueError, FileExistsError, FileNotFoundError) as exc:

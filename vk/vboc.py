@@ -49,6 +49,9 @@ __all__ = [
 NU = 6
 SUCCESS = ("Solve_Succeeded",)
 
+# The 15 kernel inputs, in the order of VbocProblem.vector: the public column names every tool reads.
+INPUT_COLUMNS = [f"eta_{i}" for i in range(3)] + [f"d_{i}" for i in range(6)] + [f"b_{i}" for i in range(6)]
+
 
 @dataclass(frozen=True)
 class VbocProblem:

@@ -23,7 +23,7 @@ import pyarrow.parquet as pq
 
 import vk
 from vk.config import VbocDatasetConfig
-from vk.vboc import VbocSolver, roll_pitch_range, sample_problem
+from vk.vboc import INPUT_COLUMNS, VbocSolver, roll_pitch_range, sample_problem
 
 __all__ = [
     "INPUT_COLUMNS",
@@ -37,10 +37,6 @@ __all__ = [
     "verify_shard",
 ]
 
-ETA = [f"eta_{i}" for i in range(3)]
-D = [f"d_{i}" for i in range(6)]
-B = [f"b_{i}" for i in range(6)]
-INPUT_COLUMNS = ETA + D + B  # the kernel's inputs: the public column names every tool reads
 CONTENT_COLUMNS = ["problem_id", "seed", *INPUT_COLUMNS, "gamma", "success", "status", "iterations", "attempts"]
 
 UNITS = {

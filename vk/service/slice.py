@@ -17,15 +17,13 @@ from vk.config import VbocDatasetConfig
 from vk.service.datasets import INPUT_COLUMNS
 from vk.vboc import VbocSolver, slice_problems
 
-__all__ = ["plot_slice", "run_slice"]
+__all__ = ["plot_slice", "run_slice", "slice_frame"]
 
 
-def run_slice(cfg: VbocDatasetConfig, out_dir: str | Path, points: int = 41) -> dict:
-    out = Path(out_dir)
-    if (out / "slice.parquet").exists():
-        raise FileExistsError(f"{out} already holds a slice (slice.parquet); choose another --out")
-    out.mkdir(parents=True, exist_ok=True)
-    solver = VbocSolver(cfg.platform, cfg.ocp)
+def slice_frame(cfg: VbocDatasetConfig, points: int = 41, jit: bool | None = None) -> pd.DataFrame:
+    """Solve the slice's OCPs: one row per (y0, direction) with the 15 inputs, gamma, y0, direction."""
+    ocp = cfg.ocp if jit is None else cfg.ocp.model_copy(update={"jit": jit})
+    solver = VbocSolver(cfg.platform, ocp)
     y0, problems = slice_problems(cfg.sampling.b_max, cfg.platform.safety_radius, points)
     rows = []
     for k, pr in enumerate(problems):
@@ -33,6 +31,16 @@ def run_slice(cfg: VbocDatasetConfig, out_dir: str | Path, points: int = 41) -> 
         rows.append([*pr.vector, res.gamma, res.success, res.status, y0[k // 2], pr.d[1]])
     df = pd.DataFrame(rows, columns=[*INPUT_COLUMNS, "gamma", "success", "status", "y0", "direction"])
     df["horizon"], df["dt"] = cfg.ocp.horizon, cfg.ocp.dt
+    df.attrs.update(b_max=cfg.sampling.b_max, safety_radius=cfg.platform.safety_radius)
+    return df
+
+
+def run_slice(cfg: VbocDatasetConfig, out_dir: str | Path, points: int = 41) -> dict:
+    out = Path(out_dir)
+    if (out / "slice.parquet").exists():
+        raise FileExistsError(f"{out} already holds a slice (slice.parquet); choose another --out")
+    out.mkdir(parents=True, exist_ok=True)
+    df = slice_frame(cfg, points)
     df.to_parquet(out / "slice.parquet", index=False)
     fig = plot_slice(df, cfg.sampling.b_max, cfg.platform.safety_radius)
     fig.savefig(out / "slice.png", dpi=120, bbox_inches="tight")

@@ -1,0 +1,1 @@
+"""Kernels shipped with vk (kernel.json + weights.safetensors per folder)."""

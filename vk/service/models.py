@@ -1,0 +1,85 @@
+"""Where kernels come from: the shipped kernel, a folder, an MLflow run, or the model registry.
+
+A model reference is one of
+
+- ``None`` or ``"shipped"``: the kernel committed with vk (``vk/kernels/alpha-ted6r``),
+- a path to a kernel folder (``kernel.json`` + ``weights.safetensors``),
+- ``runs:/<run_id>`` (the run's ``kernel`` artifact folder) or ``runs:/<run_id>/<path>``,
+- ``models:/<name>@<alias>`` or ``models:/<name>/<version>`` (e.g. ``models:/vk-kernel@champion``).
+
+Whatever the source, only JSON and safetensors are read: nothing is unpickled.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+from vk.kernel import Kernel
+
+__all__ = ["SHIPPED", "ModelRefError", "load_kernel", "resolve_tracking_uri"]
+
+SHIPPED = Path(__file__).resolve().parents[1] / "kernels" / "alpha-ted6r"
+ARTIFACT = "kernel"  # the artifact folder of a training run that holds the kernel
+
+
+class ModelRefError(ValueError):
+    """A model reference cannot be resolved; the message says what was tried."""
+
+
+def resolve_tracking_uri(uri: str | None = None) -> str:
+    """``uri``, else ``$MLFLOW_TRACKING_URI``, else the embedded ``sqlite:///<cwd>/mlflow.db``."""
+    uri = uri or os.environ.get("MLFLOW_TRACKING_URI")
+    if uri:
+        if uri.startswith("sqlite:///") and not uri.startswith("sqlite:////"):
+            uri = "sqlite:///" + str(Path(uri[len("sqlite:///") :]).resolve())  # workers have other cwds
+        return uri
+    return f"sqlite:///{Path.cwd().resolve() / 'mlflow.db'}"
+
+
+def load_kernel(ref: str | os.PathLike | None = None, tracking_uri: str | None = None) -> Kernel:
+    """Load a kernel from any reference (see the module docstring)."""
+    if ref is None or str(ref) == "shipped":
+        if not (SHIPPED / "kernel.json").is_file():
+            raise ModelRefError(f"the shipped kernel is missing at {SHIPPED} (broken install?)")
+        return Kernel.load(SHIPPED)
+    text = str(ref)
+    if text.startswith(("runs:/", "models:/")):
+        return _load_mlflow(text, resolve_tracking_uri(tracking_uri))
+    path = Path(text)
+    if path.is_dir():
+        return Kernel.load(path)
+    raise ModelRefError(
+        f"model {text!r}: not a kernel folder, 'shipped', runs:/<run_id> "
+        "or models:/<name>@<alias> / models:/<name>/<version>"
+    )
+
+
+def _load_mlflow(ref: str, tracking_uri: str) -> Kernel:
+    import mlflow
+    from mlflow.exceptions import MlflowException
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(tracking_uri=tracking_uri, registry_uri=tracking_uri)
+    try:
+        if ref.startswith("runs:/"):
+            run_id, _, sub = ref[len("runs:/") :].partition("/")
+            run = client.get_run(run_id)
+            source = f"{run.info.artifact_uri.rstrip('/')}/{sub or ARTIFACT}"
+        else:
+            body = ref[len("models:/") :]
+            if "@" in body:
+                name, alias = body.split("@", 1)
+                version = client.get_model_version_by_alias(name, alias)
+            else:
+                name, _, number = body.partition("/")
+                if not number.isdigit():
+                    raise ModelRefError(f"model {ref!r}: expected models:/<name>@<alias> or models:/<name>/<version>")
+                version = client.get_model_version(name, number)
+            source = version.source
+        with tempfile.TemporaryDirectory(prefix="vk-kernel-") as tmp:
+            local = mlflow.artifacts.download_artifacts(artifact_uri=source, dst_path=tmp, tracking_uri=tracking_uri)
+            return Kernel.load(local)
+    except MlflowException as exc:
+        raise ModelRefError(f"model {ref!r} at tracking URI {tracking_uri}: {exc.message}") from None
