@@ -20,14 +20,14 @@ ARCHS = [
     KernelArchConfig(width=40, depth=2, activation="gelu", output="exp", features="physics"),
     KernelArchConfig(width=20, depth=1, activation="silu", output="softplus", features="physics"),
 ]
-PHYSICS = feature_params("physics", r=0.557, dt=0.04, att_max=np.radians(60))
+PHYSICS = feature_params("physics", r=0.557, dt=0.04, horizon=25, att_max=np.radians(60))
 
 
 def random_net(arch: KernelArchConfig, seed: int = 0) -> KernelNet:
     rng = np.random.default_rng(seed)
     torch.manual_seed(seed)
     features = PHYSICS if arch.features == "physics" else None
-    nf = 23 if features else 15
+    nf = 27 if features else 15
     net = KernelNet(arch, rng.normal(size=nf) * 0.1, rng.uniform(0.3, 2.0, nf), 1.2, 0.7, features)
     return net.double().eval()
 
@@ -160,3 +160,18 @@ def test_wrong_input_width_is_a_clear_error():
     kernel = random_net(ARCHS[2]).to_kernel()
     with pytest.raises(ValueError, match="15 columns"):
         kernel(np.zeros((3, 14)))
+
+
+@pytest.mark.parametrize("arch", [ARCHS[0], ARCHS[5]], ids=["raw", "physics"])
+def test_the_numpy_backed_casadi_function_matches_torch(arch):
+    net = random_net(arch, seed=5)
+    kernel = net.to_kernel()
+    X = inputs(10, seed=6)
+    phi_t, grad_t = torch_value_and_grad(net, X)
+    f = kernel.casadi_callback()
+    y = ca.MX.sym("y", 15)
+    J = ca.Function("J", [y], [f(2 * y), ca.jacobian(f(2 * y), y)])
+    for v, p, g in zip(X, phi_t, grad_t, strict=True):
+        value, jac = J(v / 2)
+        assert float(value) == pytest.approx(p, rel=1e-9)
+        np.testing.assert_allclose(np.asarray(jac).ravel(), 2 * g, rtol=1e-8, atol=1e-12)

@@ -184,24 +184,32 @@ def bench_kernel(kernel, calls: int = 2000, seed: int = 0) -> dict:
     """Time per call of phi and its input Jacobian at single points (the MPC's terminal use)."""
     import casadi as ca
 
+    from vk.config import VbocSamplingConfig
+    from vk.vboc import sample_problem
+
     rng = np.random.default_rng(seed)
-    X = rng.normal(size=(max(calls, 1), 15)) * kernel.in_std + kernel.in_mean
+    r = kernel.features.get("r", 0.557)
+    X = np.array([sample_problem(rng, VbocSamplingConfig(), r, 0.13).vector for _ in range(max(calls, 1))])
     x = ca.MX.sym("x", 15)
     f_explicit = kernel.casadi(explicit_jacobian=True)
     f_ad = kernel.casadi(explicit_jacobian=False)
+    f_numpy = kernel.casadi_callback()
     # the kernel composed with an expression of the input, as in the MPC's terminal constraint
     jac_explicit = ca.Function("J", [x], [ca.jacobian(f_explicit(x + 0.0), x)])
     jac_ad = ca.Function("J", [x], [ca.jacobian(f_ad(x + 0.0), x)])
+    jac_numpy = ca.Function("J", [x], [ca.jacobian(f_numpy(x + 0.0), x)])
     cases = {
         "numpy value": lambda v: kernel(v),
         "numpy value + gradient": lambda v: kernel.value_and_grad(v),
-        "casadi value": lambda v: f_explicit(v),
-        "casadi jacobian (hand-written reverse)": lambda v: jac_explicit(v),
-        "casadi jacobian (casadi AD)": lambda v: jac_ad(v),
+        "casadi callback (numpy) value": lambda v: f_numpy(v),
+        "casadi callback (numpy) jacobian": lambda v: jac_numpy(v),
+        "casadi graph value": lambda v: f_explicit(v),
+        "casadi graph jacobian (hand-written reverse)": lambda v: jac_explicit(v),
+        "casadi graph jacobian (casadi AD)": lambda v: jac_ad(v),
     }
     out = {}
     for name, fn in cases.items():
-        n = calls if "AD" not in name else max(1, calls // 4)
+        n = calls if "graph" not in name else max(1, calls // 4)
         for v in X[:20]:
             fn(v)
         times = []

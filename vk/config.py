@@ -230,7 +230,7 @@ class KernelArchConfig(Frozen):
     """phi(eta, d, b): ``depth`` hidden layers of ``width`` units, then a positive output transform.
 
     ``output: exp`` predicts log gamma (errors are relative); ``softplus`` predicts gamma.
-    ``features: raw`` feeds the 15 inputs to the network (the paper); ``physics`` appends 8
+    ``features: raw`` feeds the 15 inputs to the network (the paper); ``physics`` appends 12
     smooth functions of them (distance to the wall ahead, stopping-speed bounds; see
     :mod:`vk.kernel`), computed inside the model.  Input normalisation (dataset mean and
     std) is part of the model and is not configured here.

@@ -11,7 +11,7 @@ loading never unpickles anything.  Training (torch) lives in :mod:`vk.training`.
 The maths, for x = [eta, d, b] (15 inputs, :data:`vk.vboc.INPUT_COLUMNS`)::
 
     f   = x                      (features: raw, the paper)
-        | [x, physics(x)]        (features: physics, 23 values; see :func:`physics_features`)
+        | [x, physics(x)]        (features: physics, 27 values; see :func:`physics_features`)
     h_0 = (f - mean) / std
     h_l = act(W_l h_{l-1} + c_l),     l = 1 .. depth
     t   = (w_out . h_depth + c_out) * out_scale + out_shift
@@ -20,6 +20,7 @@ The maths, for x = [eta, d, b] (15 inputs, :data:`vk.vboc.INPUT_COLUMNS`)::
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import math
@@ -99,22 +100,25 @@ def activation_casadi(name: str, z):
 # Constants of the physics features that are not properties of the platform or the OCP: a rough
 # linear and angular deceleration (m/s^2, rad/s^2) and the sharpness of the direction switch.
 PHYSICS_DEFAULTS = {"accel": 4.0, "ang_accel": 20.0, "sharpness": 50.0}
-N_PHYSICS = 8
+N_PHYSICS = 12
 
 
 def physics_features(c: list, ops, p: dict) -> list:
-    """8 features from the 15 input columns ``c`` (numpy/torch arrays or CasADi scalars).
+    """12 features from the 15 input columns ``c`` (numpy/torch arrays or CasADi scalars).
 
     ``ops`` supplies ``exp``, ``log``, ``sqrt`` (numpy, torch or casadi).  ``p`` holds the safety
-    radius ``r``, the OCP step ``dt``, the attitude bound ``att_max`` (rad), and ``accel``,
+    radius ``r``, the OCP step ``dt`` and horizon time ``T``, the attitude bound ``att_max`` (rad), and ``accel``,
     ``ang_accel``, ``sharpness``.  For each axis i the distance s_i from the eroded box face
     that the linear direction d_i points to (a smooth switch between the two faces), and the
     largest speed v_i = a (sqrt(dt^2 + 2 s_i / a) - dt) that a body decelerating at a after one
     step of dt can have and still stop within s_i; the same for roll and pitch against the
-    attitude bound.  Features: d_i^2 / s_i (3), -log of the combined speed bound along d, linear
-    only and linear + angular (2), and log v_i (3).  All smooth; exact in every backend.
+    attitude bound; and the speeds a T, aw T that can be stopped within the horizon.  Features:
+    d_i^2 / s_i (3), -log of the combined speed bound along d, linear only and linear + angular
+    (2), log v_i (3), the squared angular components (3), and -log of the bound that also
+    counts stopping within the horizon (1).  All smooth; exact in every backend.
     """
     r, dt, a, aw, att, k = p["r"], p["dt"], p["accel"], p["ang_accel"], p["att_max"], p["sharpness"]
+    T = p["T"]
     eta, dv, dw, b = c[0:3], c[3:6], c[6:9], c[9:15]
 
     def pos(z):  # smooth max(z, 0)
@@ -138,14 +142,26 @@ def physics_features(c: list, ops, p: dict) -> list:
         rem = pos(sw * (att - eta[j]) + (1.0 - sw) * (att + eta[j]))
         vw = speed(rem, aw)
         inv2w = inv2w + dw[j] * dw[j] / (vw * vw + 1e-6)
-    return [*q, -0.5 * ops.log(inv2 + 1e-4), -0.5 * ops.log(inv2 + inv2w + 1e-4), *logv]
+    sq_w = [dw[j] * dw[j] for j in range(3)]
+    inv2h = (dv[0] * dv[0] + dv[1] * dv[1] + dv[2] * dv[2]) / (a * T) ** 2 + (sq_w[0] + sq_w[1] + sq_w[2]) / (
+        aw * T
+    ) ** 2
+    return [
+        *q,
+        -0.5 * ops.log(inv2 + 1e-4),
+        -0.5 * ops.log(inv2 + inv2w + 1e-4),
+        *logv,
+        *sq_w,
+        -0.5 * ops.log(inv2 + inv2w + inv2h + 1e-4),
+    ]
 
 
-def feature_params(kind: str, r: float, dt: float, att_max: float) -> dict:
-    """The stored feature description of a kernel (``kind`` raw or physics)."""
+def feature_params(kind: str, r: float, dt: float, horizon: int, att_max: float) -> dict:
+    """The stored feature description of a kernel (``kind`` raw or physics) for an OCP (dt, horizon M)."""
     if kind == "raw":
         return {"kind": "raw"}
-    return {"kind": "physics", "r": float(r), "dt": float(dt), "att_max": float(att_max), **PHYSICS_DEFAULTS}
+    consts = {"r": float(r), "dt": float(dt), "T": float(dt * horizon), "att_max": float(att_max)}
+    return {"kind": "physics", **consts, **PHYSICS_DEFAULTS}
 
 
 def n_features(params: dict) -> int:
@@ -311,6 +327,17 @@ class Kernel:
         opts = {"custom_jacobian": jac, "jac_penalty": 0}
         return ca.Function(name, [x], [phi], ["x"], ["phi"], opts)
 
+    def casadi_callback(self, name: str = "phi"):
+        """``phi(x)`` as a CasADi Function evaluated by numpy, with a numpy Jacobian.
+
+        The fast twin for a real-time MPC: value ~0.1 ms and Jacobian ~0.15 ms per call at
+        2 x 512 here, against ~1 ms and ~3 ms for the symbolic graph of :meth:`casadi`
+        (CasADi's dense products are not BLAS).  First derivatives only: use
+        :meth:`casadi` where second derivatives are needed (an exact-Hessian IPOPT).
+        Keep a reference to the returned object while CasADi uses it.
+        """
+        return _callback_classes()(name, self)
+
     def _casadi_features(self, x):
         import casadi as ca
 
@@ -355,6 +382,7 @@ class Kernel:
         tmp.close()
         save_file(tensors, tmp.name, metadata={"format": FORMAT})
         digest = _sha256(Path(tmp.name))
+        os.chmod(tmp.name, 0o644)  # NamedTemporaryFile creates 0600
         os.replace(tmp.name, out / "weights.safetensors")
         doc = {
             "format": FORMAT,
@@ -431,6 +459,64 @@ class Kernel:
             "dt": self.dt,
             **self.meta,
         }
+
+
+@functools.cache
+def _callback_classes():
+    """The Callback classes, defined on first use (casadi is imported lazily)."""
+    import casadi as ca
+
+    class KernelCallback(ca.Callback):
+        def __init__(self, name: str, kernel: Kernel, opts: dict | None = None):
+            ca.Callback.__init__(self)
+            self.kernel = kernel
+            self._jac = None
+            self.construct(name, opts or {})
+
+        def get_n_in(self):
+            return 1
+
+        def get_n_out(self):
+            return 1
+
+        def get_sparsity_in(self, i):
+            return ca.Sparsity.dense(N_INPUTS, 1)
+
+        def get_sparsity_out(self, i):
+            return ca.Sparsity.dense(1, 1)
+
+        def eval(self, args):
+            return [self.kernel(np.asarray(args[0]).ravel())]
+
+        def has_jacobian(self):
+            return True
+
+        def get_jacobian(self, name, inames, onames, opts):
+            self._jac = KernelJacobianCallback(name, self.kernel, opts)
+            return self._jac
+
+    class KernelJacobianCallback(ca.Callback):
+        def __init__(self, name: str, kernel: Kernel, opts: dict | None = None):
+            ca.Callback.__init__(self)
+            self.kernel = kernel
+            self.construct(name, opts or {})
+
+        def get_n_in(self):
+            return 2  # x and the (unused) nominal output
+
+        def get_n_out(self):
+            return 1
+
+        def get_sparsity_in(self, i):
+            return ca.Sparsity.dense(N_INPUTS, 1) if i == 0 else ca.Sparsity.dense(1, 1)
+
+        def get_sparsity_out(self, i):
+            return ca.Sparsity.dense(1, N_INPUTS)
+
+        def eval(self, args):
+            return [self.kernel.value_and_grad(np.asarray(args[0]).ravel())[1].reshape(1, -1)]
+
+    return KernelCallback
 
 
 def _dact_casadi(name: str, z):

@@ -1,10 +1,10 @@
-# A small sweep on the `quick` dataset (2000 problems): minutes on 2 cores.
+# A small sweep on the `quick` dataset (2,000 problems): about a minute on 2 cores.
 # Dataset first: vk generate --config quick
 name: quick
 dataset: quick                 # a VBOC preset (its folder follows from the config hash) or a dataset folder
 split: {val: 0.1, test: 0.1, seed: 0}
 model: {width: 256, depth: 2, activation: gelu, output: exp, features: physics}
-optim: {epochs: 60, batch_size: 128, lr: 2.0e-3, loss: log}
+optim: {epochs: 60, batch_size: 128, lr: 2.0e-3, loss: log, overestimate_weight: 4.0, calibrate: 0.008}
 trials:
   - {name: physics-256}
   - {name: raw-256, model: {features: raw}}

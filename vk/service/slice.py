@@ -63,8 +63,13 @@ def plot_slice(df: pd.DataFrame, b_max: float, r: float, background=None):
     down = df[df["direction"] < 0].sort_values("y0")
     if background is not None:
         yy, vv = np.meshgrid(np.linspace(-b_max + r, b_max - r, 200), np.linspace(-1.2, 1.2, 200) * df["gamma"].max())
-        ax.contourf(yy, vv, background(yy, vv), levels=[0.5, 1.5], colors=["#f4a3a3"], alpha=0.8)
-    ax.fill_between(up["y0"], -down["gamma"].to_numpy(), up["gamma"].to_numpy(), color="0.85", label="viable (OCP)")
+        mask = background(yy, vv)
+        ax.contourf(yy, vv, mask, levels=[0.5, 1.5], colors=["#f4a3a3"], alpha=0.7)
+        ax.contour(yy, vv, mask, levels=[0.5], colors=["tab:red"], linewidths=1.2)
+        ax.plot([], [], color="tab:red", lw=1.2, label="network: viable set boundary")
+    ax.fill_between(
+        up["y0"], -down["gamma"].to_numpy(), up["gamma"].to_numpy(), color="0.6", alpha=0.35, label="viable (OCP)"
+    )
     ax.plot(up["y0"], up["gamma"], "k.", label="OCP: max v_y toward +y")
     ax.plot(down["y0"], -down["gamma"], "k.", label="OCP: max v_y toward -y (negated)")
     for wall in (-b_max + r, b_max - r):

@@ -180,7 +180,7 @@ def run_trial(
                 )
 
         features = feature_params(
-            trial.model.features, info.safety_radius, info.dt, math.radians(info.attitude_max_deg)
+            trial.model.features, info.safety_radius, info.dt, info.horizon, math.radians(info.attitude_max_deg)
         )
         result = fit(trial, *data["train"], *data["val"], on_epoch=on_epoch, features=features)
         # metrics from the exported kernel (float32 weights, numpy): what any loader reproduces exactly
@@ -288,8 +288,9 @@ def run_sweep(
     cfg: TrainConfig,
     address: str | None = None,
     tracking_uri: str | None = None,
-    log: Callable[[str], None] = print,
+    log: Callable[[str], None] | None = None,
     slice_df=None,
+    progress_every: float = 30.0,
 ) -> SweepResult:
     """Run (or resume) the sweep ``cfg`` on Ray, then register the champion (see module docstring)."""
     import ray
@@ -299,6 +300,7 @@ def run_sweep(
     from vk.service.generate import ensure_ray
 
     t0 = time.perf_counter()
+    log = log or _print
     uri = resolve_tracking_uri(tracking_uri or cfg.mlflow.tracking_uri)
     data, info = load_training_data(cfg.dataset, cfg.split)
     sizes = {k: len(v[1]) for k, v in data.items()}
@@ -376,8 +378,12 @@ def run_sweep(
         f"sweep {cfg.name}: {len(trials)} trials, {len(pending)} to run, "
         f"{cfg.threads_per_trial} thread(s) each; MLflow {uri}"
     )
+    started = time.perf_counter()
     while pending:
-        ready, _ = ray.wait(list(pending), num_returns=1)
+        ready, _ = ray.wait(list(pending), num_returns=1, timeout=progress_every)
+        if not ready:
+            _log_progress(client, pending.values(), started, log)
+            continue
         trial, run_id = pending.pop(ready[0])
         try:
             out = ray.get(ready[0])
@@ -409,6 +415,27 @@ def run_sweep(
     _log_sweep_summary(client, pid, ordered, champion)
     client.set_terminated(pid, "FINISHED")
     return SweepResult(pid, exp_id, uri, ordered, champion, time.perf_counter() - t0)
+
+
+def _print(message: str) -> None:
+    print(message, flush=True)
+
+
+def _log_progress(client, running, started: float, log: Callable[[str], None]) -> None:
+    """One line per running trial, from its MLflow metrics (works wherever the workers run)."""
+    for trial, run_id in running:
+        history = client.get_metric_history(run_id, "val_loss")
+        if not history:
+            log(f"[{trial.name}] queued or starting ({time.perf_counter() - started:.0f} s)")
+            continue
+        done, total = len(history), trial.optim.epochs
+        rel = client.get_metric_history(run_id, "val_rel_err_mean")
+        spent = (history[-1].timestamp - history[0].timestamp) / 1000.0
+        eta = spent / max(done - 1, 1) * (total - done)
+        log(
+            f"[{trial.name}] epoch {done}/{total}: val loss {history[-1].value:.4g}, "
+            f"val rel err {100 * rel[-1].value:.2f} %, ETA {eta / 60:.1f} min"
+        )
 
 
 def _params(params: dict[str, Any]):
