@@ -78,6 +78,12 @@ def _act(name: str, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     raise ValueError(f"unknown activation {name!r}")
 
 
+def _act_value(name: str, z: np.ndarray) -> np.ndarray:
+    if name == "gelu":
+        return 0.5 * z * (1.0 + erf(z * _SQRT1_2))
+    return _act(name, z)[0]
+
+
 def activation_casadi(name: str, z):
     """The activation as a CasADi expression (SX or MX), elementwise."""
     import casadi as ca
@@ -249,7 +255,7 @@ class Kernel:
             raise ValueError(f"kernel inputs must have {N_INPUTS} columns ({', '.join(INPUT_COLUMNS)}), got {X.shape}")
         h = self.feature_values(X) @ self._W0s.T + self._c0s
         for W, c in self.layers[1:]:
-            h = _act(self.arch.activation, h)[0] @ W.T + c
+            h = _act_value(self.arch.activation, h) @ W.T + c
         phi = self._out(h[:, 0] * self.out_scale + self.out_shift)[0]
         return float(phi[0]) if single else phi
 
@@ -278,24 +284,39 @@ class Kernel:
         """The network's input features for rows of x, (n, 15) -> (n, 15 or 23)."""
         if self.features["kind"] == "raw":
             return X
+        if len(X) <= 16:  # a few points: the compiled CasADi function beats ~150 numpy calls on tiny arrays
+            return self._features_and_jacobian(X)[0]
         return np.column_stack([X, *physics_features(list(X.T), np, self.features)])
 
     def _features_and_jacobian(self, X: np.ndarray):
         if self.features["kind"] == "raw":
             return X, None
         fun = self.__dict__.get("_feat_jac")
+        nf = n_features(self.features)
         if fun is None:
             import casadi as ca
 
             x = ca.SX.sym("x", N_INPUTS)
             F = ca.vertcat(x, *physics_features([x[i] for i in range(N_INPUTS)], ca, self.features))
-            fun = ca.Function("features", [x], [F, ca.jacobian(F, x)])
+            fun = ca.Function("features", [x], [F, ca.densify(ca.jacobian(F, x))])
+            # one point per call (the MPC's use): CasADi's buffer interface on preallocated arrays
+            # avoids the numpy <-> DM conversions (~50 us per call against ~3 us)
+            xin, fout, jout = np.zeros(N_INPUTS), np.zeros(nf), np.zeros(nf * N_INPUTS)
+            buf, trigger = fun.buffer()
+            buf.set_arg(0, memoryview(xin))
+            buf.set_res(0, memoryview(fout))
+            buf.set_res(1, memoryview(jout))
             object.__setattr__(self, "_feat_jac", fun)
+            object.__setattr__(self, "_feat_buf", (buf, trigger, xin, fout, jout))
         n = len(X)
-        F, J = fun.map(n, "serial")(X.T) if n > 1 else fun(X[0])
-        nf = n_features(self.features)
+        if n == 1:
+            _, trigger, xin, fout, jout = self._feat_buf
+            xin[:] = X[0]
+            trigger()
+            return fout[None].copy(), jout.reshape(N_INPUTS, nf).T[None].copy()  # column-major J
+        F, J = fun.map(n, "serial")(X.T)
         F = np.asarray(F).T.reshape(n, nf)
-        J = np.asarray(J).reshape(nf, n, N_INPUTS).transpose(1, 0, 2) if n > 1 else np.asarray(J)[None]
+        J = np.asarray(J).reshape(nf, n, N_INPUTS).transpose(1, 0, 2)
         return F, J
 
     # --- CasADi twin --------------------------------------------------------------------

@@ -41,7 +41,7 @@ CONTENT_COLUMNS = ["problem_id", "seed", *INPUT_COLUMNS, "gamma", "success", "st
 
 UNITS = {
     "eta_0..eta_2": "rad (roll, pitch, yaw; ZYX Euler angles)",
-    "d_0..d_5": "1 (unit twist direction: v_x, v_y, v_z in m/s, omega_x..z in rad/s, body)",
+    "d_0..d_5": "1 (unit twist direction: v_x, v_y, v_z world, m/s; omega_x..z body, rad/s)",
     "b_0..b_5": "m (face distances x_lo, x_hi, y_lo, y_hi, z_lo, z_hi from the state's position)",
     "gamma": "twist norm ||[v; omega]|| (m/s and rad/s mixed); NaN when not solved",
     "solve_time_s": "s (wall time of all attempts)",
