@@ -149,3 +149,10 @@ def test_vboc_slice_writes_points_and_png(tmp_path, capsys):
     assert set(df["direction"]) == {1.0, -1.0} and (df["b_1"] == 2.0).all() and (df["eta_0"] == 0).all()
     assert (out / "slice.png").read_bytes()[:4] == b"\x89PNG"
     assert main(["vboc", "slice", "--out", str(out), "--points", "5", "--no-jit"]) == 1  # never overwrites
+
+
+@pytest.mark.parametrize("job", ["run.py", "generate.py", "train.py"])
+def test_job_entrypoints_accept_help(job):
+    res = subprocess.run([sys.executable, str(ROOT / "jobs" / job), "--help"], capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr
+    assert "--config" in res.stdout or "--scenario" in res.stdout

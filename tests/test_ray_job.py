@@ -70,7 +70,11 @@ def test_generate_and_train_under_ray_job_submit(tmp_path):
             )
         )  # fmt: skip
         res = subprocess.run(
-            [*base, "python", "jobs/train.py", "--config", str(train)], env=env, capture_output=True, text=True, timeout=300
+            [*base, "python", "jobs/train.py", "--config", str(train)],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=300,
         )
         assert res.returncode == 0, (res.stdout + res.stderr)[-3000:]
         from mlflow.tracking import MlflowClient
