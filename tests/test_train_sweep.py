@@ -172,3 +172,25 @@ def test_train_cli_reports_a_missing_dataset(tmp_path, capsys, monkeypatch):
     assert main(["train", "--config", str(tmp_path / "t.yaml"), "--dataset", "quick"]) == 1
     err = capsys.readouterr().err
     assert "vk generate --config quick" in err
+
+
+def test_an_interrupted_sweep_closes_its_runs_and_resumes(small_dataset, tmp_path):
+    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    cfg = config(small_dataset, uri, trials=[{"name": "a"}, {"name": "b", "seed": 2}], slice_points=0)
+
+    def interrupt(message: str) -> None:
+        if "queued or starting" in message or "epoch" in message:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep(cfg, log=interrupt, progress_every=0.05)
+    client = MlflowClient(tracking_uri=uri)
+    exp = client.get_experiment_by_name("test-sweep").experiment_id
+    first = {r.info.run_id: r.info.status for r in client.search_runs([exp])}
+    assert "RUNNING" not in first.values() and "KILLED" in first.values()
+    result = run_sweep(cfg, log=lambda _: None)
+    assert [t["status"] for t in result.trials] == ["FINISHED", "FINISHED"]
+    assert client.get_run(result.parent_run_id).info.status == "FINISHED"
+    parents = client.search_runs([exp], filter_string="tags.`vk.role` = 'sweep'")
+    assert len(parents) == 1  # the same parent run, resumed
+    assert result.champion is not None

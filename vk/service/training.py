@@ -355,6 +355,14 @@ def run_sweep(
             }
             log(f"[{trial.name}] already finished in run {run.info.run_id}: skipped")
             continue
+        stale = _find_runs(
+            client,
+            exp_id,
+            f"tags.`mlflow.parentRunId` = '{pid}' and tags.`vk.trial_hash` = '{th}' and attributes.status = 'RUNNING'",
+        )
+        for run in stale:  # left RUNNING by a sweep that died: closed, then the trial runs again
+            client.set_tag(run.info.run_id, "vk.error", "interrupted (closed by a resumed sweep)")
+            client.set_terminated(run.info.run_id, "KILLED")
         tags = {
             "mlflow.parentRunId": pid,
             "mlflow.runName": trial.name,
@@ -379,26 +387,35 @@ def run_sweep(
         f"{cfg.threads_per_trial} thread(s) each; MLflow {uri}"
     )
     started = time.perf_counter()
-    while pending:
-        ready, _ = ray.wait(list(pending), num_returns=1, timeout=progress_every)
-        if not ready:
-            _log_progress(client, pending.values(), started, log)
-            continue
-        trial, run_id = pending.pop(ready[0])
-        try:
-            out = ray.get(ready[0])
-        except Exception as exc:  # the worker died: the task never reached its own error handling
-            out = {"status": "FAILED", "error": f"worker lost: {type(exc).__name__}: {exc}"}
-            mark_failed(client, run_id, out["error"])
-        results[trial.name] = {"name": trial.name, "run_id": run_id, "reused": False, **out}
-        if out["status"] == "FINISHED":
-            v, t = out["val"], out["test"]
-            log(
-                f"[{trial.name}] finished: val rel err mean {100 * v['rel_err_mean']:.2f} %, "
-                f"test median rel err {100 * t['rel_err_median']:.2f} %, overest@5% (val) {100 * v['overest_5']:.2f} %"
-            )
-        else:
-            log(f"[{trial.name}] FAILED: {out['error']}")
+    try:
+        while pending:
+            ready, _ = ray.wait(list(pending), num_returns=1, timeout=progress_every)
+            if not ready:
+                _log_progress(client, pending.values(), started, log)
+                continue
+            trial, run_id = pending.pop(ready[0])
+            try:
+                out = ray.get(ready[0])
+            except Exception as exc:  # the worker died: the task never reached its own error handling
+                out = {"status": "FAILED", "error": f"worker lost: {type(exc).__name__}: {exc}"}
+                mark_failed(client, run_id, out["error"])
+            results[trial.name] = {"name": trial.name, "run_id": run_id, "reused": False, **out}
+            if out["status"] == "FINISHED":
+                v, t = out["val"], out["test"]
+                log(
+                    f"[{trial.name}] finished: val rel err mean {100 * v['rel_err_mean']:.2f} %, "
+                    f"test median rel err {100 * t['rel_err_median']:.2f} %, "
+                    f"overest@5% (val) {100 * v['overest_5']:.2f} %"
+                )
+            else:
+                log(f"[{trial.name}] FAILED: {out['error']}")
+    except BaseException:  # Ctrl-C or a driver error: close what is open, so the UI shows it; a re-run resumes
+        for ref, (_, run_id) in pending.items():
+            ray.cancel(ref, force=True)
+            client.set_tag(run_id, "vk.error", "interrupted (the sweep's driver stopped)")
+            client.set_terminated(run_id, "KILLED")
+        client.set_terminated(pid, "KILLED")
+        raise
     ordered = [results[t.name] for t in trials]
     champion = select_champion(ordered, cfg)
     if champion is not None:
