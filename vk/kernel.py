@@ -351,11 +351,12 @@ class Kernel:
     def casadi_callback(self, name: str = "phi"):
         """``phi(x)`` as a CasADi Function evaluated by numpy, with a numpy Jacobian.
 
-        The fast twin for a real-time MPC: value ~0.1 ms and Jacobian ~0.15 ms per call at
-        2 x 512 here, against ~1 ms and ~3 ms for the symbolic graph of :meth:`casadi`
-        (CasADi's dense products are not BLAS).  First derivatives only: use
+        The fast twin for a real-time MPC: value ~0.15 ms and Jacobian ~0.37 ms per call at
+        2 x 512 here (``vk bench kernel``), against ~0.9 ms and ~2.9 ms for the symbolic graph
+        of :meth:`casadi` (CasADi's dense products are not BLAS).  First derivatives only: use
         :meth:`casadi` where second derivatives are needed (an exact-Hessian IPOPT).
-        Keep a reference to the returned object while CasADi uses it.
+        Keep a reference to the returned object while CasADi uses it.  Like the numpy
+        single-point path, not thread-safe (one preallocated feature buffer per kernel).
         """
         return _callback_classes()(name, self)
 
