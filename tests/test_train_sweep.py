@@ -194,3 +194,20 @@ def test_an_interrupted_sweep_closes_its_runs_and_resumes(small_dataset, tmp_pat
     parents = client.search_runs([exp], filter_string="tags.`vk.role` = 'sweep'")
     assert len(parents) == 1  # the same parent run, resumed
     assert result.champion is not None
+
+
+def test_train_cli_prints_the_table_and_where_the_runs_are(small_dataset, tmp_path, capsys):
+    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    (tmp_path / "t.yaml").write_text(
+        json.dumps(
+            {"name": "cli", "dataset": str(small_dataset), "model": {"width": 16}, "optim": {"epochs": 2},
+             "slice_points": 0, "selection": {"max_overestimation": 1.0}, "mlflow": {"tracking_uri": uri}}
+        )
+    )  # fmt: skip
+    assert main(["train", "--config", str(tmp_path / "t.yaml")]) == 0
+    out = capsys.readouterr().out
+    assert "| base | FINISHED |" in out and "models:/vk-kernel@champion (version 1" in out
+    assert f"mlflow ui --backend-store-uri {uri}" in out
+    assert main(["train", "--config", str(tmp_path / "t.yaml"), "--json"]) == 0  # resumed: nothing to run
+    result = json.loads(capsys.readouterr().out)
+    assert result["trials"][0]["reused"] and str(result["champion"]["version"]) == "1"

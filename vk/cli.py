@@ -255,27 +255,14 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
 
 def _sweep_table(result) -> str:
-    lines = [
-        f"{'trial':<16} {'status':<9} {'val rel err':>11} {'val over@5%':>11} "
-        f"{'test median':>11} {'test p99':>9} {'test over@5%':>12}"
-    ]
-    for t in result.trials:
-        if t["status"] == "FINISHED":
-            v, s = t["val"], t["test"]
-            lines.append(
-                f"{t['name']:<16} {'FINISHED':<9} {100 * v['rel_err_mean']:>10.2f}% {100 * v['overest_5']:>10.2f}% "
-                f"{100 * s['rel_err_median']:>10.2f}% {100 * s['rel_err_p99']:>8.1f}% {100 * s['overest_5']:>11.2f}%"
-            )
-        else:
-            lines.append(f"{t['name']:<16} FAILED    {t.get('error', '')}")
+    from vk.service.training import sweep_table
+
     c = result.champion
     if c:
-        lines.append(
-            f"champion: {c['name']} -> models:/{c['model']}@{c['alias']} (version {c['version']}, run {c['run_id']})"
-        )
+        last = f"champion: {c['name']} -> models:/{c['model']}@{c['alias']} (version {c['version']}, run {c['run_id']})"
     else:
-        lines.append("no champion: no finished trial met the over-estimation bound")
-    return "\n".join(lines)
+        last = "no champion: no finished trial met the over-estimation bound"
+    return sweep_table(result.trials) + last
 
 
 def _cmd_kernel_predict(args: argparse.Namespace) -> int:

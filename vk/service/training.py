@@ -23,6 +23,7 @@ import hashlib
 import json
 import math
 import os
+import sys
 import tempfile
 import time
 import traceback
@@ -38,7 +39,7 @@ from vk.service.datasets import dataset_dir, load_dataset, read_manifest
 from vk.service.models import ARTIFACT, resolve_tracking_uri
 from vk.vboc import INPUT_COLUMNS
 
-__all__ = ["DatasetInfo", "SweepResult", "load_training_data", "resolve_dataset", "run_sweep"]
+__all__ = ["DatasetInfo", "SweepResult", "load_training_data", "resolve_dataset", "run_sweep", "sweep_table"]
 
 SPLITS = ("train", "val", "test")
 
@@ -435,7 +436,7 @@ def run_sweep(
 
 
 def _print(message: str) -> None:
-    print(message, flush=True)
+    print(message, file=sys.stderr, flush=True)  # progress on stderr: stdout stays for results (--json)
 
 
 def _log_progress(client, running, started: float, log: Callable[[str], None]) -> None:
@@ -499,10 +500,11 @@ def register(client, cfg: TrainConfig, champion: dict[str, Any], info: DatasetIn
             name, source, run_id=champion["run_id"], tags=tags, description=description
         )
     client.set_registered_model_alias(name, alias, version.version)
-    return {**champion, "model": name, "alias": alias, "version": version.version}
+    return {**champion, "model": name, "alias": alias, "version": str(version.version)}
 
 
-def _log_sweep_summary(client, parent_id: str, trials: list[dict[str, Any]], champion) -> None:
+def sweep_table(trials: list[dict[str, Any]]) -> str:
+    """The sweep's trials as a Markdown table (printed by ``vk train``, logged as ``sweep.md``)."""
     rows = [
         "| trial | status | val rel err mean | val overest@5% | test median rel err | test p99 | test overest@5% |",
         "|---|---|---|---|---|---|---|",
@@ -516,7 +518,11 @@ def _log_sweep_summary(client, parent_id: str, trials: list[dict[str, Any]], cha
             )
         else:
             rows.append(f"| {t['name']} | FAILED: {t.get('error', '')[:80]} | | | | | |")
-    text = "\n".join(rows) + "\n"
+    return "\n".join(rows) + "\n"
+
+
+def _log_sweep_summary(client, parent_id: str, trials: list[dict[str, Any]], champion) -> None:
+    text = sweep_table(trials)
     if champion:
         text += (
             f"\nchampion: {champion['name']} (run {champion['run_id']}), "
