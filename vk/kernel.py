@@ -34,6 +34,7 @@ import numpy as np
 from scipy.special import erf
 
 from vk.config import KernelArchConfig, validate
+from vk.files import atomic_write_text
 from vk.vboc import INPUT_COLUMNS
 
 __all__ = ["FORMAT", "Kernel", "KernelFormatError", "activation_casadi", "feature_params", "physics_features"]
@@ -418,7 +419,7 @@ class Kernel:
             "n_params": self.n_params,
             **self.meta,
         }
-        _atomic_write_text(out / "kernel.json", json.dumps(doc, indent=2, default=_json_default) + "\n")
+        atomic_write_text(out / "kernel.json", json.dumps(doc, indent=2, default=_json_default) + "\n")
         return out
 
     @classmethod
@@ -572,9 +573,3 @@ def _json_default(o):
     if isinstance(o, np.ndarray):
         return o.tolist()
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
-
-
-def _atomic_write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)

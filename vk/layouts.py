@@ -21,6 +21,7 @@ from pydantic import model_validator
 
 from vk.boxes import ObstacleSet
 from vk.config import ConfigError, Frozen, ObstacleSpec, Vec3, validate
+from vk.files import atomic_write_text
 
 __all__ = [
     "Layout",
@@ -123,10 +124,7 @@ def _write_json(path: str | os.PathLike, data: Any, overwrite: bool) -> Path:
     path = Path(path)
     if path.exists() and not overwrite:
         raise FileExistsError(f"{path} exists; pass overwrite=True to replace it")
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2) + "\n")
-    os.replace(tmp, path)
-    return path
+    return atomic_write_text(path, json.dumps(data, indent=2) + "\n")
 
 
 def write_obstacles(path: str | os.PathLike, obstacles: ObstacleSet, overwrite: bool = False) -> Path:

@@ -18,6 +18,7 @@ from pathlib import Path
 import ray
 
 from vk.config import ConfigError, VbocDatasetConfig
+from vk.files import atomic_write_text
 from vk.service.datasets import (
     code_version,
     config_hash,
@@ -73,9 +74,7 @@ def _fault_injection(index: int, out_dir: Path) -> None:
 
 
 def _write_json_atomic(path: Path, data: dict) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(data, indent=2) + "\n")
-    os.replace(tmp, path)
+    atomic_write_text(path, json.dumps(data, indent=2) + "\n")
 
 
 def _fmt_eta(seconds: float) -> str:
