@@ -184,12 +184,13 @@ def bench_kernel(kernel, calls: int = 2000, seed: int = 0) -> dict:
     """Time per call of phi and its input Jacobian at single points (the MPC's terminal use)."""
     import casadi as ca
 
-    from vk.config import VbocSamplingConfig
-    from vk.vboc import sample_problem
+    from vk.config import PlatformConfig, VbocSamplingConfig
+    from vk.vboc import roll_pitch_range, sample_problem
 
     rng = np.random.default_rng(seed)
-    r = kernel.features.get("r", 0.557)
-    X = np.array([sample_problem(rng, VbocSamplingConfig(), r, 0.13).vector for _ in range(max(calls, 1))])
+    platform, sampling = PlatformConfig(), VbocSamplingConfig()
+    r, tilt = kernel.features.get("r", platform.safety_radius), roll_pitch_range(platform, sampling)
+    X = np.array([sample_problem(rng, sampling, r, tilt).vector for _ in range(max(calls, 1))])
     x = ca.MX.sym("x", 15)
     f_explicit = kernel.casadi(explicit_jacobian=True)
     f_ad = kernel.casadi(explicit_jacobian=False)

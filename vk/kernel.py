@@ -21,7 +21,6 @@ The maths, for x = [eta, d, b] (15 inputs, :data:`vk.vboc.INPUT_COLUMNS`)::
 from __future__ import annotations
 
 import functools
-import hashlib
 import json
 import math
 import os
@@ -34,7 +33,7 @@ import numpy as np
 from scipy.special import erf
 
 from vk.config import KernelArchConfig, validate
-from vk.files import atomic_write_text
+from vk.files import atomic_write_text, sha256_file
 from vk.vboc import INPUT_COLUMNS
 
 __all__ = ["FORMAT", "Kernel", "KernelFormatError", "activation_casadi", "feature_params", "physics_features"]
@@ -282,7 +281,7 @@ class Kernel:
         return (float(phi[0]), g[0]) if single else (phi, g)
 
     def feature_values(self, X: np.ndarray) -> np.ndarray:
-        """The network's input features for rows of x, (n, 15) -> (n, 15 or 23)."""
+        """The network's input features for rows of x, (n, 15) -> (n, 15 or 27)."""
         if self.features["kind"] == "raw":
             return X
         if len(X) <= 16:  # a few points: the compiled CasADi function beats ~150 numpy calls on tiny arrays
@@ -298,7 +297,7 @@ class Kernel:
             import casadi as ca
 
             x = ca.SX.sym("x", N_INPUTS)
-            F = ca.vertcat(x, *physics_features([x[i] for i in range(N_INPUTS)], ca, self.features))
+            F = self._casadi_features(x)
             fun = ca.Function("features", [x], [F, ca.densify(ca.jacobian(F, x))])
             # one point per call (the MPC's use): CasADi's buffer interface on preallocated arrays
             # avoids the numpy <-> DM conversions (~50 us per call against ~3 us)
@@ -362,6 +361,7 @@ class Kernel:
         return _callback_classes()(name, self)
 
     def _casadi_features(self, x):
+        """The network's input features of a CasADi column x (SX or MX)."""
         import casadi as ca
 
         if self.features["kind"] == "raw":
@@ -404,7 +404,7 @@ class Kernel:
         tmp = tempfile.NamedTemporaryFile(dir=out, prefix=".weights-", delete=False)
         tmp.close()
         save_file(tensors, tmp.name, metadata={"format": FORMAT})
-        digest = _sha256(Path(tmp.name))
+        digest = sha256_file(Path(tmp.name))
         os.chmod(tmp.name, 0o644)  # NamedTemporaryFile creates 0600
         os.replace(tmp.name, out / "weights.safetensors")
         doc = {
@@ -446,7 +446,7 @@ class Kernel:
             raise KernelFormatError(f"{meta_path}: missing field {exc}") from None
         if not wfile.is_file():
             raise KernelFormatError(f"{wfile}: weights file missing")
-        if _sha256(wfile) != expected:
+        if sha256_file(wfile) != expected:
             raise KernelFormatError(f"{wfile}: checksum mismatch (file corrupt or replaced)")
         try:
             t = load_file(str(wfile))
@@ -557,14 +557,6 @@ def _dact_casadi(name: str, z):
     if name == "softplus":
         return ca.if_else(z > 20, 1, s)
     raise ValueError(f"unknown activation {name!r}")
-
-
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def _json_default(o):

@@ -80,9 +80,12 @@ class KernelNet(nn.Module):
             h = self.act(layer(h))
         return self.layers[-1](h).squeeze(-1) * self.out_scale + self.out_shift
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        t = self.pre_output(x)
+    def transform(self, t: torch.Tensor) -> torch.Tensor:
+        """phi from t: the output transform (exp or softplus)."""
         return torch.exp(t) if self.arch.output == "exp" else nn.functional.softplus(t)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.transform(self.pre_output(x))
 
     @classmethod
     def for_data(cls, arch: KernelArchConfig, X: np.ndarray, gamma: np.ndarray, features=None) -> KernelNet:
@@ -230,7 +233,7 @@ def fit(
         for i in range(0, n, o.batch_size):
             idx = perm[i : i + o.batch_size]
             t = net.pre_output(Xt[idx])
-            phi = torch.exp(t) if exp_out else nn.functional.softplus(t)
+            phi = net.transform(t)
             loss = _loss(o.loss, phi, t if exp_out else None, gt[idx], o.overestimate_weight)
             if not torch.isfinite(loss):
                 raise DivergedError(f"trial {trial.name}: loss is {loss.item()} at epoch {epoch} (lr {o.lr})")
@@ -243,7 +246,7 @@ def fit(
         net.eval()
         with torch.no_grad():
             tv = torch.cat([net.pre_output(Xv[i : i + 65536]) for i in range(0, len(Xv), 65536)])
-            phiv = torch.exp(tv) if exp_out else nn.functional.softplus(tv)
+            phiv = net.transform(tv)
             val_loss = _loss(o.loss, phiv, tv if exp_out else None, gv, o.overestimate_weight).item()
             val_rel = (torch.abs(phiv - gv) / gv).mean().item()
         if not math.isfinite(val_loss):

@@ -23,6 +23,7 @@ import pyarrow.parquet as pq
 
 import vk
 from vk.config import VbocDatasetConfig
+from vk.files import sha256_file
 from vk.vboc import INPUT_COLUMNS, VbocSolver, roll_pitch_range, sample_problem
 
 __all__ = [
@@ -66,10 +67,14 @@ SCHEMA = pa.schema(
 )
 
 
+def json_digest(data) -> str:
+    """12 hex digits of the SHA-256 of ``data`` as canonical JSON (sorted keys)."""
+    return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:12]
+
+
 def config_hash(cfg: VbocDatasetConfig) -> str:
     """Hash of everything that determines the dataset's content (not where or how many workers)."""
-    data = cfg.model_dump(mode="json", exclude={"root", "workers"})
-    return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:12]
+    return json_digest(cfg.model_dump(mode="json", exclude={"root", "workers"}))
 
 
 def dataset_dir(cfg: VbocDatasetConfig) -> Path:
@@ -104,14 +109,6 @@ def code_version() -> str:
     except (OSError, subprocess.SubprocessError):
         pass
     return vk.__version__
-
-
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with path.open("rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def content_hash(table: pa.Table) -> str:
@@ -187,7 +184,7 @@ def _shard_entry(index: int, path: Path, table: pa.Table, seconds: float | None)
         "file": path.name,
         "rows": table.num_rows,
         "labelled": int(pa.compute.sum(table.column("success")).as_py() or 0),
-        "sha256": _sha256(path),
+        "sha256": sha256_file(path),
         "content_sha256": content_hash(table),
         "seconds": seconds,
         "solve_seconds": float(pa.compute.sum(table.column("solve_time_s")).as_py() or 0.0),
@@ -215,7 +212,7 @@ def load_dataset(path: str | os.PathLike, labelled_only: bool = True, verify: bo
     frames = []
     for entry in manifest["shards"]:
         file = folder / entry["file"]
-        if verify and _sha256(file) != entry["sha256"]:
+        if verify and sha256_file(file) != entry["sha256"]:
             raise ValueError(f"{file}: checksum differs from the manifest (corrupt or replaced); re-run generation")
         frames.append(pq.read_table(file).to_pandas())
     df = pd.concat(frames, ignore_index=True) if frames else SCHEMA.empty_table().to_pandas()

@@ -19,7 +19,6 @@ add a second bookkeeping layer beside MLflow without being used.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import math
 import os
@@ -35,7 +34,8 @@ from typing import Any
 import numpy as np
 
 from vk.config import ConfigError, TrainConfig, TrialConfig, load_vboc
-from vk.service.datasets import dataset_dir, load_dataset, read_manifest
+from vk.files import sha256_file
+from vk.service.datasets import dataset_dir, json_digest, load_dataset, read_manifest
 from vk.service.models import ARTIFACT, resolve_tracking_uri
 from vk.vboc import INPUT_COLUMNS
 
@@ -101,7 +101,7 @@ def load_training_data(ref: str, split) -> tuple[dict[str, tuple[np.ndarray, np.
         path=str(folder.resolve()),
         name=manifest["name"],
         config_hash=manifest["config_hash"],
-        manifest_sha256=hashlib.sha256((folder / "manifest.json").read_bytes()).hexdigest(),
+        manifest_sha256=sha256_file(folder / "manifest.json"),
         labelled=len(df),
         horizon=int(manifest["horizon"]),
         dt=float(manifest["dt"]),
@@ -124,12 +124,12 @@ def _flatten(prefix: str, data: Any) -> dict[str, Any]:
 
 def trial_hash(trial: TrialConfig, info: DatasetInfo, cfg: TrainConfig) -> str:
     doc = {"trial": trial.model_dump(mode="json"), "data": info.config_hash, "split": cfg.split.model_dump()}
-    return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:12]
+    return json_digest(doc)
 
 
 def sweep_hash(cfg: TrainConfig, info: DatasetInfo) -> str:
     doc = {"cfg": cfg.model_dump(mode="json", exclude={"mlflow"}), "data": info.config_hash}
-    return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:12]
+    return json_digest(doc)
 
 
 # --- one trial (runs inside a Ray task, or inline) ---------------------------------------------
@@ -165,12 +165,8 @@ def run_trial(
         epochs = trial.optim.epochs
 
         def on_epoch(row: dict[str, float]) -> None:
-            from mlflow.entities import Metric
-
             e = int(row["epoch"])
-            now = int(time.time() * 1000)
-            metrics = [Metric(k, float(v), now, e) for k, v in row.items() if k != "epoch"]
-            client.log_batch(run_id, metrics=metrics)
+            client.log_batch(run_id, metrics=_metric_list({k: v for k, v in row.items() if k != "epoch"}, step=e))
             if e == 1 or e % 10 == 0 or e == epochs:
                 spent = time.perf_counter() - t0
                 print(
@@ -239,11 +235,11 @@ def run_trial(
         return {"status": "FAILED", "error": f"{type(exc).__name__}: {exc}"}
 
 
-def _metric_list(values: dict[str, float]):
+def _metric_list(values: dict[str, float], step: int = 0):
     from mlflow.entities import Metric
 
     now = int(time.time() * 1000)
-    return [Metric(k, float(v), now, 0) for k, v in values.items() if math.isfinite(float(v))]
+    return [Metric(k, float(v), now, step) for k, v in values.items() if math.isfinite(float(v))]
 
 
 def mark_failed(client, run_id: str, error: str, trace: str | None = None) -> None:
@@ -338,11 +334,8 @@ def run_sweep(
     task = ray.remote(num_cpus=cfg.threads_per_trial, max_retries=0)(run_trial)
     for trial in trials:
         th = trial_hash(trial, info, cfg)
-        done = _find_runs(
-            client,
-            exp_id,
-            f"tags.`mlflow.parentRunId` = '{pid}' and tags.`vk.trial_hash` = '{th}' and attributes.status = 'FINISHED'",
-        )
+        earlier = _find_runs(client, exp_id, f"tags.`mlflow.parentRunId` = '{pid}' and tags.`vk.trial_hash` = '{th}'")
+        done = [r for r in earlier if r.info.status == "FINISHED"]
         if done:
             run = done[0]
             m = run.data.metrics
@@ -356,12 +349,9 @@ def run_sweep(
             }
             log(f"[{trial.name}] already finished in run {run.info.run_id}: skipped")
             continue
-        stale = _find_runs(
-            client,
-            exp_id,
-            f"tags.`mlflow.parentRunId` = '{pid}' and tags.`vk.trial_hash` = '{th}' and attributes.status = 'RUNNING'",
-        )
-        for run in stale:  # left RUNNING by a sweep that died: closed, then the trial runs again
+        for run in (
+            r for r in earlier if r.info.status == "RUNNING"
+        ):  # left RUNNING by a sweep that died: closed, then the trial runs again
             client.set_tag(run.info.run_id, "vk.error", "interrupted (closed by a resumed sweep)")
             client.set_terminated(run.info.run_id, "KILLED")
         tags = {
