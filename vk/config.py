@@ -21,16 +21,22 @@ import yaml
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 __all__ = [
+    "AbortConfig",
     "BoxConfig",
     "ConfigError",
+    "FeasibilityConfig",
     "KernelArchConfig",
     "KernelOptimConfig",
     "KernelSplitConfig",
     "MlflowConfig",
+    "MpcConfig",
     "ObstacleSpec",
+    "PlantConfig",
     "PlatformConfig",
     "ScenarioConfig",
     "SelectionConfig",
+    "SolverConfig",
+    "TerminalConfig",
     "TrainConfig",
     "TrialConfig",
     "TrialSpec",
@@ -38,6 +44,8 @@ __all__ = [
     "VbocOcpConfig",
     "VbocSamplingConfig",
     "load_config",
+    "load_mpc",
+    "load_plant",
     "load_platform",
     "load_scenario",
     "load_train",
@@ -370,6 +378,125 @@ class TrainConfig(Frozen):
         return out
 
 
+# --- the safe MPC, the abort procedure and the simulated plant --------------------------------
+
+Vec6 = tuple[Real, Real, Real, Real, Real, Real]
+NonNegReal = Annotated[float, Field(strict=True, ge=0, allow_inf_nan=False)]
+Weights12 = tuple[
+    NonNegReal, NonNegReal, NonNegReal, NonNegReal, NonNegReal, NonNegReal,
+    NonNegReal, NonNegReal, NonNegReal, NonNegReal, NonNegReal, NonNegReal,
+]  # fmt: skip
+
+
+class TerminalConfig(Frozen):
+    """The terminal set X_N (paper eq. 10).
+
+    ``kernel``: (1 - alpha) phi(eta_N, d_N, b*(p_N)) >= ||nu_N|| with the learned kernel
+    (``model``: a kernel reference, see ``vk kernel info``; None = the shipped kernel);
+    ``equilibrium``: nu_N = 0; ``none``.  ``norm_eps`` smooths ||nu|| inside the solver;
+    ``upper`` is the finite upper bound given to the QP for the one-sided kernel row.
+    """
+
+    kind: Literal["kernel", "equilibrium", "none"] = "kernel"
+    alpha: Fraction = 0.05
+    model: str | None = None
+    norm_eps: PosReal = 1e-3
+    upper: PosReal = 100.0
+
+
+class SolverConfig(Frozen):
+    """Sequential quadratic programming over compiled CasADi functions and HPIPM.
+
+    ``iterations`` Gauss-Newton SQP steps per control step (1: a real-time iteration),
+    warm-started by shifting the previous plan; ``init_iterations`` on the first step (from
+    hover), stopping early once the largest step is below ``step_tol``.  ``qp_max_iter``
+    caps HPIPM's interior-point iterations; each step is shortened by backtracking (at most
+    ``line_search_steps`` halvings) until an l1 merit function decreases; a QP that fails or hits the cap makes the step
+    infeasible.  ``compile``: generate and compile the stage functions with the system C
+    compiler (falls back to CasADi's virtual machine, with a warning, when none works).
+    """
+
+    iterations: PosInt = 1
+    init_iterations: PosInt = 30
+    step_tol: PosReal = 1e-6
+    line_search_steps: Annotated[int, Field(strict=True, ge=0, le=30)] = 6
+    qp_max_iter: PosInt = 60
+    hpipm_mode: Literal["speed_abs", "speed", "balance", "robust"] = "speed_abs"
+    compile: bool = True
+
+
+class FeasibilityConfig(Frozen):
+    """How far the plan, rolled out on the prediction model, may violate a constraint and still count as feasible.
+
+    Position in m (beyond the box eroded by r: 0 means the r-sphere may touch a face, never
+    cross it), attitude in rad, terminal constraint in m/s (kernel margin, or ||nu_N|| for
+    ``equilibrium``).
+    """
+
+    position_tol: NonNegReal = 0.0
+    attitude_tol: PosReal = 0.01
+    terminal_tol: PosReal = 0.02
+
+
+class AbortConfig(Frozen):
+    """The safe-abort procedure (paper Sec. IV-B): after N infeasible steps, stop within the last box.
+
+    The abort OCP has ``horizon`` M steps of the MPC's sample time, starts at the last
+    feasible plan's terminal state, stays in that plan's box and ends at rest (x_M = x_{M-1});
+    its cost tracks rest at the starting position, level attitude, same yaw.  Solved by IPOPT
+    when the first infeasible step occurs, so it is ready N - 1 steps before it is needed.
+    """
+
+    enabled: bool = True
+    horizon: Annotated[int, Field(strict=True, ge=2, le=1000)] = 50
+    tol: Annotated[float, Field(strict=True, gt=0, lt=1)] = 1e-6
+    max_iter: PosInt = 500
+
+
+class MpcConfig(Frozen):
+    """The terminal-constraint MPC (paper eq. 9-10) and its solver.
+
+    Stage cost ||x_k - x_r||_Q^2 + ||u_k - u_r||_R^2 on the input normalised by u_max (u_r = 0
+    as in the paper, or ``input_reference: hover``); terminal cost with P (None: P = Q).
+    ``horizon`` N steps of ``ts`` seconds, each integrated by ``substeps`` RK4 steps.
+    The solver keeps positions in the greedy box eroded by r + ``box_margin`` (m), so that the
+    rollout of a real-time iteration, which differs slightly from the QP's linear prediction,
+    stays within the box eroded by r, where it is checked.
+    """
+
+    name: str = "paper"
+    horizon: Annotated[int, Field(strict=True, ge=2, le=500)] = 60
+    ts: Annotated[float, Field(strict=True, gt=0, le=1.0)] = 0.02
+    substeps: Annotated[int, Field(strict=True, ge=1, le=100)] = 1
+    q: Weights12 = (100.0,) * 6 + (10.0,) * 3 + (50.0,) * 3
+    r: PosReal = 1.0
+    p: Weights12 | None = None
+    input_reference: Literal["zero", "hover"] = "zero"
+    box_margin: NonNegReal = 0.01
+    terminal: TerminalConfig = TerminalConfig()
+    solver: SolverConfig = SolverConfig()
+    feasibility: FeasibilityConfig = FeasibilityConfig()
+    abort: AbortConfig = AbortConfig()
+
+
+class PlantConfig(Frozen):
+    """The simulated vehicle: RK4 at ``dt`` with the input held over each control sample.
+
+    Model mismatch scales the true mass, inertia and rotor coefficients (thrust and drag
+    torque together) against the platform the controller knows; ``input_noise`` adds Gaussian
+    noise of that standard deviation (fraction of u_max) to every applied input, clipped to the
+    admissible range, drawn from ``seed``.  Defaults: the nominal plant.
+    """
+
+    name: str = "nominal"
+    dt: Annotated[float, Field(strict=True, gt=0, le=0.1)] = 1e-4
+    mass_scale: PosReal = 1.0
+    inertia_scale: PosReal = 1.0
+    thrust_scale: PosReal = 1.0
+    input_noise: Annotated[float, Field(strict=True, ge=0, le=1)] = 0.0
+    seed: Annotated[int, Field(strict=True, ge=0)] = 0
+
+
 ModelT = TypeVar("ModelT", bound=BaseModel)
 
 _KINDS: dict[type[BaseModel], str] = {
@@ -377,6 +504,8 @@ _KINDS: dict[type[BaseModel], str] = {
     ScenarioConfig: "scenario",
     VbocDatasetConfig: "vboc",
     TrainConfig: "train",
+    MpcConfig: "mpc",
+    PlantConfig: "plant",
 }
 
 
@@ -498,6 +627,16 @@ def load_vboc(ref: str | os.PathLike = "quick") -> VbocDatasetConfig:
 def load_train(ref: str | os.PathLike = "quick") -> TrainConfig:
     """Load a training sweep preset (``quick``, ``paper``) or YAML file."""
     return load_config(TrainConfig, ref)
+
+
+def load_mpc(ref: str | os.PathLike = "paper") -> MpcConfig:
+    """Load an MPC preset (default: the paper's controller) or YAML file."""
+    return load_config(MpcConfig, ref)
+
+
+def load_plant(ref: str | os.PathLike = "nominal") -> PlantConfig:
+    """Load a plant preset (``nominal``, ``mismatch``) or YAML file."""
+    return load_config(PlantConfig, ref)
 
 
 def load_scenario(ref: str | os.PathLike = "paper") -> ScenarioConfig:

@@ -1,0 +1,321 @@
+"""Gauss-Newton SQP over compiled CasADi functions and HPIPM: the MPC's real-time solver.
+
+Each iteration linearises the OCP of :mod:`vk.ocp` at the current guess (x_bar, u_bar):
+
+    x_{k+1} = A_k x_k + B_k u_k + c_k,     c_k = F(x_bar_k, u_bar_k) - A_k x_bar_k - B_k u_bar_k
+    G x_N >= G x_bar_N - h(x_bar_N)        (kernel terminal constraint, h and G from numpy)
+
+and solves the resulting QP (cost exact: it is quadratic) for the step w - w_bar with HPIPM
+through CasADi's ``hpipm`` conic plugin (in the step, HPIPM's start at zero is near the
+solution: ~12 interior-point iterations instead of ~18 for the same QP in w); the step is
+shortened by a backtracking line search on an l1 merit function.  With one iteration per
+control step, warm-started by shifting the previous plan, this is a real-time iteration.
+
+What makes it fast (each choice measured in ``vk bench mpc``): one stage's RK4 step and its
+Jacobians generated as C and compiled once, mapped over the horizon; the kernel's value and
+gradient in numpy; the QP matrices assembled in numpy by a fixed permutation; every CasADi
+call through ``Function.buffer()`` on preallocated arrays (no numpy <-> DM conversions).
+A QP that fails (infeasible, iteration cap, NaN) raises inside HPIPM's plugin and is
+reported as such, never returned as a solution.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import os
+import subprocess
+import sys
+import tempfile
+import time
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from vk.boxes import Box
+from vk.config import SolverConfig
+from vk.dynamics import NX, rk4
+from vk.ocp import NU, OcpProblem
+
+__all__ = ["SqpResult", "SqpSolver", "compile_function"]
+
+
+def _cache_dir() -> Path:
+    root = os.environ.get("VK_CACHE") or os.path.join(os.path.expanduser("~"), ".cache", "vk")
+    return Path(root) / "casadi"
+
+
+def compile_function(f: ca.Function, cache: Path | None = None) -> ca.Function:
+    """``f`` generated as C, compiled with the system C compiler and loaded (cached by source hash).
+
+    Falls back to ``f`` itself (CasADi's virtual machine) with a warning when compiling fails.
+    """
+    cg = ca.CodeGenerator(f"{f.name()}.c", {"with_header": False})
+    cg.add(f)
+    src = cg.dump()
+    cc = os.environ.get("CC", "gcc")
+    flags = ["-O2", "-fPIC", "-shared"]
+    digest = hashlib.sha256((src + cc + " ".join(flags)).encode()).hexdigest()[:16]
+    cache = cache or _cache_dir()
+    so = cache / f"{f.name()}-{digest}.so"
+    if not so.exists():
+        try:
+            cache.mkdir(parents=True, exist_ok=True)
+            with tempfile.TemporaryDirectory(dir=cache) as tmp:
+                c_file = Path(tmp) / f"{f.name()}.c"
+                c_file.write_text(src)
+                out = Path(tmp) / "f.so"
+                subprocess.run([cc, *flags, "-o", str(out), str(c_file)], check=True, capture_output=True)
+                os.replace(out, so)  # atomic: a concurrent build of the same source is harmless
+        except (OSError, subprocess.CalledProcessError) as exc:
+            detail = exc.stderr.decode(errors="replace")[:300] if hasattr(exc, "stderr") and exc.stderr else exc
+            warnings.warn(f"could not compile {f.name()} ({detail}); using CasADi's VM (slower)", stacklevel=2)
+            return f
+    return ca.external(f.name(), str(so))
+
+
+_DEVNULL: list[int] = []
+
+
+@contextlib.contextmanager
+def _quiet_stderr():
+    """Silence file descriptor 2 (a failing conic prints its whole problem there): a few syscalls."""
+    if not _DEVNULL:
+        _DEVNULL.append(os.open(os.devnull, os.O_WRONLY))
+    sys.stderr.flush()
+    saved = os.dup(2)
+    os.dup2(_DEVNULL[0], 2)
+    try:
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+
+
+class _Buffered:
+    """A CasADi Function called through ``buffer()`` on fixed numpy arrays."""
+
+    def __init__(self, f: ca.Function):
+        self.f = f
+        self.args = [np.zeros(f.nnz_in(i)) for i in range(f.n_in())]
+        self.res = [np.zeros(f.nnz_out(i)) for i in range(f.n_out())]
+        self._buf, self._trigger = f.buffer()
+        for i, a in enumerate(self.args):
+            self._buf.set_arg(i, memoryview(a))
+        for i, r in enumerate(self.res):
+            self._buf.set_res(i, memoryview(r))
+
+    def __call__(self) -> None:
+        self._trigger()
+
+
+@dataclass
+class SqpResult:
+    """Outcome of :meth:`SqpSolver.solve`: the last QP's solution as w, and where time went (ms)."""
+
+    w: np.ndarray
+    success: bool
+    status: str
+    iterations: int
+    step: float  # max |w_new - w_old| of the last iteration
+    timings: dict[str, float] = field(default_factory=dict)
+
+
+class SqpSolver:
+    """Real-time iteration / capped SQP for one :class:`OcpProblem`, built once and reused."""
+
+    def __init__(self, problem: OcpProblem, cfg: SolverConfig | None = None, terminal_upper: float = 100.0):
+        self.problem = pb = problem
+        self.cfg = cfg = cfg or SolverConfig()
+        self.terminal_upper = terminal_upper
+        N = pb.horizon
+        t0 = time.perf_counter()
+        x, u = ca.SX.sym("x", NX), ca.SX.sym("u", NU)
+        xn = rk4(pb.model.f_casadi, x, u * pb.model.u_max, pb.ts, pb.substeps)
+        lin = ca.Function("vk_stage_lin", [x, u], [xn, ca.densify(ca.jacobian(xn, x)), ca.densify(ca.jacobian(xn, u))])
+        step = ca.Function("vk_stage", [x, u], [xn])
+        if cfg.compile:
+            lin, step = compile_function(lin), compile_function(step)
+        self._lin = _Buffered(lin.map(N, "serial"))
+        self._roll = _Buffered(step.mapaccum("vk_rollout", N))
+        self._shoot = _Buffered(step.map(N, "serial"))
+        self.has_kernel_row = pb.terminal == "kernel"
+        self._build_qp()
+        self.build_seconds = time.perf_counter() - t0
+
+    # --- the QP's structure -------------------------------------------------------------------
+
+    def _build_qp(self) -> None:
+        pb, N = self.problem, self.problem.horizon
+        nw, ns = pb.nw, NX + NU
+        rows, cols, src = [], [], []
+        nA, nB = NX * NX * N, NX * NU * N
+        for k in range(N):
+            i, j = np.meshgrid(np.arange(NX), np.arange(NX), indexing="ij")
+            rows.append((NX * k + i).ravel())
+            cols.append((ns * k + j).ravel())
+            src.append((i + NX * (NX * k + j)).ravel())
+            i, j = np.meshgrid(np.arange(NX), np.arange(NU), indexing="ij")
+            rows.append((NX * k + i).ravel())
+            cols.append((ns * k + NX + j).ravel())
+            src.append((nA + i + NX * (NU * k + j)).ravel())
+            rows.append(NX * k + np.arange(NX))
+            cols.append(ns * (k + 1) + np.arange(NX))
+            src.append(nA + nB + NX * k + np.arange(NX))
+        n_rows = NX * N
+        if self.has_kernel_row:
+            rows.append(np.full(NX, n_rows))
+            cols.append(ns * N + np.arange(NX))
+            src.append(nA + nB + NX * N + np.arange(NX))
+            n_rows += 1
+        rows, cols, src = np.concatenate(rows), np.concatenate(cols), np.concatenate(src)
+        order = np.lexsort((rows, cols))  # CCS: by column, then row
+        rows, cols = rows[order], cols[order]
+        self._perm = src[order]
+        colptr = np.searchsorted(cols, np.arange(nw + 1))
+        self._a_sp = a_sp = ca.Sparsity(n_rows, nw, colptr.tolist(), rows.tolist())
+        h_sp = ca.Sparsity.diag(nw)
+        self._source = np.zeros(nA + nB + NX * N + (NX if self.has_kernel_row else 0))
+        self._source[nA + nB : nA + nB + NX * N] = -1.0
+        self._n_rows = n_rows
+        opts = {
+            "N": N,
+            "nx": [NX] * (N + 1),
+            "nu": [NU] * N + [0],
+            "ng": [0] * N + [1 if self.has_kernel_row else 0],
+            "hpipm": {"mode": self.cfg.hpipm_mode, "iter_max": self.cfg.qp_max_iter},
+            "error_on_fail": True,
+            "print_problem": False,
+        }
+        qp = ca.conic("vk_qp", "hpipm", {"h": h_sp, "a": a_sp}, opts)
+        # HPIPM is called inside a small MX function (calling buffer() on the conic itself does not
+        # refresh its outputs); every input is a symbol and every output is used: a constant input
+        # or an unused output (a null pointer) makes the plugin crash.
+        syms = [ca.MX.sym(qp.name_in(i), qp.sparsity_in(i).nnz()) for i in range(10)]
+        args = [ca.MX(qp.sparsity_in(i), syms[i]) if i in (0, 2) else syms[i] for i in range(10)]
+        out = qp.call([*args, ca.MX(0, 1), ca.MX(0, 1)])
+        self._qp = _Buffered(ca.Function("vk_qp_call", syms, out))
+        H, g = pb.cost_diagonal()
+        self._qp.args[0][:] = H
+        self._qp.args[1][:] = g
+        self._H, self._g = H, g  # the QP's gradient is g + H w_bar (it is solved for the step)
+        self._xi, self._ui = pb.x_index(), pb.u_index()
+        self.mu = 1.0  # penalty of the l1 merit function, only ever increased
+        # HPIPM's plugin returns multipliers for the terminal row only, not for the dynamics: their
+        # penalty is a fixed multiple (the cost-to-go gradients are O(1e3) with the paper's weights)
+        self.gap_weight = 1e2
+
+    def _violation(self, w: np.ndarray, lbw: np.ndarray, ubw: np.ndarray, box: Box) -> float:
+        """l1 norm of the constraint violation of w: dynamics gaps, bounds, terminal constraint."""
+        N = self.problem.horizon
+        X, U = w[self._xi], w[self._ui]
+        sh = self._shoot
+        sh.args[0][:] = X[:N].ravel()
+        sh.args[1][:] = U.ravel()
+        sh()
+        v = self.gap_weight * np.abs(sh.res[0] - X[1:].ravel()).sum()
+        v += np.maximum(lbw - w, 0).sum() + np.maximum(w - ubw, 0).sum()
+        if self.has_kernel_row:
+            v += max(0.0, -self.problem.kernel.value(X[N], box.lo, box.hi))
+        return float(v)
+
+    def _cost(self, w: np.ndarray) -> float:
+        return float(0.5 * w @ (self._H * w) + self._g @ w)
+
+    # --- solving ------------------------------------------------------------------------------
+
+    def rollout(self, x0: np.ndarray, U: np.ndarray) -> np.ndarray:
+        """States x_0..x_N (N+1, 12) of the prediction model from x0 under normalised inputs U (N, 6)."""
+        r = self._roll
+        r.args[0][:] = x0
+        r.args[1][:] = U.ravel()  # (N, 6) row-major == 6 x N column-major
+        r()
+        return np.vstack([x0, r.res[0].reshape(-1, NX)])
+
+    def solve(self, x0: np.ndarray, box: Box, w: np.ndarray, iterations: int | None = None) -> SqpResult:
+        """Up to ``iterations`` SQP steps from the guess ``w`` (its x_0 is replaced by ``x0``)."""
+        pb, N, cfg = self.problem, self.problem.horizon, self.cfg
+        iterations = cfg.iterations if iterations is None else iterations
+        w = w.copy()
+        w[self._xi[0]] = x0
+        lbw, ubw = pb.bounds(x0, box)
+        qa = self._qp.args
+        lo, hi = box.lo, box.hi
+        times = {"linearize": 0.0, "kernel": 0.0, "qp": 0.0}
+        step, status, done = np.inf, "ok", 0
+        nA, nB = NX * NX * N, NX * NU * N
+        src, lin = self._source, self._lin
+        for _ in range(iterations):
+            t0 = time.perf_counter()
+            X, U = w[self._xi], w[self._ui]
+            lin.args[0][:] = X[:N].ravel()
+            lin.args[1][:] = U.ravel()
+            lin()
+            # QP in the step dw = w - w_bar: A_k dx_k + B_k du_k - dx_{k+1} = x_bar_{k+1} - F(x_bar_k, u_bar_k)
+            gap = X[1:].ravel() - lin.res[0]
+            src[:nA], src[nA : nA + nB] = lin.res[1], lin.res[2]
+            qa[3][: NX * N] = gap
+            qa[4][: NX * N] = gap
+            t1 = time.perf_counter()
+            h = 0.0
+            if self.has_kernel_row:
+                h, G = pb.kernel.value_and_grad(X[N], lo, hi)
+                src[nA + nB + NX * N :] = G
+                qa[3][-1] = -h
+                qa[4][-1] = self.terminal_upper - h
+            t2 = time.perf_counter()
+            qa[1][:] = self._g + self._H * w
+            qa[2][:] = src[self._perm]
+            qa[5][:] = lbw - w
+            qa[6][:] = ubw - w
+            try:
+                with _quiet_stderr():
+                    self._qp()
+            except RuntimeError as exc:
+                status = "qp_failed: " + str(exc).strip().splitlines()[-1][:120]
+            t3 = time.perf_counter()
+            times["linearize"] += (t1 - t0) * 1e3
+            times["kernel"] += (t2 - t1) * 1e3
+            times["qp"] += (t3 - t2) * 1e3
+            done += 1
+            if status != "ok":
+                break
+            dw = self._qp.res[0]
+            if not np.all(np.isfinite(dw)):
+                status = "qp_failed: non-finite solution"
+                break
+            v0 = (
+                self.gap_weight * np.abs(gap).sum()
+                + max(0.0, -h)
+                + np.maximum(lbw - w, 0).sum()
+                + np.maximum(w - ubw, 0).sum()
+            )
+            w, step = self._line_search(w, dw.copy(), v0, lbw, ubw, box)
+            times["line_search"] = times.get("line_search", 0.0) + (time.perf_counter() - t3) * 1e3
+            if step < cfg.step_tol:
+                break
+        return SqpResult(w, status == "ok", status, done, step, times)
+
+    def _line_search(self, w, dw, v0, lbw, ubw, box) -> tuple[np.ndarray, float]:
+        """Backtracking on the l1 merit f + mu * violation (full step when it decreases enough).
+
+        Without it, full Gauss-Newton steps can cycle where the kernel bends sharply (a wall
+        ahead of the terminal velocity switches phi between two regimes).
+        """
+        lam = self._qp.res[2]
+        self.mu = max(self.mu, 2.0 * float(np.abs(lam).max(initial=0.0)))
+        m0 = self._cost(w) + self.mu * v0
+        slope = float((self._H * w + self._g) @ dw) - self.mu * v0
+        a = 1.0
+        for _ in range(self.cfg.line_search_steps):
+            trial = w + a * dw
+            if self._cost(trial) + self.mu * self._violation(trial, lbw, ubw, box) <= m0 + 1e-4 * a * min(slope, 0.0):
+                break
+            a *= 0.5
+        else:
+            trial = w + a * dw  # smallest step tried: still progress, and the QP decides feasibility
+        self.last_alpha = a
+        return trial, float(a * np.abs(dw).max())
