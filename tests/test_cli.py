@@ -58,9 +58,9 @@ def test_box_errors_are_clear(tmp_path, capsys):
     assert "--half-width" in capsys.readouterr().err
 
 
-def test_run_writes_summary_and_png_and_never_overwrites(tmp_path, capsys):
+def test_scene_writes_summary_and_png_and_never_overwrites(tmp_path, capsys):
     out = tmp_path / "run"
-    assert main(["run", "--out", str(out)]) == 0
+    assert main(["scene", "--out", str(out)]) == 0
     text = capsys.readouterr().out
     assert "greedy box (robust)" in text and "wrote" in text
     summary = json.loads((out / "summary.json").read_text())
@@ -70,15 +70,16 @@ def test_run_writes_summary_and_png_and_never_overwrites(tmp_path, capsys):
     png = (out / "scene.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
     before = (out / "summary.json").read_text()
-    assert main(["run", "--out", str(out)]) == 1
+    assert main(["scene", "--out", str(out)]) == 1
     assert "already holds a run" in capsys.readouterr().err
     assert (out / "summary.json").read_text() == before
 
 
-def test_run_rejects_a_bad_scenario(tmp_path, capsys):
+@pytest.mark.parametrize("command", ["scene", "run", "simulate"])
+def test_bad_scenario_is_rejected_before_anything_is_written(tmp_path, capsys, command):
     bad = tmp_path / "s.yaml"
     bad.write_text("name: s\ntarget: [1, 0, 1, 0, 0, 0]\nduration: 0\n")
-    assert main(["run", "--scenario", str(bad), "--out", str(tmp_path / "o")]) == 2
+    assert main([command, "--scenario", str(bad), "--out", str(tmp_path / "o")]) == 2
     assert "duration" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
 
@@ -112,8 +113,9 @@ def test_console_script_and_job_entrypoint(tmp_path):
         cwd=tmp_path,
     )
     assert res.returncode == 0, res.stderr
-    assert json.loads(res.stdout)["scenario"] == "paper"
-    assert (tmp_path / "j" / "scene.png").exists()
+    summary = json.loads(res.stdout)
+    assert summary["scenario"] == "paper" and summary["reached_target"]
+    assert (tmp_path / "j" / "trajectory.parquet").exists() and (tmp_path / "j" / "snapshots.png").exists()
 
 
 def test_vboc_solve_json(capsys):

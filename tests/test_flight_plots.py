@@ -73,6 +73,7 @@ def _close_figures():
 
 def test_write_flight_figures_writes_three_pngs(trajectory, obstacles, tmp_path):
     out = tmp_path / "figs"
+    open_before = plt.get_fignums()
     paths = write_flight_figures(trajectory, obstacles, R, TARGET, out)
     assert [p.name for p in paths] == ["snapshots.png", "tracking.png", "solve_times.png"]
     for p in paths:
@@ -82,7 +83,7 @@ def test_write_flight_figures_writes_three_pngs(trajectory, obstacles, tmp_path)
         assert 300 < h < 3000 and 500 < w < 3000
     h, w, _ = mpimg.imread(paths[0]).shape
     assert w > h  # 2 x 3 panels
-    assert plt.get_fignums() == []  # closed
+    assert plt.get_fignums() == open_before  # its own figures are closed
 
 
 def test_snapshots_panels_share_limits(trajectory, obstacles):

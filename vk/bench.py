@@ -16,7 +16,7 @@ import numpy as np
 from vk.boxes import Box, ObstacleSet
 from vk.shrinking import greedy_box
 
-__all__ = ["bench_box", "bench_kernel", "box_quality", "can_grow", "random_scene"]
+__all__ = ["bench_box", "bench_kernel", "bench_mpc", "box_quality", "can_grow", "random_scene"]
 
 
 def random_scene(
@@ -221,3 +221,69 @@ def bench_kernel(kernel, calls: int = 2000, seed: int = 0) -> dict:
         t = np.array(times) * 1e6
         out[name] = {"median": float(np.median(t)), "p99": float(np.quantile(t, 0.99)), "calls": n}
     return {"architecture": kernel.arch.model_dump(), "n_params": kernel.n_params, "per_call_us": out}
+
+
+def bench_mpc(scenario, cfg, kernel=None, baseline_every: int = 10, baseline_max_iter: int = 500) -> dict:
+    """Time every MPC step of the scenario's closed-loop flight, against IPOPT on the same steps.
+
+    The flight is the real one (MPC + safe abort, nominal plant).  At every
+    ``baseline_every``-th step the full NLP of the same OCP (same state, same box, warm-started
+    from the same shifted plan) is solved by IPOPT with an exact Hessian; ``speedup`` is the
+    IPOPT median over the real-time median.  The first step (cold start, many SQP
+    iterations) is reported apart and left out of the statistics.
+    """
+    from vk.abort import SafeAbort
+    from vk.config import PlantConfig
+    from vk.mpc import MpcController
+    from vk.ocp import IpoptReference
+    from vk.simulation import Plant
+
+    mpc = MpcController(cfg, scenario.platform, np.array(scenario.target), scenario.box, kernel)
+    sup = SafeAbort(mpc, cfg.abort)
+    ref = IpoptReference(mpc.problem, tol=1e-6, max_iter=baseline_max_iter)
+    obstacles = ObstacleSet.from_specs(scenario.obstacles)
+    x0 = np.zeros(12)
+    x0[:3] = scenario.start
+    plant = Plant(scenario.platform, PlantConfig(), cfg.ts, x0)
+    steps = round(scenario.duration / cfg.ts)
+    ms, phases, base, base_ok, modes = [], [], [], 0, []
+    first = float("nan")
+    for k in range(steps):
+        x = plant.x.copy()
+        guess = mpc._shifted(x) if k else None
+        u, info = sup.step(x, obstacles)
+        modes.append(info["mode"])
+        if k == 0:
+            first = info["solve_ms"]
+        elif info["mode"] in ("nominal", "backup"):
+            ms.append(info["solve_ms"])
+            phases.append(info["timings"])
+        if k and k % baseline_every == 0 and info.get("box") is not None:
+            sol = ref.solve(x, info["box"], guess)
+            base.append(sol.solve_ms)
+            base_ok += sol.success
+        plant.step(u)
+    ms_a, base_a = np.array(ms), np.array(base)
+    breakdown = {key: float(np.median([p.get(key, 0.0) for p in phases])) for key in phases[0]} if phases else {}
+    med = float(np.median(ms_a))
+    return {
+        "scenario": scenario.name,
+        "terminal": cfg.terminal.kind,
+        "kernel": None if kernel is None else kernel.meta.get("name"),
+        "steps": len(ms_a),
+        "median_ms": med,
+        "mean_ms": float(ms_a.mean()),
+        "p99_ms": float(np.percentile(ms_a, 99)),
+        "max_ms": float(ms_a.max()),
+        "min_ms": float(ms_a.min()),
+        "first_step_ms": first,
+        "breakdown_median_ms": breakdown,
+        "baseline": "IPOPT, exact Hessian, same OCP, warm-started",
+        "baseline_steps": len(base_a),
+        "baseline_converged": int(base_ok),
+        "baseline_median_ms": float(np.median(base_a)) if base_a.size else float("nan"),
+        "baseline_max_ms": float(base_a.max()) if base_a.size else float("nan"),
+        "speedup": float(np.median(base_a) / med) if base_a.size else float("nan"),
+        "final_position_error_m": float(np.linalg.norm(plant.x[:3] - np.array(scenario.target[:3]))),
+        "abort_triggered": "abort" in modes,
+    }

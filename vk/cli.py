@@ -21,12 +21,57 @@ class UsageError(ValueError):
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
+    """The main job: the paper's flight with the shipped kernel (``vk simulate`` with defaults)."""
+    return _cmd_simulate(args)
+
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    from vk.config import load_mpc, load_plant, load_scenario
+    from vk.service.flight import format_flight, run_flight, with_terminal
+    from vk.service.scene import default_out_dir
+
+    scenario = load_scenario(args.scenario)
+    cfg = with_terminal(load_mpc(args.mpc), args.terminal, args.model)
+    plant = load_plant(args.plant)
+    out = args.out or default_out_dir(f"{scenario.name}-{cfg.terminal.kind}")
+    print(f"vk: flying '{scenario.name}' ({scenario.duration:g} s) with terminal {cfg.terminal.kind} -> {out}",
+          file=sys.stderr)  # fmt: skip
+    summary = run_flight(scenario, cfg, plant, out, tracking_uri=getattr(args, "tracking_uri", None))
+    if args.json:
+        print(json.dumps({k: v for k, v in summary.items() if k != "config"}, indent=2, default=str))
+    else:
+        print(format_flight(summary))
+    return 0
+
+
+def _cmd_scene(args: argparse.Namespace) -> int:
     from vk.config import load_scenario
     from vk.service.scene import default_out_dir, format_summary, run_scene
 
     scenario = load_scenario(args.scenario)
     summary = run_scene(scenario, args.out or default_out_dir(scenario.name))
     print(json.dumps(summary, indent=2) if args.json else format_summary(summary))
+    return 0
+
+
+def _cmd_bench_mpc(args: argparse.Namespace) -> int:
+    from vk.bench import bench_mpc
+    from vk.config import load_mpc, load_scenario
+    from vk.service.flight import with_terminal
+    from vk.service.models import load_kernel
+
+    cfg = with_terminal(load_mpc(args.mpc), args.terminal, args.model)
+    kernel = load_kernel(cfg.terminal.model, args.tracking_uri) if cfg.terminal.kind == "kernel" else None
+    report = bench_mpc(load_scenario(args.scenario), cfg, kernel, baseline_every=args.baseline_every)
+    if args.json:
+        print(json.dumps(report, indent=2))
+    else:
+        print(
+            f"MPC step over {report['steps']} steps: median {report['median_ms']:.2f} ms, p99 {report['p99_ms']:.2f}, "
+            f"max {report['max_ms']:.2f}; IPOPT on {report['baseline_steps']} of the same steps: median "
+            f"{report['baseline_median_ms']:.1f} ms -> speedup {report['speedup']:.0f}x"
+        )
+        print("median per phase (ms): " + ", ".join(f"{k} {v:.2f}" for k, v in report["breakdown_median_ms"].items()))
     return 0
 
 
@@ -362,11 +407,36 @@ def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="vk", description="Safe flight by learned viability kernels.")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    run = sub.add_parser("run", help="the main job on embedded defaults: the scenario's geometry, printed and drawn")
-    run.add_argument("--scenario", default="paper", help="scenario preset name or YAML file (default: paper)")
-    run.add_argument("--out", help="output folder (default: results/<scenario>-<UTC timestamp>)")
+    def flight_options(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--scenario", default="paper", help="scenario preset name or YAML file (default: paper)")
+        p.add_argument("--mpc", default="paper", help="MPC preset or YAML file (default: paper)")
+        p.add_argument("--terminal", choices=("kernel", "equilibrium", "none"), help="override terminal.kind")
+        p.add_argument(
+            "--model",
+            help="kernel: folder, 'shipped', runs:/<id>, models:/<name>@<alias> (default: the MPC config's, "
+            "else the shipped kernel)",
+        )
+        p.add_argument("--tracking-uri", help="MLflow tracking URI for runs:/ and models:/ references")
+
+    run = sub.add_parser("run", help="the main job on embedded defaults: the paper's flight with the shipped kernel")
+    flight_options(run)
+    run.add_argument("--plant", default="nominal", help="plant preset or YAML (nominal, mismatch)")
+    run.add_argument("--out", help="output folder (default: results/<scenario>-<terminal>-<UTC timestamp>)")
     run.add_argument("--json", action="store_true", help="print the summary as JSON")
     run.set_defaults(func=_cmd_run)
+
+    sim = sub.add_parser("simulate", help="a closed-loop flight: MPC + safe abort on the simulated plant")
+    flight_options(sim)
+    sim.add_argument("--plant", default="nominal", help="plant preset or YAML (nominal, mismatch)")
+    sim.add_argument("--out", help="output folder (default: results/<scenario>-<terminal>-<UTC timestamp>)")
+    sim.add_argument("--json", action="store_true", help="print the summary as JSON")
+    sim.set_defaults(func=_cmd_simulate)
+
+    scn = sub.add_parser("scene", help="a scenario's geometry: the greedy box at the start, printed and drawn")
+    scn.add_argument("--scenario", default="paper", help="scenario preset name or YAML file (default: paper)")
+    scn.add_argument("--out", help="output folder (default: results/<scenario>-<UTC timestamp>)")
+    scn.add_argument("--json", action="store_true", help="print the summary as JSON")
+    scn.set_defaults(func=_cmd_scene)
 
     box = sub.add_parser("box", help="greedy obstacle-free box around a position, as JSON {lo, hi, b}")
     box.add_argument("--obstacles", required=True, help="obstacles JSON file: [{center: [x,y,z], size: [lx,ly,lz]}]")
@@ -493,6 +563,15 @@ def _parser() -> argparse.ArgumentParser:
     bk.add_argument("--json", action="store_true")
     model_options(bk)
     bk.set_defaults(func=_cmd_bench_kernel)
+    bm = bsub.add_parser("mpc", help="MPC step time on the paper flight, against IPOPT on the same steps")
+    bm.add_argument("--scenario", default="paper")
+    bm.add_argument("--mpc", default="paper")
+    bm.add_argument("--terminal", choices=("kernel", "equilibrium", "none"))
+    bm.add_argument("--model", help="kernel reference (default: the shipped kernel)")
+    bm.add_argument("--tracking-uri")
+    bm.add_argument("--baseline-every", type=int, default=10, help="solve IPOPT on every k-th step (default 10)")
+    bm.add_argument("--json", action="store_true")
+    bm.set_defaults(func=_cmd_bench_mpc)
     return p
 
 
@@ -504,7 +583,7 @@ def _check(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
             parser.error("--half-width: must be > 0")
     if getattr(args, "radius", None) is not None and args.radius < 0:
         parser.error("--radius: must be >= 0")
-    for name in ("workers", "points", "problems", "horizon", "substeps"):
+    for name in ("workers", "points", "problems", "horizon", "substeps", "baseline_every"):
         value = getattr(args, name, None)
         values = value if isinstance(value, list) else [value]
         if value is not None and min(values) < 1:

@@ -1,0 +1,95 @@
+"""The safe-abort supervisor follows the paper's counter rules exactly (Sec. IV-B)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vk.abort import Mode, SafeAbort
+from vk.boxes import ObstacleSet
+from vk.config import PlantConfig, load_mpc, load_scenario
+from vk.mpc import MpcController
+from vk.service.models import load_kernel
+from vk.simulation import Plant, closed_loop
+
+
+@pytest.fixture(scope="module")
+def setup():
+    scenario = load_scenario("paper")
+    cfg = load_mpc("paper")
+    mpc = MpcController(cfg, scenario.platform, np.array(scenario.target), scenario.box, load_kernel("shipped"))
+    return scenario, cfg, mpc, ObstacleSet.from_specs(scenario.obstacles)
+
+
+def fly(setup, infeasible, steps):
+    scenario, cfg, mpc, obstacles = setup
+    sup = SafeAbort(mpc, cfg.abort)
+    mpc.force_infeasible = infeasible
+    plant = Plant(scenario.platform, PlantConfig(), cfg.ts, np.zeros(12))
+    plans = []
+
+    def keep(k, rec):
+        plans.append(sup.plan)
+
+    recs = closed_loop(sup, plant, obstacles, steps, keep, scenario.platform.safety_radius)
+    mpc.force_infeasible = None
+    return sup, plant, recs, plans
+
+
+def test_short_infeasibility_plays_the_stored_plan_then_resets(setup):
+    N = setup[2].horizon
+    bad = set(range(10, 25))  # 15 < N infeasible solves
+    _, _, recs, plans = fly(setup, lambda k: k in bad, 40)
+    for k, rec in enumerate(recs):
+        if k in bad:
+            c = k - 9
+            assert rec["mode"] == "backup" and rec["counter"] == c
+            # the input applied is the stored plan's c-th input: the plan of the last feasible step (9)
+            np.testing.assert_allclose(rec["u"], plans[9].U[c])
+        else:
+            assert rec["mode"] == "nominal" and rec["counter"] == 0
+    assert recs[10]["transition"] == "nominal->backup" and recs[25]["transition"] == "backup->nominal"
+    assert np.isfinite(recs[10]["abort_ms"])  # the abort plan is computed at the first infeasible step
+    assert all(r["clearance"] > 0 for r in recs)
+    assert N > len(bad)
+
+
+def test_n_infeasible_steps_trigger_the_abort_which_ends_at_rest(setup):
+    scenario, cfg, mpc, _ = setup
+    N, M = mpc.horizon, cfg.abort.horizon
+    start = 20
+    sup, plant, recs, plans = fly(setup, lambda k: k >= start, start + N + M + 15)
+    modes = [r["mode"] for r in recs]
+    assert modes[:start] == ["nominal"] * start
+    assert modes[start : start + N - 1] == ["backup"] * (N - 1)
+    assert [r["counter"] for r in recs[start : start + N - 1]] == list(range(1, N))
+    assert modes[start + N - 1] == "abort" and recs[start + N - 1]["counter"] == N
+    assert modes[start + N - 1 : start + N - 1 + M] == ["abort"] * M
+    assert set(modes[start + N - 1 + M :]) == {"hold"}
+    assert sup.abort_plan.success
+    # the abort plan starts where the stored plan ended and stays in that plan's box
+    np.testing.assert_allclose(sup.abort_plan.X[0], plans[start - 1].X[-1])
+    e = sup.abort_plan.box.eroded(scenario.platform.safety_radius)
+    assert np.all(sup.abort_plan.X[:, :3] >= e.lo - 1e-6) and np.all(sup.abort_plan.X[:, :3] <= e.hi + 1e-6)
+    # ends at rest without collision
+    assert np.linalg.norm(plant.x[6:12]) < 0.02
+    assert min(r["clearance"] for r in recs) > 0
+    assert sup.mode is Mode.HOLD
+
+
+def test_infeasible_before_any_plan_is_reported(setup):
+    recs = fly(setup, lambda k: k < 2, 4)[2]
+    assert [r["mode"] for r in recs] == ["no_plan", "no_plan", "nominal", "nominal"]
+    assert all(r["status"] == "infeasible" for r in recs[:2])
+
+
+def test_supervisor_off_is_the_plain_mpc(setup):
+    scenario, cfg, mpc, obstacles = setup
+    off = SafeAbort(mpc, cfg.abort.model_copy(update={"enabled": False}))
+    mpc.force_infeasible = lambda k: k == 1
+    try:
+        plant = Plant(scenario.platform, PlantConfig(), cfg.ts, np.zeros(12))
+        recs = closed_loop(off, plant, obstacles, 3, None, scenario.platform.safety_radius)
+    finally:
+        mpc.force_infeasible = None
+    assert [r["mode"] for r in recs] == ["nominal", "unsupervised", "nominal"]

@@ -1,0 +1,77 @@
+"""The paper's flight end to end (MPC + safe abort + plant), its files, and the CLI."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from vk.cli import main
+from vk.config import load_mpc, load_plant, load_scenario
+from vk.service.flight import FLIGHT_FILES, run_flight
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def paper_flight(tmp_path_factory):
+    out = tmp_path_factory.mktemp("flight")
+    summary = run_flight(load_scenario("paper"), load_mpc("paper"), load_plant("nominal"), out, progress=False)
+    return out, summary
+
+
+def test_paper_flight_reaches_the_target_without_collision(paper_flight):
+    s = paper_flight[1]
+    assert s["reached_target"]
+    assert s["final_position_error_m"] <= 0.05 and s["final_speed"] <= 0.05
+    assert s["collisions"] == 0 and s["min_clearance_m"] > 0
+    assert not s["abort_triggered"]
+    st = s["solve_time_ms"]
+    assert st["n"] == s["steps"] - 1 and st["min"] <= st["median"] <= st["p99"] <= st["max"]
+
+
+def test_paper_flight_files(paper_flight):
+    out, s = paper_flight
+    for name in FLIGHT_FILES:
+        assert (out / name).stat().st_size > 0, name
+    df = pd.read_parquet(out / "trajectory.parquet")
+    assert len(df) == s["steps"] == 250
+    np.testing.assert_allclose(df["t"].to_numpy(), np.arange(250) * 0.02)
+    for col in ["p_x", "eta_psi", "omega_z", "u_5", "box_lo_x", "box_hi_z", "status", "mode", "counter", "solve_ms"]:
+        assert col in df.columns
+    # every position flown lies in the box its step used, eroded by r
+    r = load_scenario("paper").platform.safety_radius
+    for ax in "xyz":
+        assert (df[f"p_{ax}"] >= df[f"box_lo_{ax}"] + r - 1e-6).all()
+        assert (df[f"p_{ax}"] <= df[f"box_hi_{ax}"] - r + 1e-6).all()
+    on_disk = json.loads((out / "summary.json").read_text())
+    assert on_disk["min_clearance_m"] == pytest.approx(df["clearance"].min())
+    assert (out / "snapshots.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_a_flight_never_overwrites(paper_flight):
+    out, _ = paper_flight
+    before = (out / "summary.json").read_text()
+    with pytest.raises(FileExistsError):
+        run_flight(load_scenario("paper"), load_mpc("paper"), load_plant("nominal"), out, progress=False)
+    assert (out / "summary.json").read_text() == before
+
+
+def test_simulate_cli_short_flight_and_bad_arguments(tmp_path, capsys):
+    scen = tmp_path / "short.yaml"
+    scen.write_text(
+        "name: short\ntarget: [0.5, 0.0, 0.5, 0.0, 0.0, 0.0]\nduration: 0.4\n"
+        "obstacles:\n  - {center: [2.0, 0.0, 0.5], size: [0.5, 2.0, 2.0]}\n"
+    )
+    out = tmp_path / "o"
+    assert main(["simulate", "--scenario", str(scen), "--terminal", "equilibrium", "--out", str(out), "--json"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert s["terminal"] == "equilibrium" and s["steps"] == 20 and s["collisions"] == 0
+    assert main(["simulate", "--scenario", str(scen), "--out", str(out)]) == 1  # never overwrites
+    assert main(["simulate", "--mpc", "nope", "--out", str(tmp_path / "x")]) == 2
+    assert "no mpc preset" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
+    with pytest.raises(SystemExit):
+        main(["simulate", "--terminal", "viable"])

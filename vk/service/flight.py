@@ -1,0 +1,223 @@
+"""One closed-loop flight (paper Sec. V): build the controller, fly, write the results.
+
+``run_flight`` writes into a fresh folder:
+
+* ``trajectory.parquet``: one row per control step (state before it, applied input, the box,
+  the supervisor's mode / counter / transition, solver status, reason and time);
+* ``summary.json``: target reached, final error, clearance, collisions, infeasible steps, abort,
+  solve-time statistics (ms), the configs and the kernel's provenance;
+* ``snapshots.png`` (Fig. 3), ``tracking.png`` (Fig. 4), ``solve_times.png``.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from vk.abort import SafeAbort
+from vk.boxes import ObstacleSet
+from vk.config import MpcConfig, PlantConfig, ScenarioConfig
+from vk.files import atomic_write_text
+from vk.mpc import MpcController
+from vk.simulation import Plant, closed_loop
+
+__all__ = [
+    "FLIGHT_FILES",
+    "REACHED_POSITION_M",
+    "REACHED_SPEED",
+    "build_controller",
+    "run_flight",
+    "summarize",
+    "trajectory_frame",
+]
+
+FLIGHT_FILES = ("trajectory.parquet", "summary.json", "snapshots.png", "tracking.png", "solve_times.png")
+REACHED_POSITION_M = 0.05  # final position error for "reached the target"
+REACHED_SPEED = 0.05  # final twist norm for "at rest"
+_STATE = ["p_x", "p_y", "p_z", "eta_phi", "eta_theta", "eta_psi", "v_x", "v_y", "v_z", "omega_x", "omega_y", "omega_z"]
+
+
+def with_terminal(cfg: MpcConfig, terminal: str | None, model: str | None = None) -> MpcConfig:
+    """``cfg`` with the terminal kind and/or kernel reference replaced (None: keep)."""
+    update = {}
+    if terminal is not None:
+        update["kind"] = terminal
+    if model is not None:
+        update["model"] = model
+    return cfg.model_copy(update={"terminal": cfg.terminal.model_copy(update=update)}) if update else cfg
+
+
+def build_controller(scenario: ScenarioConfig, cfg: MpcConfig, tracking_uri: str | None = None):
+    """(supervisor, kernel or None): the MPC for the scenario's target inside the abort supervisor."""
+    kernel = None
+    if cfg.terminal.kind == "kernel":
+        from vk.service.models import load_kernel
+
+        kernel = load_kernel(cfg.terminal.model, tracking_uri)
+    mpc = MpcController(cfg, scenario.platform, np.array(scenario.target), scenario.box, kernel)
+    return SafeAbort(mpc, cfg.abort), kernel
+
+
+def trajectory_frame(records: list[dict]) -> pd.DataFrame:
+    """The per-step records as the documented trajectory table."""
+    rows = []
+    for r in records:
+        row = {"step": r["step"], "t": r["t"]}
+        row.update(dict(zip(_STATE, r["x"], strict=True)))
+        row.update({f"u_{i}": float(v) for i, v in enumerate(r["u"])})
+        box = r.get("box")
+        for a, ax in enumerate("xyz"):
+            row[f"box_lo_{ax}"] = float(box.lo[a]) if box is not None else np.nan
+            row[f"box_hi_{ax}"] = float(box.hi[a]) if box is not None else np.nan
+        row.update(
+            status=r["status"],
+            reason=r.get("reason", ""),
+            mode=r.get("mode", "nominal"),
+            counter=int(r.get("counter", 0)),
+            transition=r.get("transition", ""),
+            solve_ms=float(r["solve_ms"]),
+            iterations=int(r.get("iterations", 0)),
+            terminal_margin=float(r.get("terminal_margin", np.nan)),
+            abort_ms=float(r.get("abort_ms", np.nan)),
+            clearance=float(r["clearance"]),
+        )
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def _stats(ms: np.ndarray) -> dict:
+    ms = ms[np.isfinite(ms)]
+    if not ms.size:
+        return {}
+    return {
+        "n": int(ms.size),
+        "mean": float(ms.mean()),
+        "median": float(np.median(ms)),
+        "p99": float(np.percentile(ms, 99)),
+        "max": float(ms.max()),
+        "min": float(ms.min()),
+    }
+
+
+def summarize(df: pd.DataFrame, final_state: np.ndarray, target: np.ndarray) -> dict:
+    """Outcome of a flight: target reached, clearance, infeasibility, abort, solve times (ms)."""
+    err = float(np.linalg.norm(final_state[:3] - target[:3]))
+    speed = float(np.linalg.norm(final_state[6:12]))
+    solved = df[df["mode"].isin(["nominal", "backup", "no_plan", "unsupervised"])]
+    return {
+        "reached_target": bool(err <= REACHED_POSITION_M and speed <= REACHED_SPEED),
+        "final_position_error_m": err,
+        "final_speed": speed,
+        "final_state": [float(v) for v in final_state],
+        "min_clearance_m": float(df["clearance"].min()),
+        "collisions": int((df["clearance"] < 0).sum()),
+        "infeasible_steps": int((df["status"] == "infeasible").sum()),
+        "max_counter": int(df["counter"].max()),
+        "abort_triggered": bool((df["mode"] == "abort").any()),
+        "steps": len(df),
+        "first_solve_ms": float(df["solve_ms"].iloc[0]),
+        # the first step is the cold start (init_iterations from hover): reported apart
+        "solve_time_ms": _stats(solved["solve_ms"].to_numpy()[1:]),
+    }
+
+
+def _progress(total: int, every: int = 25) -> Callable[[int, dict], None]:
+    t0 = time.perf_counter()
+
+    def show(k: int, rec: dict) -> None:
+        if (k + 1) % every and k + 1 != total:
+            return
+        el = time.perf_counter() - t0
+        rate = (k + 1) / el
+        print(
+            f"  t = {rec['t']:5.2f} s  step {k + 1}/{total}  {rate:6.1f} steps/s"
+            f"  ETA {(total - k - 1) / rate:5.1f} s"
+            f"  mode {rec.get('mode', '')}  clearance {rec['clearance']:.3f} m",
+            file=sys.stderr,
+            flush=True,
+        )
+
+    return show
+
+
+def run_flight(
+    scenario: ScenarioConfig,
+    cfg: MpcConfig,
+    plant_cfg: PlantConfig,
+    out_dir: str | Path,
+    *,
+    figures: bool = True,
+    progress: bool = True,
+    force_infeasible=None,
+    tracking_uri: str | None = None,
+) -> dict:
+    """Fly the scenario with the MPC + safe abort; write trajectory, summary and figures to ``out_dir``."""
+    out = Path(out_dir)
+    if (out / "summary.json").exists() or (out / "trajectory.parquet").exists():
+        raise FileExistsError(f"{out} already holds a flight (summary.json); choose another --out")
+    out.mkdir(parents=True, exist_ok=True)
+    t_build = time.perf_counter()
+    supervisor, kernel = build_controller(scenario, cfg, tracking_uri)
+    supervisor.mpc.force_infeasible = force_infeasible
+    build_s = time.perf_counter() - t_build
+    obstacles = ObstacleSet.from_specs(scenario.obstacles)
+    x0 = np.zeros(12)
+    x0[:3] = scenario.start
+    plant = Plant(scenario.platform, plant_cfg, cfg.ts, x0)
+    steps = round(scenario.duration / cfg.ts)
+    t0 = time.perf_counter()
+    records = closed_loop(
+        supervisor, plant, obstacles, steps, _progress(steps) if progress else None, scenario.platform.safety_radius
+    )
+    wall = time.perf_counter() - t0
+    df = trajectory_frame(records)
+    target = np.zeros(12)
+    target[:6] = scenario.target
+    summary = {
+        "scenario": scenario.name,
+        "terminal": cfg.terminal.kind,
+        "alpha": cfg.terminal.alpha,
+        "plant": plant_cfg.name,
+        **summarize(df, plant.x, target),
+        "wall_s": wall,
+        "build_s": build_s,
+        "kernel": None if kernel is None else {"name": kernel.meta.get("name"), "metrics": kernel.meta.get("metrics")},
+        "config": {"mpc": cfg.model_dump(), "plant": plant_cfg.model_dump(), "scenario": scenario.model_dump()},
+    }
+    tmp = out / "trajectory.parquet.tmp"
+    df.to_parquet(tmp, index=False)
+    tmp.replace(out / "trajectory.parquet")
+    if figures:
+        from vk.service.flight_plots import write_flight_figures
+
+        write_flight_figures(df, obstacles, scenario.platform.safety_radius, scenario.target, out)
+    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2, default=str) + "\n")
+    summary["out_dir"] = str(out)
+    return summary
+
+
+def format_flight(summary: dict) -> str:
+    """A few lines for the terminal."""
+    st = summary["solve_time_ms"]
+    lines = [
+        f"flight '{summary['scenario']}' (terminal {summary['terminal']}, plant {summary['plant']}): "
+        f"{'reached the target' if summary['reached_target'] else 'did NOT reach the target'}, final error "
+        f"{summary['final_position_error_m']:.4f} m, final speed {summary['final_speed']:.4f}",
+        f"min clearance of the r-sphere {summary['min_clearance_m']:.4f} m, collisions {summary['collisions']}, "
+        f"infeasible steps {summary['infeasible_steps']}, abort triggered {summary['abort_triggered']}",
+    ]
+    if st:
+        lines.append(
+            f"MPC step (after the cold start, {st['n']} steps): mean {st['mean']:.2f} ms, median {st['median']:.2f}, "
+            f"p99 {st['p99']:.2f}, max {st['max']:.2f}, min {st['min']:.2f}; "
+            f"first step {summary['first_solve_ms']:.0f} ms"
+        )
+    if "out_dir" in summary:
+        lines.append(f"wrote {summary['out_dir']}/trajectory.parquet, summary.json, snapshots.png, tracking.png")
+    return "\n".join(lines)
