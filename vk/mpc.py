@@ -109,8 +109,20 @@ class MpcController:
         U = np.vstack([U[1:], U[-1:]])
         return pb.pack(X, U)
 
-    def solve(self, state: np.ndarray, obstacles: ObstacleSet) -> Plan:
-        """One MPC solve at ``state`` among ``obstacles`` (see the module docstring)."""
+    def guess_from(self, plan: Plan, j: int) -> np.ndarray:
+        """A warm start from a stored plan, from its j-th state on (padded with its last state and input)."""
+        pb, N = self.problem, self.problem.horizon
+        X = np.vstack([plan.X[j:], np.repeat(plan.X[-1:], j, axis=0)])
+        U = plan.U / pb.model.u_max
+        U = np.vstack([U[j:], np.repeat(U[-1:], j, axis=0)]) if j < N else np.repeat(U[-1:], N, axis=0)
+        return pb.pack(X[: N + 1], U[:N])
+
+    def solve(self, state: np.ndarray, obstacles: ObstacleSet, guess: np.ndarray | None = None) -> Plan:
+        """One MPC solve at ``state`` among ``obstacles`` (see the module docstring).
+
+        ``guess`` (a w vector) replaces the shifted previous solution as the warm start: the
+        supervisor passes the rest of the plan it is playing, which the vehicle follows.
+        """
         t0 = time.perf_counter()
         x0 = np.asarray(state, dtype=float)
         pb = self.problem
@@ -119,9 +131,9 @@ class MpcController:
         except PositionInObstacleError as exc:
             return self._failed(x0, None, f"no box: {exc}", t0)
         t_box = time.perf_counter()
-        cold = self._w is None
+        cold = self._w is None and guess is None
         iters = self.cfg.solver.init_iterations if cold else self.cfg.solver.iterations
-        res = self.solver.solve(x0, box, self._shifted(x0), iters)
+        res = self.solver.solve(x0, box, self._shifted(x0) if guess is None else guess, iters)
         self._w = res.w
         self.steps += 1
         t_sol = time.perf_counter()
