@@ -4,8 +4,9 @@ Modes and transitions, one control step at a time (N = MPC horizon):
 
 * ``nominal``: the MPC solve was feasible; its plan is stored, the counter c = 0, u = plan.U[0].
 * ``backup``: the solve was infeasible.  c <- c + 1 and, while c < N, the stored plan is
-  played on: u = plan.U[c] (and the next solve is warm-started from the plan's rest, which
-  the vehicle is following).  A feasible solve before c reaches N resets c to 0 (``nominal``).
+  played on: u = plan.U[c].  An infeasible solve in this mode is retried once from the rest
+  of the stored plan, which the vehicle is following (the MPC's own last iterate may have
+  drifted from it); the step's solve time counts both.  A feasible solve before c reaches N resets c to 0 (``nominal``).
   At the first infeasible step (c = 1) the abort plan is computed, N - 1 steps before it can
   be needed, from the stored plan's terminal state x*_N, which the kernel constraint made
   viable.
@@ -165,9 +166,17 @@ class SafeAbort:
                 "timings": {},
             }
         else:
-            # while a stored plan is played, the vehicle follows it: it is the consistent warm start
-            guess = self.mpc.guess_from(self.plan, self.counter + 1) if self.mode is Mode.BACKUP else None
-            plan = self.mpc.solve(state, obstacles, guess)
+            plan = self.mpc.solve(state, obstacles)
+            if not plan.feasible and self.mode is Mode.BACKUP:
+                # the vehicle follows the stored plan, not the MPC's last iterate: retry from the plan's rest
+                w_own = self.mpc._w
+                alt = self.mpc.solve(state, obstacles, self.mpc.guess_from(self.plan, self.counter + 1), retry=True)
+                alt.solve_ms += plan.solve_ms
+                if alt.feasible:
+                    plan = alt
+                else:
+                    self.mpc._w = w_own
+                    plan.solve_ms = alt.solve_ms
             info = plan.info()
             if plan.feasible:
                 self.plan, self.counter, self.mode = plan, 0, Mode.NOMINAL

@@ -117,11 +117,14 @@ class MpcController:
         U = np.vstack([U[j:], np.repeat(U[-1:], j, axis=0)]) if j < N else np.repeat(U[-1:], N, axis=0)
         return pb.pack(X[: N + 1], U[:N])
 
-    def solve(self, state: np.ndarray, obstacles: ObstacleSet, guess: np.ndarray | None = None) -> Plan:
+    def solve(
+        self, state: np.ndarray, obstacles: ObstacleSet, guess: np.ndarray | None = None, retry: bool = False
+    ) -> Plan:
         """One MPC solve at ``state`` among ``obstacles`` (see the module docstring).
 
-        ``guess`` (a w vector) replaces the shifted previous solution as the warm start: the
-        supervisor passes the rest of the plan it is playing, which the vehicle follows.
+        ``guess`` (a w vector) replaces the shifted previous solution as the warm start (the
+        supervisor retries an infeasible step from the rest of the plan it is playing);
+        ``retry`` marks a second solve of the same control step.
         """
         t0 = time.perf_counter()
         x0 = np.asarray(state, dtype=float)
@@ -135,7 +138,7 @@ class MpcController:
         iters = self.cfg.solver.init_iterations if cold else self.cfg.solver.iterations
         res = self.solver.solve(x0, box, self._shifted(x0) if guess is None else guess, iters)
         self._w = res.w
-        self.steps += 1
+        self.steps += 0 if retry else 1
         t_sol = time.perf_counter()
         _, U = pb.unpack(res.w)
         U = np.clip(U, 0.0, 1.0)
