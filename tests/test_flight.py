@@ -29,7 +29,7 @@ def test_paper_flight_reaches_the_target_without_collision(paper_flight):
     assert s["collisions"] == 0 and s["min_clearance_m"] > 0
     assert not s["abort_triggered"]
     st = s["solve_time_ms"]
-    assert st["n"] == s["steps"] - 1 and st["min"] <= st["median"] <= st["p99"] <= st["max"]
+    assert st["n"] == s["steps"] and s["prepare_ms"] > 0 and st["min"] <= st["median"] <= st["p99"] <= st["max"]
 
 
 def test_paper_flight_files(paper_flight):

@@ -122,3 +122,13 @@ def test_bad_mpc_config_names_the_field():
 def test_kernel_terminal_needs_a_kernel(scenario):
     with pytest.raises(ValueError, match="needs a kernel"):
         MpcController(load_mpc("paper"), scenario.platform, TARGET, scenario.box, None)
+
+
+def test_prepare_runs_the_cold_start_before_the_loop(scenario, kernel):
+    c = controller(scenario, kernel)
+    x0 = np.zeros(12)
+    cold = c.prepare(x0, OPEN)
+    assert cold.feasible and cold.iterations > 1
+    first = c.solve(x0, OPEN)  # the loop's first step: one real-time iteration from the cold start, unshifted
+    assert first.feasible and first.iterations == 1
+    assert np.abs(first.U[0] - cold.U[0]).max() < 0.05 * c.u_max

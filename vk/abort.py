@@ -136,6 +136,14 @@ class SafeAbort:
         self._abort_index = 0
         self.mpc.reset()
 
+    def prepare(self, state: np.ndarray, obstacles: ObstacleSet) -> Plan:
+        """The MPC's cold start before the loop; a feasible result is the first stored plan."""
+        self.reset()
+        plan = self.mpc.prepare(state, obstacles)
+        if plan.feasible:
+            self.plan = plan
+        return plan
+
     def _abort_input(self) -> np.ndarray:
         j = self._abort_index
         self._abort_index += 1

@@ -229,8 +229,8 @@ def bench_mpc(scenario, cfg, kernel=None, baseline_every: int = 10, baseline_max
     The flight is the real one (MPC + safe abort, nominal plant).  At every
     ``baseline_every``-th step the full NLP of the same OCP (same state, same box, warm-started
     from the same shifted plan) is solved by IPOPT with an exact Hessian; ``speedup`` is the
-    IPOPT median over the real-time median.  The first step (cold start, many SQP
-    iterations) is reported apart and left out of the statistics.
+    IPOPT median over the real-time median.  The cold start (many SQP iterations from hover)
+    runs before the loop, as before take-off, and is reported apart as ``prepare_ms``.
     """
     from vk.abort import SafeAbort
     from vk.config import PlantConfig
@@ -247,15 +247,13 @@ def bench_mpc(scenario, cfg, kernel=None, baseline_every: int = 10, baseline_max
     plant = Plant(scenario.platform, PlantConfig(), cfg.ts, x0)
     steps = round(scenario.duration / cfg.ts)
     ms, phases, base, base_ok, modes = [], [], [], 0, []
-    first = float("nan")
+    prepare_ms = sup.prepare(plant.x.copy(), obstacles).solve_ms
     for k in range(steps):
         x = plant.x.copy()
-        guess = mpc._shifted(x) if k else None
+        guess = mpc._w.copy() if k == 0 else mpc._shifted(x)  # the warm start the step will use
         u, info = sup.step(x, obstacles)
         modes.append(info["mode"])
-        if k == 0:
-            first = info["solve_ms"]
-        elif info["mode"] in ("nominal", "backup"):
+        if info["mode"] in ("nominal", "backup"):
             ms.append(info["solve_ms"])
             phases.append(info["timings"])
         if k and k % baseline_every == 0 and info.get("box") is not None:
@@ -276,7 +274,7 @@ def bench_mpc(scenario, cfg, kernel=None, baseline_every: int = 10, baseline_max
         "p99_ms": float(np.percentile(ms_a, 99)),
         "max_ms": float(ms_a.max()),
         "min_ms": float(ms_a.min()),
-        "first_step_ms": first,
+        "prepare_ms": prepare_ms,
         "breakdown_median_ms": breakdown,
         "baseline": "IPOPT, exact Hessian, same OCP, warm-started",
         "baseline_steps": len(base_a),

@@ -79,6 +79,7 @@ class MpcController:
         self.problem = OcpProblem.build(cfg, platform, target, terminal)
         self.solver = SqpSolver(self.problem, cfg.solver, cfg.terminal.upper)
         self._w: np.ndarray | None = None
+        self._prepared = False
         self.force_infeasible = None  # test hook: callable(step_index) -> bool
         self.steps = 0
 
@@ -93,7 +94,19 @@ class MpcController:
     def reset(self) -> None:
         """Forget the warm start (the next solve is a cold start from hover)."""
         self._w = None
+        self._prepared = False
         self.steps = 0
+
+    def prepare(self, state: np.ndarray, obstacles: ObstacleSet) -> Plan:
+        """The cold start, before the loop: ``init_iterations`` SQP iterations at the initial state.
+
+        The next :meth:`solve` (at the same state, the loop's first step) starts from this
+        solution unshifted, so every step in the loop is a real-time iteration.
+        """
+        self.reset()
+        plan = self.solve(state, obstacles, retry=True)
+        self._prepared = True
+        return plan
 
     def box(self, position: np.ndarray, obstacles: ObstacleSet) -> Box:
         """The greedy obstacle-free box B* around ``position`` (not eroded)."""
@@ -104,6 +117,9 @@ class MpcController:
         pb = self.problem
         if self._w is None:
             return pb.hover_guess(x0)
+        if self._prepared:  # the loop's first step, at the state prepare() solved for
+            self._prepared = False
+            return self._w
         X, U = pb.unpack(self._w)
         X = np.vstack([X[1:], X[-1:]])
         U = np.vstack([U[1:], U[-1:]])

@@ -92,13 +92,18 @@ def closed_loop(
     steps: int,
     on_step: Callable[[int, dict], None] | None = None,
     radius: float = 0.0,
+    prepare: bool = True,
 ) -> list[dict]:
     """Run ``steps`` control steps; one record per step (state before it, input, info, clearance).
 
+    A controller with a ``prepare(state, obstacles)`` method (the MPC's cold start) has it
+    called first, before the clock starts, as on a vehicle before take-off.
     ``clearance`` is the smallest clearance of the ``radius``-sphere to the obstacles over the
     sample that follows the step (every plant substep), negative on collision.
     """
     records = []
+    if prepare and hasattr(controller, "prepare"):
+        controller.prepare(plant.x.copy(), obstacles)
     for k in range(steps):
         x = plant.x.copy()
         u, info = controller.step(x, obstacles)

@@ -105,7 +105,7 @@ def _stats(ms: np.ndarray) -> dict:
     }
 
 
-def summarize(df: pd.DataFrame, final_state: np.ndarray, target: np.ndarray) -> dict:
+def summarize(df: pd.DataFrame, final_state: np.ndarray, target: np.ndarray, prepare_ms: float = float("nan")) -> dict:
     """Outcome of a flight: target reached, clearance, infeasibility, abort, solve times (ms)."""
     err = float(np.linalg.norm(final_state[:3] - target[:3]))
     speed = float(np.linalg.norm(final_state[6:12]))
@@ -121,9 +121,9 @@ def summarize(df: pd.DataFrame, final_state: np.ndarray, target: np.ndarray) -> 
         "max_counter": int(df["counter"].max()),
         "abort_triggered": bool((df["mode"] == "abort").any()),
         "steps": len(df),
-        "first_solve_ms": float(df["solve_ms"].iloc[0]),
-        # the first step is the cold start (init_iterations from hover): reported apart
-        "solve_time_ms": _stats(solved["solve_ms"].to_numpy()[1:]),
+        # the cold start (init_iterations from hover) runs before the loop, as before take-off
+        "prepare_ms": float(prepare_ms),
+        "solve_time_ms": _stats(solved["solve_ms"].to_numpy()),
     }
 
 
@@ -171,9 +171,16 @@ def run_flight(
     x0[:3] = scenario.start
     plant = Plant(scenario.platform, plant_cfg, cfg.ts, x0)
     steps = round(scenario.duration / cfg.ts)
+    prepare_ms = supervisor.prepare(plant.x.copy(), obstacles).solve_ms
     t0 = time.perf_counter()
     records = closed_loop(
-        supervisor, plant, obstacles, steps, _progress(steps) if progress else None, scenario.platform.safety_radius
+        supervisor,
+        plant,
+        obstacles,
+        steps,
+        _progress(steps) if progress else None,
+        scenario.platform.safety_radius,
+        prepare=False,
     )
     wall = time.perf_counter() - t0
     df = trajectory_frame(records)
@@ -184,7 +191,7 @@ def run_flight(
         "terminal": cfg.terminal.kind,
         "alpha": cfg.terminal.alpha,
         "plant": plant_cfg.name,
-        **summarize(df, plant.x, target),
+        **summarize(df, plant.x, target, prepare_ms),
         "wall_s": wall,
         "build_s": build_s,
         "kernel": None if kernel is None else {"name": kernel.meta.get("name"), "metrics": kernel.meta.get("metrics")},
@@ -214,9 +221,9 @@ def format_flight(summary: dict) -> str:
     ]
     if st:
         lines.append(
-            f"MPC step (after the cold start, {st['n']} steps): mean {st['mean']:.2f} ms, median {st['median']:.2f}, "
+            f"MPC step ({st['n']} steps): mean {st['mean']:.2f} ms, median {st['median']:.2f}, "
             f"p99 {st['p99']:.2f}, max {st['max']:.2f}, min {st['min']:.2f}; "
-            f"first step {summary['first_solve_ms']:.0f} ms"
+            f"cold start before the loop {summary['prepare_ms']:.0f} ms"
         )
     if "out_dir" in summary:
         lines.append(f"wrote {summary['out_dir']}/trajectory.parquet, summary.json, snapshots.png, tracking.png")
