@@ -408,19 +408,22 @@ class SolverConfig(Frozen):
     """Sequential quadratic programming over compiled CasADi functions and HPIPM.
 
     ``iterations`` Gauss-Newton SQP steps per control step (1: a real-time iteration),
-    warm-started by shifting the previous plan; ``init_iterations`` on the first step (from
-    hover), stopping early once the largest step is below ``step_tol``.  ``qp_max_iter``
-    caps HPIPM's interior-point iterations; each step is shortened by backtracking (at most
-    ``line_search_steps`` halvings) until an l1 merit function decreases; a QP that fails or hits the cap makes the step
-    infeasible.  ``compile``: generate and compile the stage functions with the system C
-    compiler (falls back to CasADi's virtual machine, with a warning, when none works).
+    warm-started by shifting the previous plan; ``init_iterations`` for the cold start (from
+    hover, before the loop), stopping early once the largest step is below ``step_tol``.
+    ``qp_max_iter`` caps HPIPM's interior-point iterations; a QP whose returned point violates
+    the QP's own constraints by more than ``qp_feasibility_tol`` makes the step infeasible.
+    Each step is shortened by backtracking (at most ``line_search_steps`` halvings) until an
+    l1 merit function decreases.  ``compile``: generate and compile the stage functions with
+    the system C compiler (falls back to CasADi's virtual machine, with a warning, when none
+    works).
     """
 
     iterations: PosInt = 1
     init_iterations: PosInt = 30
     step_tol: PosReal = 1e-6
     line_search_steps: Annotated[int, Field(strict=True, ge=0, le=30)] = 6
-    qp_max_iter: PosInt = 60
+    qp_max_iter: PosInt = 30
+    qp_feasibility_tol: PosReal = 1e-6
     hpipm_mode: Literal["speed_abs", "speed", "balance", "robust"] = "speed_abs"
     compile: bool = True
 

@@ -15,17 +15,16 @@ What makes it fast (each choice measured in ``vk bench mpc``): one stage's RK4 s
 Jacobians generated as C and compiled once, mapped over the horizon; the kernel's value and
 gradient in numpy; the QP matrices assembled in numpy by a fixed permutation; every CasADi
 call through ``Function.buffer()`` on preallocated arrays (no numpy <-> DM conversions).
-A QP that fails (infeasible, iteration cap, NaN) raises inside HPIPM's plugin and is
-reported as such, never returned as a solution.
+A QP whose returned point is not finite or violates the QP's own constraints (an infeasible
+QP, or an interior-point run stopped at its iteration cap far from feasibility) is reported
+as failed, never returned as a solution.
 """
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import os
 import subprocess
-import sys
 import tempfile
 import time
 import warnings
@@ -75,24 +74,6 @@ def compile_function(f: ca.Function, cache: Path | None = None) -> ca.Function:
             warnings.warn(f"could not compile {f.name()} ({detail}); using CasADi's VM (slower)", stacklevel=2)
             return f
     return ca.external(f.name(), str(so))
-
-
-_DEVNULL: list[int] = []
-
-
-@contextlib.contextmanager
-def _quiet_stderr():
-    """Silence file descriptor 2 (a failing conic prints its whole problem there): a few syscalls."""
-    if not _DEVNULL:
-        _DEVNULL.append(os.open(os.devnull, os.O_WRONLY))
-    sys.stderr.flush()
-    saved = os.dup(2)
-    os.dup2(_DEVNULL[0], 2)
-    try:
-        yield
-    finally:
-        os.dup2(saved, 2)
-        os.close(saved)
 
 
 class _Buffered:
@@ -187,8 +168,7 @@ class SqpSolver:
             "nu": [NU] * N + [0],
             "ng": [0] * N + [1 if self.has_kernel_row else 0],
             "hpipm": {"mode": self.cfg.hpipm_mode, "iter_max": self.cfg.qp_max_iter},
-            "error_on_fail": True,
-            "print_problem": False,
+            "error_on_fail": False,
         }
         qp = ca.conic("vk_qp", "hpipm", {"h": h_sp, "a": a_sp}, opts)
         # HPIPM is called inside a small MX function (calling buffer() on the conic itself does not
@@ -271,11 +251,8 @@ class SqpSolver:
             qa[2][:] = src[self._perm]
             qa[5][:] = lbw - w
             qa[6][:] = ubw - w
-            try:
-                with _quiet_stderr():
-                    self._qp()
-            except RuntimeError as exc:
-                status = "qp_failed: " + str(exc).strip().splitlines()[-1][:120]
+            self._qp()
+            status = self._qp_status(lin.res[1].reshape(N, NX, NX), lin.res[2].reshape(N, NU, NX), gap, qa)
             t3 = time.perf_counter()
             times["linearize"] += (t1 - t0) * 1e3
             times["kernel"] += (t2 - t1) * 1e3
@@ -284,9 +261,6 @@ class SqpSolver:
             if status != "ok":
                 break
             dw = self._qp.res[0]
-            if not np.all(np.isfinite(dw)):
-                status = "qp_failed: non-finite solution"
-                break
             v0 = (
                 self.gap_weight * np.abs(gap).sum()
                 + max(0.0, -h)
@@ -298,6 +272,29 @@ class SqpSolver:
             if step < cfg.step_tol:
                 break
         return SqpResult(w, status == "ok", status, done, step, times)
+
+    def _qp_status(self, A: np.ndarray, B: np.ndarray, gap: np.ndarray, qa: list[np.ndarray]) -> str:
+        """ "ok", or why HPIPM's point is not a solution of the QP: non-finite, or off its constraints.
+
+        The plugin's own status is only reachable through an exception that first prints the
+        whole QP (milliseconds); an infeasible QP has no feasible point, so checking the
+        returned point against the QP's constraints (dynamics, terminal row, bounds; 1e-6)
+        detects it, as it detects an interior-point run stopped far from feasibility.
+        """
+        N = self.problem.horizon
+        dw = self._qp.res[0]
+        if not np.all(np.isfinite(dw)):
+            return "qp_failed: HPIPM returned a non-finite point"
+        dX, dU = dw[self._xi], dw[self._ui]
+        res = np.einsum("kji,kj->ki", A, dX[:N]) + np.einsum("kji,kj->ki", B, dU) - dX[1:] - gap.reshape(N, NX)
+        worst = float(np.abs(res).max())
+        worst = max(worst, float(np.max(qa[5] - dw)), float(np.max(dw - qa[6])))
+        if self.has_kernel_row:
+            row = float(self._source[-NX:] @ dX[N])
+            worst = max(worst, qa[3][-1] - row, row - qa[4][-1])
+        if worst > self.cfg.qp_feasibility_tol:
+            return f"qp_failed: HPIPM's point violates the QP's constraints by {worst:.2e} (infeasible or capped)"
+        return "ok"
 
     def _line_search(self, w, dw, v0, lbw, ubw, box) -> tuple[np.ndarray, float]:
         """Backtracking on the l1 merit f + mu * violation (full step when it decreases enough).

@@ -14,7 +14,7 @@ terminal:
 solver:
   iterations: 1           # real-time iteration
   init_iterations: 30
-  qp_max_iter: 60
+  qp_max_iter: 30
   hpipm_mode: speed_abs
 feasibility:
   position_tol: 0.0       # m beyond the box eroded by r (the solver keeps box_margin inside it)
