@@ -110,6 +110,16 @@ def test_infeasible_ocp_is_reported_not_applied_as_feasible(scenario, kernel):
     assert info["status"] == "infeasible" and info["reason"]
 
 
+def test_an_infeasible_qp_is_a_failure_not_a_solution(scenario, kernel):
+    """The eroded box lies 1 m away from the vehicle at rest: x_1 cannot be in it."""
+    c = controller(scenario, kernel)
+    x0 = np.zeros(12)
+    res = c.solver.solve(x0, Box([1.0, 1.0, 1.0], [3.5, 3.5, 3.5]), c.problem.hover_guess(x0), 1)
+    assert not res.success and res.status.startswith("qp_failed")
+    ok = c.solver.solve(x0, Box.around(x0[:3], 2.0), c.problem.hover_guess(x0), 1)
+    assert ok.success and ok.status == "ok"
+
+
 def test_bad_mpc_config_names_the_field():
     with pytest.raises(ConfigError) as exc:
         validate(MpcConfig, {"terminal": {"kind": "viable", "alpha": 1.5}}, "test.yaml")
