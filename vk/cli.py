@@ -418,19 +418,16 @@ def _parser() -> argparse.ArgumentParser:
         )
         p.add_argument("--tracking-uri", help="MLflow tracking URI for runs:/ and models:/ references")
 
-    run = sub.add_parser("run", help="the main job on embedded defaults: the paper's flight with the shipped kernel")
-    flight_options(run)
-    run.add_argument("--plant", default="nominal", help="plant preset or YAML (nominal, mismatch)")
-    run.add_argument("--out", help="output folder (default: results/<scenario>-<terminal>-<UTC timestamp>)")
-    run.add_argument("--json", action="store_true", help="print the summary as JSON")
-    run.set_defaults(func=_cmd_run)
-
-    sim = sub.add_parser("simulate", help="a closed-loop flight: MPC + safe abort on the simulated plant")
-    flight_options(sim)
-    sim.add_argument("--plant", default="nominal", help="plant preset or YAML (nominal, mismatch)")
-    sim.add_argument("--out", help="output folder (default: results/<scenario>-<terminal>-<UTC timestamp>)")
-    sim.add_argument("--json", action="store_true", help="print the summary as JSON")
-    sim.set_defaults(func=_cmd_simulate)
+    for name, func, text in (
+        ("run", _cmd_run, "the main job on embedded defaults: the paper's flight with the shipped kernel"),
+        ("simulate", _cmd_simulate, "a closed-loop flight: MPC + safe abort on the simulated plant"),
+    ):
+        fl = sub.add_parser(name, help=text)
+        flight_options(fl)
+        fl.add_argument("--plant", default="nominal", help="plant preset or YAML (nominal, mismatch)")
+        fl.add_argument("--out", help="output folder (default: results/<scenario>-<terminal>-<UTC timestamp>)")
+        fl.add_argument("--json", action="store_true", help="print the summary as JSON")
+        fl.set_defaults(func=func)
 
     scn = sub.add_parser("scene", help="a scenario's geometry: the greedy box at the start, printed and drawn")
     scn.add_argument("--scenario", default="paper", help="scenario preset name or YAML file (default: paper)")
