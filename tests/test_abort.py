@@ -49,7 +49,10 @@ def test_short_infeasibility_plays_the_stored_plan_then_resets(setup):
         else:
             assert rec["mode"] == "nominal" and rec["counter"] == 0
     assert recs[10]["transition"] == "nominal->backup" and recs[25]["transition"] == "backup->nominal"
-    assert np.isfinite(recs[10]["abort_ms"])  # the abort plan is computed at the first infeasible step
+    # the abort plan is requested at the first infeasible step and logged once, when it is ready
+    assert recs[10]["abort_status"] in ("pending", "Solve_Succeeded")
+    logged = [k for k, r in enumerate(recs) if np.isfinite(r["abort_ms"])]
+    assert len(logged) == 1 and 10 <= logged[0] < 25
     assert all(r["clearance"] > 0 for r in recs)
     assert N > len(bad)
 
@@ -93,3 +96,22 @@ def test_supervisor_off_is_the_plain_mpc(setup):
     finally:
         mpc.force_infeasible = None
     assert [r["mode"] for r in recs] == ["nominal", "unsupervised", "nominal"]
+
+
+def test_background_abort_solve_gives_the_same_plan_as_inline(setup):
+    scenario, cfg, mpc, obstacles = setup
+    N = mpc.horizon
+    plans = []
+    for background in (True, False):
+        sup = SafeAbort(mpc, cfg.abort.model_copy(update={"background": background}))
+        mpc.force_infeasible = lambda k: k >= 5
+        try:
+            plant = Plant(scenario.platform, PlantConfig(), cfg.ts, np.zeros(12))
+            recs = closed_loop(sup, plant, obstacles, 5 + N + 2, None, scenario.platform.safety_radius)
+        finally:
+            mpc.force_infeasible = None
+            sup.close()
+        assert recs[-1]["mode"] == "abort"
+        plans.append(sup.abort_plan)
+    np.testing.assert_array_equal(plans[0].X, plans[1].X)
+    np.testing.assert_array_equal(plans[0].U, plans[1].U)

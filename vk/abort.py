@@ -7,9 +7,10 @@ Modes and transitions, one control step at a time (N = MPC horizon):
   played on: u = plan.U[c].  An infeasible solve in this mode is retried once from the rest
   of the stored plan, which the vehicle is following (the MPC's own last iterate may have
   drifted from it); the step's solve time counts both.  A feasible solve before c reaches N resets c to 0 (``nominal``).
-  At the first infeasible step (c = 1) the abort plan is computed, N - 1 steps before it can
+  At the first infeasible step (c = 1) the abort plan is requested, N - 1 steps before it can
   be needed, from the stored plan's terminal state x*_N, which the kernel constraint made
-  viable.
+  viable; it is solved on a background thread (IPOPT releases the GIL), so no control
+  period carries its ~100 ms, and logged (``abort_ms``) at the step it is ready.
 * ``abort``: c reached N, so the vehicle is at (about) x*_N: the abort plan is played, input by
   input, for M steps.  It solves the abort OCP: from x*_N, stay in the stored plan's box, end
   at rest (x_M = x_{M-1}).  The MPC is not solved again.
@@ -24,6 +25,7 @@ With ``abort.enabled: false`` the supervisor is bypassed (the plain MPC of the b
 from __future__ import annotations
 
 import time
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from enum import StrEnum
 
@@ -126,6 +128,8 @@ class SafeAbort:
         self.mpc, self.cfg = controller, cfg
         self.N = controller.horizon
         self.abort_ocp = AbortOcp(controller.problem, cfg) if cfg.enabled else None
+        # IPOPT releases the GIL: the abort OCP is solved beside the loop, not inside a control period
+        self._pool = ThreadPoolExecutor(1, thread_name_prefix="vk-abort") if cfg.enabled and cfg.background else None
         self.reset()
 
     def reset(self) -> None:
@@ -133,8 +137,40 @@ class SafeAbort:
         self.counter = 0
         self.plan: Plan | None = None
         self.abort_plan: AbortPlan | None = None
+        self._abort_future: Future | None = None
+        self._abort_logged = False
         self._abort_index = 0
         self.mpc.reset()
+
+    def close(self) -> None:
+        """Stop the background solver thread (an abort OCP being solved is left to finish)."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=False)
+
+    def _request_abort_plan(self) -> None:
+        """Start solving the abort OCP from the stored plan's terminal state, within its box."""
+        x, box = self.plan.X[-1].copy(), self.plan.box
+        if self._pool is None:
+            done: Future = Future()
+            done.set_result(self.abort_ocp.solve(x, box))
+            self._abort_future = done
+        else:
+            self._abort_future = self._pool.submit(self.abort_ocp.solve, x, box)
+
+    def _abort_plan_record(self, info: dict, wait: bool) -> None:
+        """Collect the abort plan when it is ready (or, with ``wait``, now) and log its solve once."""
+        if self.abort_plan is None and self._abort_future is not None and (wait or self._abort_future.done()):
+            try:
+                self.abort_plan = self._abort_future.result()
+            except Exception as exc:  # a failed abort solve is an outcome to log, not a crash of the loop
+                x, M = self.plan.X[-1], self.cfg.horizon
+                uh = hover_input(self.mpc.problem.model)
+                self.abort_plan = AbortPlan(
+                    np.tile(x, (M + 1, 1)), np.tile(uh, (M, 1)), self.plan.box, False, f"error: {exc}", float("nan")
+                )
+        if self.abort_plan is not None and not self._abort_logged:
+            info["abort_ms"] = self.abort_plan.solve_ms
+            self._abort_logged = True
 
     def prepare(self, state: np.ndarray, obstacles: ObstacleSet) -> Plan:
         """The MPC's cold start before the loop; a feasible result is the first stored plan."""
@@ -188,16 +224,16 @@ class SafeAbort:
             info = plan.info()
             if plan.feasible:
                 self.plan, self.counter, self.mode = plan, 0, Mode.NOMINAL
-                self.abort_plan = None
+                self.abort_plan, self._abort_future, self._abort_logged = None, None, False
                 u = plan.U[0]
             elif self.plan is None:
                 self.mode = Mode.NO_PLAN
                 u = plan.U[0] if np.all(np.isfinite(plan.U[0])) else hover_input(self.mpc.problem.model)
             else:
                 self.counter += 1
-                if self.abort_plan is None:
-                    self.abort_plan = self.abort_ocp.solve(self.plan.X[-1], self.plan.box)
-                    info["abort_ms"] = self.abort_plan.solve_ms
+                if self._abort_future is None:
+                    self._request_abort_plan()
+                self._abort_plan_record(info, wait=self.counter >= self.N)
                 if self.counter < self.N:
                     self.mode = Mode.BACKUP
                     u = self.plan.U[self.counter]
@@ -210,5 +246,6 @@ class SafeAbort:
         info["counter"] = self.counter
         info["transition"] = f"{before}->{self.mode}" if self.mode is not before else ""
         info.setdefault("abort_ms", float("nan"))
-        info["abort_status"] = "" if self.abort_plan is None else self.abort_plan.status
+        pending = self._abort_future is not None and self.abort_plan is None
+        info["abort_status"] = "pending" if pending else ("" if self.abort_plan is None else self.abort_plan.status)
         return np.asarray(u, dtype=float), info

@@ -447,10 +447,12 @@ class AbortConfig(Frozen):
     The abort OCP has ``horizon`` M steps of the MPC's sample time, starts at the last
     feasible plan's terminal state, stays in that plan's box and ends at rest (x_M = x_{M-1});
     its cost tracks rest at the starting position, level attitude, same yaw.  Solved by IPOPT
-    when the first infeasible step occurs, so it is ready N - 1 steps before it is needed.
+    from the first infeasible step on (on a ``background`` thread, beside the control loop),
+    so it is ready long before the N-th infeasible step needs it.
     """
 
     enabled: bool = True
+    background: bool = True
     horizon: Annotated[int, Field(strict=True, ge=2, le=1000)] = 50
     tol: Annotated[float, Field(strict=True, gt=0, lt=1)] = 1e-6
     max_iter: PosInt = 500
