@@ -299,6 +299,140 @@ def _cmd_train(args: argparse.Namespace) -> int:
     return 0 if result.champion is not None else 1
 
 
+def _eval_config(args: argparse.Namespace):
+    """The evaluation config from --config, narrowed by --layouts, --terminal, --model, --workers."""
+    from pathlib import Path
+
+    from vk.config import VariantSpec, load_eval
+
+    cfg = load_eval(args.config or "quick")
+    update: dict = {}
+    if args.layouts:
+        path = Path(args.layouts)
+        if not path.is_file():
+            raise UsageError(f"--layouts: no such file {path}")
+        name = "".join(c if c.isalnum() or c in "_.-" else "-" for c in path.stem) or "layouts"
+        update |= {"families": (), "layout_file": str(path.resolve()), "name": name}
+    if args.terminal:
+        kinds = [t.strip() for t in args.terminal.split(",") if t.strip()]
+        bad = [t for t in kinds if t not in ("kernel", "equilibrium", "none")]
+        if bad or not kinds:
+            raise UsageError(f"--terminal: expected a comma-separated list of kernel, equilibrium, none; got {bad}")
+        update["variants"] = tuple(VariantSpec(name=t, terminal=t) for t in dict.fromkeys(kinds))
+    if args.model:
+        update["model"] = args.model
+    if args.workers:
+        update["workers"] = args.workers
+    if args.tracking_uri:
+        update["mlflow"] = cfg.mlflow.model_copy(update={"tracking_uri": args.tracking_uri})
+    return cfg.model_validate(cfg.model_dump() | update) if update else cfg
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from vk.service.evaluate import evaluate
+
+    cfg = _eval_config(args)
+    summary = evaluate(cfg, address=args.address, out_dir=args.out, tracking=not args.no_mlflow,
+                       progress=lambda m: print(m, file=sys.stderr, flush=True))  # fmt: skip
+    if args.json:
+        print(json.dumps({k: v for k, v in summary.items() if k != "config"}, indent=2, default=str))
+    else:
+        print(_eval_table(summary))
+    return 0
+
+
+def _eval_table(summary: dict) -> str:
+    lines = [f"{'variant':<14} {'n':>4}  {'success':>22}  {'collision':>22}  {'abort':>6} {'timeout':>7} {'error':>5}"]
+
+    def rate(o: dict, key: str) -> str:
+        lo, hi = o[key]["ci95"]
+        return f"{100 * o[key]['rate']:5.1f} % [{100 * lo:4.1f}, {100 * hi:5.1f}]"
+
+    for name, v in summary["variants"].items():
+        o = v["outcomes"]
+        aborts = o["abort-triggered"]["count"] + o["abort-failed"]["count"]
+        lines.append(
+            f"{name:<14} {v['n']:>4}  {rate(o, 'success'):>22}  {rate(o, 'collision'):>22}  {aborts:>6} "
+            f"{o['timeout']['count']:>7} {o['error']['count']:>5}"
+        )
+    out = summary["out_dir"]
+    lines.append(f"report: {out}/report.md, {out}/report.html; episodes: {out}/episodes.parquet")
+    if summary.get("episodes_per_core_minute"):
+        lines.append(
+            f"{summary['run_episodes']} episodes run in {summary['wall_s']:.0f} s on {summary['workers']} workers: "
+            f"{summary['episodes_per_core_minute']:.1f} episodes per core-minute"
+        )
+    if summary.get("mlflow_run_id"):
+        lines.append(f"MLflow run {summary['mlflow_run_id']} (experiment vk-eval)")
+    return "\n".join(lines)
+
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    import pandas as pd
+
+    from vk.config import PlatformConfig
+    from vk.layouts import load_layouts
+    from vk.service.eval_report import plot_episode
+
+    root = Path(args.episodes)
+    steps = root / "steps" / f"{args.episode}.parquet"
+    if not (root / "layouts.json").is_file():
+        raise UsageError(f"--episodes: {root} holds no evaluation (layouts.json missing)")
+    if not steps.is_file():
+        known = sorted(p.stem for p in (root / "steps").glob("*.parquet"))[:5]
+        raise UsageError(f"--episode: no episode {args.episode!r} in {root} (e.g. {', '.join(known)})")
+    df = pd.read_parquet(steps)
+    layout_name = args.episode.split("__")[0]
+    layouts = {lay.name: lay for lay in load_layouts(root / "layouts.json")}
+    if layout_name not in layouts:
+        raise UsageError(f"--episode: layout {layout_name!r} is not in {root}/layouts.json")
+    out = Path(args.out) if args.out else root / f"episode-{args.episode}.png"
+    r = PlatformConfig().safety_radius
+    plot_episode(df, layouts[layout_name], r, out, title=args.episode)
+    print(out)
+    return 0
+
+
+def _cmd_pipeline(args: argparse.Namespace) -> int:
+    from vk.config import load_eval, load_train, load_vboc
+    from vk.service.evaluate import evaluate
+    from vk.service.generate import generate
+    from vk.service.models import resolve_tracking_uri
+    from vk.service.training import run_sweep
+
+    def log(m: str) -> None:
+        print(m, file=sys.stderr, flush=True)
+
+    t0 = __import__("time").perf_counter()
+    vboc, train, ev = load_vboc(args.preset), load_train(args.preset), load_eval(args.preset)
+    log(f"vk pipeline {args.preset}: 1/3 dataset {vboc.name} ({vboc.problems} VBOC problems)")
+    generate(vboc, address=args.address, progress=log)
+    train = train.model_validate(train.model_dump() | {"dataset": args.preset})
+    if args.tracking_uri:
+        train = train.model_validate(
+            train.model_dump() | {"mlflow": {**train.mlflow.model_dump(), "tracking_uri": args.tracking_uri}}
+        )
+    log(f"vk pipeline {args.preset}: 2/3 training sweep {train.name}")
+    sweep = run_sweep(train, address=args.address, tracking_uri=args.tracking_uri, log=log)
+    if sweep.champion is None:
+        raise UsageError("the training sweep produced no champion (see the sweep table); evaluation skipped")
+    ref = f"models:/{train.mlflow.registered_model}@{train.mlflow.alias}"
+    mlflow_cfg = ev.mlflow.model_copy(update={"tracking_uri": args.tracking_uri})
+    ev = ev.model_validate(ev.model_dump() | {"model": ref, "mlflow": mlflow_cfg.model_dump()})
+    log(f"vk pipeline {args.preset}: 3/3 evaluation {ev.name} with {ref}")
+    summary = evaluate(ev, address=args.address, progress=log)
+    uri = resolve_tracking_uri(args.tracking_uri)
+    print(_eval_table(summary))
+    print(f"registered model: {ref} (version {sweep.champion.get('version')})")
+    print(f"MLflow: {uri}")
+    if uri.startswith("sqlite:"):
+        print(f"  browse: mlflow ui --backend-store-uri {uri}   (then open http://127.0.0.1:5000)")
+    print(f"pipeline done in {__import__('time').perf_counter() - t0:.0f} s")
+    return 0
+
+
 def _sweep_table(result) -> str:
     from vk.service.training import sweep_table
 
@@ -479,6 +613,31 @@ def _parser() -> argparse.ArgumentParser:
     )
     tr.add_argument("--json", action="store_true")
     tr.set_defaults(func=_cmd_train)
+
+    ev = sub.add_parser("evaluate", help="closed-loop episodes over layouts x variants on Ray, with a report")
+    ev.add_argument("--config", help="evaluation preset (quick, default) or YAML (default: quick)")
+    ev.add_argument("--layouts", help="a layout file (JSON) to evaluate instead of the config's generated layouts")
+    ev.add_argument("--terminal", help="variants, e.g. kernel,equilibrium,none (abort on; default: the config's)")
+    ev.add_argument("--model", help="kernel reference (default: the config's, else the shipped kernel)")
+    ev.add_argument("--address", help="Ray address (default: RAY_ADDRESS, else a new local Ray)")
+    ev.add_argument("--workers", type=int, help="Ray workers (default: the config's, else all CPUs)")
+    ev.add_argument("--tracking-uri", help="MLflow tracking URI (default: MLFLOW_TRACKING_URI, else mlflow.db)")
+    ev.add_argument("--no-mlflow", action="store_true", help="do not log an MLflow run")
+    ev.add_argument("--out", help="output folder (default: <root>/<name>-<config hash>; re-running resumes)")
+    ev.add_argument("--json", action="store_true")
+    ev.set_defaults(func=_cmd_evaluate)
+
+    rp = sub.add_parser("report", help="draw one episode of an evaluation: 3D path, boxes, obstacles, traces")
+    rp.add_argument("--episodes", required=True, help="the evaluation's output folder")
+    rp.add_argument("--episode", required=True, help="episode id (<layout>__<variant>)")
+    rp.add_argument("--out", help="PNG to write (default: <folder>/episode-<id>.png)")
+    rp.set_defaults(func=_cmd_report)
+
+    pl = sub.add_parser("pipeline", help="dataset -> training sweep -> evaluation, end to end")
+    pl.add_argument("--preset", default="quick", help="the vboc, train and eval presets of this name (default quick)")
+    pl.add_argument("--address", help="Ray address (default: RAY_ADDRESS, else a new local Ray)")
+    pl.add_argument("--tracking-uri", help="MLflow tracking URI (default: MLFLOW_TRACKING_URI, else mlflow.db)")
+    pl.set_defaults(func=_cmd_pipeline)
 
     kn = sub.add_parser("kernel", help="use a trained kernel: predict, info, export")
     ksub = kn.add_subparsers(dest="kernel", required=True, metavar="WHAT")

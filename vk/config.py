@@ -24,10 +24,12 @@ __all__ = [
     "AbortConfig",
     "BoxConfig",
     "ConfigError",
+    "EvalConfig",
     "FeasibilityConfig",
     "KernelArchConfig",
     "KernelOptimConfig",
     "KernelSplitConfig",
+    "LayoutFamilySpec",
     "MlflowConfig",
     "MpcConfig",
     "ObstacleSpec",
@@ -36,14 +38,17 @@ __all__ = [
     "ScenarioConfig",
     "SelectionConfig",
     "SolverConfig",
+    "SuccessConfig",
     "TerminalConfig",
     "TrainConfig",
     "TrialConfig",
     "TrialSpec",
+    "VariantSpec",
     "VbocDatasetConfig",
     "VbocOcpConfig",
     "VbocSamplingConfig",
     "load_config",
+    "load_eval",
     "load_mpc",
     "load_plant",
     "load_platform",
@@ -502,6 +507,75 @@ class PlantConfig(Frozen):
     seed: Annotated[int, Field(strict=True, ge=0)] = 0
 
 
+# --- evaluation: closed-loop batches over layouts ----------------------------------------------
+
+Name = Annotated[str, Field(pattern=r"^[A-Za-z0-9_.-]+$")]
+
+
+class LayoutFamilySpec(Frozen):
+    """``count`` layouts of a generator family (``vk.layout_gen``), with its keyword ``params``."""
+
+    family: Literal["paper-like", "clutter", "gap", "ceiling"]
+    count: Annotated[int, Field(strict=True, ge=0, le=100000)]
+    params: dict[str, Any] = {}
+
+
+class VariantSpec(Frozen):
+    """A controller to evaluate: terminal constraint, abort supervisor on/off, plant (preset or YAML)."""
+
+    name: Name
+    terminal: Literal["kernel", "equilibrium", "none"]
+    abort: bool = True
+    plant: str = "nominal"
+
+
+class SuccessConfig(Frozen):
+    """Success: the final state within ``position`` m of the goal and at most ``speed`` m/s (twist norm)."""
+
+    position: PosReal = 0.2
+    speed: PosReal = 0.5
+
+
+class EvalConfig(Frozen):
+    """An evaluation: layouts (generated families and/or a layout file) x variants, as Ray work.
+
+    ``layout_file`` is relative to the YAML file that names it.  ``model`` is the kernel
+    reference of the ``kernel`` variants (None: the shipped kernel).  ``margin``: the
+    clearance start and goal keep from every obstacle in generated layouts.  Results go to
+    ``<root>/<name>-<config hash>``; re-running the same config resumes there.
+    """
+
+    name: Name
+    seed: Annotated[int, Field(strict=True, ge=0)] = 0
+    families: tuple[LayoutFamilySpec, ...] = ()
+    layout_file: str | None = None
+    variants: tuple[VariantSpec, ...] = (
+        VariantSpec(name="kernel", terminal="kernel"),
+        VariantSpec(name="equilibrium", terminal="equilibrium"),
+        VariantSpec(name="none", terminal="none"),
+    )
+    mpc: str = "paper"
+    model: str | None = None
+    platform: PlatformRef = PlatformConfig()
+    duration: PosReal = 5.0
+    box: BoxConfig = BoxConfig()
+    success: SuccessConfig = SuccessConfig()
+    margin: Annotated[float, Field(strict=True, ge=0, allow_inf_nan=False)] = 0.1
+    workers: PosInt | None = None
+    inflight_per_worker: Annotated[int, Field(strict=True, ge=1, le=16)] = 2
+    root: str = "results/eval"
+    mlflow: MlflowConfig = MlflowConfig(experiment="vk-eval")
+
+    @model_validator(mode="after")
+    def _sources(self) -> EvalConfig:
+        if not self.families and not self.layout_file:
+            raise ValueError("give layouts: families (generated) and/or layout_file")
+        names = [v.name for v in self.variants]
+        if not names or len(set(names)) != len(names):
+            raise ValueError(f"variants: names must be unique and at least one given, got {names}")
+        return self
+
+
 ModelT = TypeVar("ModelT", bound=BaseModel)
 
 _KINDS: dict[type[BaseModel], str] = {
@@ -511,6 +585,7 @@ _KINDS: dict[type[BaseModel], str] = {
     TrainConfig: "train",
     MpcConfig: "mpc",
     PlantConfig: "plant",
+    EvalConfig: "eval",
 }
 
 
@@ -584,6 +659,9 @@ def _resolve_files(data: Any, base: Path) -> Any:
 
         data = dict(data)
         data["obstacles"] = read_obstacles_json(base / data["obstacles"])
+    if isinstance(data, dict) and isinstance(data.get("layout_file"), str):
+        data = dict(data)
+        data["layout_file"] = str((base / data["layout_file"]).resolve())
     return data
 
 
@@ -642,6 +720,11 @@ def load_mpc(ref: str | os.PathLike = "paper") -> MpcConfig:
 def load_plant(ref: str | os.PathLike = "nominal") -> PlantConfig:
     """Load a plant preset (``nominal``, ``mismatch``) or YAML file."""
     return load_config(PlantConfig, ref)
+
+
+def load_eval(ref: str | os.PathLike = "quick") -> EvalConfig:
+    """Load an evaluation preset (``quick``, ``default``) or YAML file."""
+    return load_config(EvalConfig, ref)
 
 
 def load_scenario(ref: str | os.PathLike = "paper") -> ScenarioConfig:

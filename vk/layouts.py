@@ -3,7 +3,8 @@
 Obstacles file: a JSON list of ``{"center": [x, y, z], "size": [lx, ly, lz]}``
 (metres, full side lengths, every size > 0).
 
-Layout file: a JSON list of ``{"name", "start", "goal", "obstacles"}`` where
+Layout file: a JSON list of ``{"name", "start", "goal", "obstacles"}`` (optionally
+``"family"`` and ``"reachable"``) where
 ``start`` and ``goal`` are positions [x, y, z] (the vehicle starts at rest, level)
 and ``obstacles`` is a list as in an obstacles file.  Names are unique; the
 r-sphere at ``start`` must be clear of every obstacle, and ``goal`` must not lie
@@ -34,12 +35,18 @@ __all__ = [
 
 
 class Layout(Frozen):
-    """One scene: a start position, a goal position and obstacles."""
+    """One scene: a start position, a goal position and obstacles.
+
+    Optional: ``family`` (the generator that made it) and ``reachable`` (False when the goal
+    is known to be unreachable, e.g. a gap narrower than the vehicle; None: not known).
+    """
 
     name: str
     start: Vec3
     goal: Vec3
     obstacles: tuple[ObstacleSpec, ...] = ()
+    family: str | None = None
+    reachable: bool | None = None
 
     @model_validator(mode="after")
     def _points_free(self) -> Layout:
@@ -135,4 +142,4 @@ def write_obstacles(path: str | os.PathLike, obstacles: ObstacleSet, overwrite: 
 
 def write_layouts(path: str | os.PathLike, layouts: list[Layout], overwrite: bool = False) -> Path:
     """Write a layout file (atomic; refuses to replace an existing file unless asked)."""
-    return _write_json(path, [lay.model_dump(mode="json") for lay in layouts], overwrite)
+    return _write_json(path, [lay.model_dump(mode="json", exclude_none=True) for lay in layouts], overwrite)

@@ -83,6 +83,12 @@ class MpcController:
         self.force_infeasible = None  # test hook: callable(step_index) -> bool
         self.steps = 0
 
+    def set_target(self, target: np.ndarray) -> None:
+        """A new reference pose (6) or state (12) for the same controller (no rebuild), e.g. per episode."""
+        self.problem = self.problem.with_target(target)
+        self.solver.set_problem(self.problem)
+        self.reset()
+
     @property
     def horizon(self) -> int:
         return self.problem.horizon

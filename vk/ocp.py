@@ -15,6 +15,7 @@ baseline.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 
@@ -94,6 +95,15 @@ class OcpProblem:
             terminal=cfg.terminal.kind,
             kernel=kernel if cfg.terminal.kind == "kernel" else None,
         )
+
+    def with_target(self, target: np.ndarray) -> OcpProblem:
+        """The same problem with another reference: a pose (6) or a full state (12)."""
+        target = np.asarray(target, dtype=float)
+        if target.shape not in ((6,), (NX,)):
+            raise ValueError(f"target must be a pose (6) or a state (12), got shape {target.shape}")
+        x_ref = np.zeros(NX)
+        x_ref[: target.size] = target
+        return dataclasses.replace(self, x_ref=x_ref)
 
     # --- layout of w ----------------------------------------------------------------------
 

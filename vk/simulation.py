@@ -12,7 +12,7 @@ two samples is not missed.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import casadi as ca
 import numpy as np
@@ -38,7 +38,11 @@ class Plant:
         acc = one.mapaccum("plant", self.substeps)
         U = ca.SX.sym("U", self.model.nu)
         self._f = ca.Function("plant", [x, U], [acc(x, ca.repmat(U, 1, self.substeps))])
-        self._rng = np.random.default_rng(cfg.seed)
+        self.reset(x0, cfg.seed)
+
+    def reset(self, x0: np.ndarray, seed: int | Sequence[int] | None = None) -> None:
+        """Start again at ``x0`` (the noise stream restarts from ``seed``, default the config's)."""
+        self._rng = np.random.default_rng(self.cfg.seed if seed is None else seed)
         self.x = np.asarray(x0, dtype=float).copy()
         self.t = 0.0
         self.path = self.x[None, :3].copy()  # positions at every substep of the last sample

@@ -188,6 +188,14 @@ class SqpSolver:
         # penalty is a fixed multiple (the cost-to-go gradients are O(1e3) with the paper's weights)
         self.gap_weight = 1e2
 
+    def set_problem(self, problem: OcpProblem) -> None:
+        """Adopt a problem that differs only in its reference (same structure, new cost gradient)."""
+        if problem.nw != self.problem.nw or problem.terminal != self.problem.terminal:
+            raise ValueError("set_problem: the new problem must have the same horizon and terminal kind")
+        self.problem = problem
+        self._H, self._g = problem.cost_diagonal()
+        self._qp.args[0][:] = self._H
+
     def _violation(self, w: np.ndarray, lbw: np.ndarray, ubw: np.ndarray, box: Box) -> float:
         """l1 norm of the constraint violation of w: dynamics gaps, bounds, terminal constraint."""
         N = self.problem.horizon

@@ -85,6 +85,7 @@ def trajectory_frame(records: list[dict]) -> pd.DataFrame:
             iterations=int(r.get("iterations", 0)),
             terminal_margin=float(r.get("terminal_margin", np.nan)),
             abort_ms=float(r.get("abort_ms", np.nan)),
+            abort_status=str(r.get("abort_status", "")),
             clearance=float(r["clearance"]),
         )
         rows.append(row)

@@ -1,0 +1,103 @@
+"""The evaluation service on a local Ray: files, consistent counts, resume, errors, bad layouts."""
+
+from __future__ import annotations
+
+import json
+
+import pandas as pd
+import pytest
+
+from vk.cli import main
+from vk.config import ConfigError, EvalConfig
+from vk.service.evaluate import evaluate
+
+pytestmark = pytest.mark.slow
+
+
+def tiny(tmp_path, **over) -> EvalConfig:
+    data = {
+        "name": "tiny",
+        "seed": 1,
+        "families": [{"family": "clutter", "count": 1}, {"family": "ceiling", "count": 1}],
+        "variants": [{"name": "kernel", "terminal": "kernel"}, {"name": "none", "terminal": "none"}],
+        "duration": 1.0,
+        "workers": 2,
+        "root": str(tmp_path / "eval"),
+        "mlflow": {"tracking_uri": f"sqlite:///{tmp_path}/mlflow.db", "experiment": "vk-eval-test"},
+    }
+    return EvalConfig.model_validate(data | over)
+
+
+def test_tiny_batch_writes_consistent_results_and_resumes(tmp_path, ray_session, monkeypatch):
+    monkeypatch.setenv("VK_TEST_EPISODE_ERROR", "clutter-1-000__none")
+    cfg = tiny(tmp_path)
+    s = evaluate(cfg, progress=lambda _: None)
+    out = tmp_path / "eval" / s["out_dir"].split("/")[-1]
+    for name in ("episodes.parquet", "summary.json", "report.md", "report.html", "layouts.json", "config.json"):
+        assert (out / name).is_file(), name
+    eps = pd.read_parquet(out / "episodes.parquet")
+    assert len(eps) == 4 == s["episodes"] and set(eps["variant"]) == {"kernel", "none"}
+    assert sorted(p.stem for p in (out / "steps").glob("*.parquet")) == sorted(eps["episode_id"])
+    for v in s["variants"].values():
+        assert sum(o["count"] for o in v["outcomes"].values()) == v["n"] == 2
+    # the injected failure is recorded, with its reason; the batch went on
+    bad = eps.set_index("episode_id").loc["clutter-1-000__none"]
+    assert bad["outcome"] == "error" and "injected" in bad["reason"]
+    good = eps[eps["outcome"] != "error"]
+    assert len(good) == 3 and (good["steps"] == 50).all()
+    steps = pd.read_parquet(out / "steps" / f"{good['episode_id'].iloc[0]}.parquet")
+    assert len(steps) == 50 and {"p_x", "mode", "clearance", "solve_ms"} <= set(steps.columns)
+    assert steps["clearance"].min() == pytest.approx(good["min_clearance_m"].iloc[0])
+    # MLflow: one run with rates and the report
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(cfg.mlflow.tracking_uri)
+    run = client.get_run(s["mlflow_run_id"])
+    assert run.data.metrics["kernel.error_rate"] == 0.0 and run.data.metrics["none.error_rate"] == 0.5
+    assert {a.path for a in client.list_artifacts(run.info.run_id)} >= {"report.md", "report.html", "summary.json"}
+    # re-running skips every finished episode and reuses the run
+    mtimes = {p.name: p.stat().st_mtime_ns for p in (out / "steps").glob("*.parquet")}
+    monkeypatch.delenv("VK_TEST_EPISODE_ERROR")
+    again = evaluate(cfg, progress=lambda _: None)
+    assert again["run_episodes"] == 0 and again["mlflow_run_id"] == s["mlflow_run_id"]
+    assert {p.name: p.stat().st_mtime_ns for p in (out / "steps").glob("*.parquet")} == mtimes
+    # a lost episode is run again, and only that one
+    (out / "episodes" / "ceiling-1-000__kernel.json").unlink()
+    third = evaluate(cfg, progress=lambda _: None, tracking=False)
+    assert third["run_episodes"] == 1 and third["episodes"] == 4
+    # vk report draws one flight
+    png = tmp_path / "one.png"
+    assert main(["report", "--episodes", str(out), "--episode", "ceiling-1-000__kernel", "--out", str(png)]) == 0
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert main(["report", "--episodes", str(out), "--episode", "nope__kernel"]) == 2
+
+
+def test_bad_layout_files_are_rejected_before_any_episode(tmp_path, capsys):
+    covering = [
+        {"name": "a", "start": [0, 0, 0], "goal": [3, 0, 0], "obstacles": [{"center": [0, 0, 0], "size": [1, 1, 1]}]}
+    ]
+    near = [
+        {
+            "name": "b",
+            "start": [0, 0, 0],
+            "goal": [3, 0, 0],
+            "obstacles": [{"center": [0.5, 0, 0], "size": [0.4, 1, 1]}],  # the r-sphere at the start overlaps it
+        }
+    ]
+    malformed = [
+        {"name": "c", "start": [0, 0], "goal": [3, 0, 0], "obstacles": [{"center": [1, 1, 1], "size": [-1, 1, 1]}]}
+    ]
+    for i, (data, field) in enumerate([(covering, "[0]"), (near, "[0].start"), (malformed, "[0].start")]):
+        path = tmp_path / f"l{i}.json"
+        path.write_text(json.dumps(data))
+        out = tmp_path / f"out{i}"
+        assert main(["evaluate", "--layouts", str(path), "--out", str(out), "--no-mlflow"]) == 2
+        err = capsys.readouterr().err
+        assert field in err and str(path) in err
+        assert not out.exists()
+    assert "[0].obstacles.0.size.0" in err  # every bad field of the malformed entry is named
+    with pytest.raises(ConfigError, match="families"):
+        evaluate(tiny(tmp_path, families=[{"family": "gap", "count": 1, "params": {"width": 3}}]))
+    with pytest.raises(ConfigError, match="nope"):
+        evaluate(tiny(tmp_path, variants=[{"name": "k", "terminal": "none", "plant": "nope"}]))
+    assert not (tmp_path / "eval").exists()

@@ -1,0 +1,399 @@
+"""The report of a closed-loop evaluation: figures (PNG), ``report.md`` and a standalone ``report.html``.
+
+Inputs: the episodes table (one row per episode), the summary dict (rates and 95 % CIs per variant and per
+family, computed elsewhere and shown as given), the layouts and a folder of per-step trajectories
+``<episode_id>.parquet`` (missing files are skipped with a note). The plot functions return the figure
+(the caller closes it) and write it atomically to ``path`` when one is given.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import itertools
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import matplotlib.pyplot as plt
+import numpy as np
+import pandas as pd
+from matplotlib.figure import Figure
+
+from vk.boxes import Box
+from vk.files import atomic_write_text
+from vk.layouts import Layout
+from vk.plotting import draw_scene  # also selects the Agg backend
+from vk.service.flight_plots import _checked, _off_nominal_spans, _sphere
+
+__all__ = [
+    "OUTCOMES",
+    "REQUIRED_COLUMNS",
+    "plot_clearance",
+    "plot_episode",
+    "plot_outcomes",
+    "plot_solve_times",
+    "plot_time_to_goal",
+    "worst_episodes",
+    "write_report",
+]
+
+OUTCOMES = ("success", "collision", "infeasible-stop", "abort-triggered", "abort-failed", "timeout", "error")
+#: The episodes columns the report reads.
+REQUIRED_COLUMNS = ("episode_id", "layout", "family", "variant", "outcome", "reason", "min_clearance_m")
+REQUIRED_COLUMNS += ("time_to_goal_s", "final_position_error_m")
+_COLOURS = dict(
+    zip(OUTCOMES, ("tab:green", "tab:red", "tab:orange", "tab:blue", "tab:purple", "tab:gray", "k"), strict=True)
+)
+_MODES = {"nominal": "tab:blue", "backup": "tab:orange", "abort": "tab:red", "hold": "tab:purple"}
+_POS, _VEL = ["p_x", "p_y", "p_z"], ["v_x", "v_y", "v_z"]
+_BOX = ["box_lo_x", "box_lo_y", "box_lo_z", "box_hi_x", "box_hi_y", "box_hi_z"]
+_DPI = 110
+_MD = {"h1": "# ", "h2": "## ", "h3": "### "}
+_ERR = {"linewidth": 0.8}
+_HOW_TO_READ = (
+    "How to read: success = reached the goal and came to rest there without collision; collision = the "
+    "r-sphere overlapped an obstacle at any plant substep; infeasible-stop = the MPC stayed infeasible and the "
+    "episode was stopped (no abort supervisor); abort-triggered = the supervisor switched to the safe abort and "
+    "it brought the vehicle to rest collision-free; abort-failed = the abort was triggered but did not end at "
+    "rest collision-free; timeout = the time limit passed before the goal was reached; error = the episode "
+    "raised (see reason). Min clearance = smallest signed distance between the r-sphere and any obstacle "
+    "(< 0: overlap). Rates are shown with their 95 % confidence interval as computed by the evaluation."
+)
+
+
+def _check(episodes: pd.DataFrame) -> pd.DataFrame:
+    if len(episodes) == 0:
+        raise ValueError("no episodes")
+    missing = [c for c in REQUIRED_COLUMNS if c not in episodes.columns]
+    if missing:
+        raise ValueError(f"episodes table is missing columns: {', '.join(missing)}")
+    return episodes
+
+
+def _save(fig: Figure, path: str | Path | None) -> Figure:
+    if path is not None:
+        path = Path(path)
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+        try:
+            fig.savefig(tmp, dpi=_DPI, format="png")
+            os.replace(tmp, path)
+        finally:
+            tmp.unlink(missing_ok=True)
+    return fig
+
+
+def _variants(episodes: pd.DataFrame) -> list[str]:
+    return [str(v) for v in pd.unique(episodes["variant"])]
+
+
+def _pct(entry: dict | None) -> str:
+    """``12.5 % [8.1, 18.9]`` from ``{"rate": 0.125, "ci95": [0.081, 0.189]}`` (rates as fractions)."""
+    if not entry or entry.get("rate") is None:
+        return "–"
+    lo, hi = entry.get("ci95") or (float("nan"), float("nan"))
+    return f"{100 * entry['rate']:.1f} % [{100 * lo:.1f}, {100 * hi:.1f}]"
+
+
+def _num(x: Any, fmt: str = ".3f") -> str:
+    try:
+        return "–" if x is None or not np.isfinite(float(x)) else format(float(x), fmt)
+    except (TypeError, ValueError):
+        return str(x)
+
+
+def _finish(fig: Figure, ax, path: str | Path | None, title: str, xlabel: str, ylabel: str, **legend: Any) -> Figure:
+    """Labels, grid and legend of a one-panel figure, then save it."""
+    ax.set(title=title, xlabel=xlabel, ylabel=ylabel)
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8, **legend)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_outcomes(summary: dict, path: str | Path | None = None) -> Figure:
+    """Grouped bars: per variant the rate of each outcome that occurs (success, collision always), 95 % CI."""
+    stats = summary["variants"]
+    variants = list(stats)
+    shown = [
+        o
+        for o in OUTCOMES
+        if o in ("success", "collision") or any(stats[v]["outcomes"].get(o, {}).get("count", 0) for v in variants)
+    ]
+    fig, ax = plt.subplots(figsize=(max(7.0, 1.4 * len(variants) * max(len(shown), 2) / 3), 4.8))
+    width = 0.8 / len(shown)
+    x = np.arange(len(variants))
+    for j, outcome in enumerate(shown):
+        ents = [stats[v]["outcomes"].get(outcome, {"rate": 0.0, "ci95": [0.0, 0.0]}) for v in variants]
+        rate = np.array([100 * e["rate"] for e in ents])
+        ci = np.array([[100 * c for c in e.get("ci95", (e["rate"], e["rate"]))] for e in ents]).reshape(-1, 2)
+        err = np.clip(np.vstack([rate - ci[:, 0], ci[:, 1] - rate]), 0, None)
+        off = (j - (len(shown) - 1) / 2) * width
+        ax.bar(x + off, rate, width, yerr=err, capsize=2, label=outcome, color=_COLOURS[outcome], error_kw=_ERR)
+    ax.set_xticks(x, [f"{v}\n(n = {stats[v]['n']})" for v in variants], fontsize=8)
+    ax.set_ylim(0, 105)
+    title = "Outcome rates per variant (error bars: 95 % CI)"
+    return _finish(fig, ax, path, title, "", "episodes [%]", ncols=min(len(shown), 4), loc="upper right")
+
+
+def plot_clearance(episodes: pd.DataFrame, path: str | Path | None = None) -> Figure:
+    """Box plot plus the episodes (collisions in red) of ``min_clearance_m`` per variant; line at 0."""
+    episodes = _check(episodes)
+    variants = _variants(episodes)
+    fig, ax = plt.subplots(figsize=(8, 1.2 + 0.7 * len(variants)))
+    rng = np.random.default_rng(0)
+    data = []
+    for i, v in enumerate(variants):
+        rows = episodes[episodes["variant"] == v]
+        c = pd.to_numeric(rows["min_clearance_m"], errors="coerce").to_numpy(float)
+        ok = np.isfinite(c)
+        data.append(c[ok])
+        colour = np.where(rows["outcome"].to_numpy()[ok] == "collision", "tab:red", "tab:blue")
+        ax.scatter(c[ok], i + 1 + rng.uniform(-0.15, 0.15, ok.sum()), s=10, c=colour, alpha=0.6, zorder=3)
+    ax.boxplot(data, orientation="horizontal", widths=0.5, showfliers=False, tick_labels=variants)
+    ax.axvline(0.0, color="tab:red", linestyle="--", linewidth=1.2, label="0 m (collision below)")
+    title = "Minimum clearance per episode (red points: collisions)"
+    return _finish(fig, ax, path, title, "min clearance of the r-sphere [m]", "", loc="lower right")
+
+
+def plot_time_to_goal(episodes: pd.DataFrame, path: str | Path | None = None) -> Figure:
+    """Empirical CDF of ``time_to_goal_s`` per variant over all its episodes: tops out at the success share.
+
+    Only successful episodes with a finite time count as reached; one line per variant (in order).
+    """
+    episodes = _check(episodes)
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    times = pd.to_numeric(episodes["time_to_goal_s"], errors="coerce")
+    reached = (episodes["outcome"] == "success") & np.isfinite(times)
+    t_end = 1.05 * float(times[reached].max()) if reached.any() else 1.0
+    for v in _variants(episodes):
+        sel = episodes["variant"] == v
+        t = np.sort(times[sel & reached].to_numpy(float))
+        y = np.arange(1, t.size + 1) / sel.sum()
+        top = y[-1] if t.size else 0.0
+        ax.step(np.r_[0.0, t, t_end], np.r_[0.0, y, top], where="post", label=f"{v} ({t.size}/{sel.sum()} reached)")
+    ax.set_ylim(0, 1.02)
+    title = "Time to goal (empirical CDF; never reached = not counted)"
+    return _finish(fig, ax, path, title, "time to goal [s]", "share of episodes at the goal", loc="upper left")
+
+
+def plot_solve_times(
+    steps_dir: str | Path, episodes: pd.DataFrame, path: str | Path | None = None, period_ms: float = 20.0
+) -> Figure:
+    """Empirical CDF (log x) of the per-step ``solve_ms`` per variant from the steps files; missing skipped."""
+    episodes = _check(episodes)
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    skipped = 0
+    for v in _variants(episodes):
+        parts = []
+        for eid in episodes.loc[episodes["variant"] == v, "episode_id"]:
+            try:
+                parts.append(pd.read_parquet(Path(steps_dir) / f"{eid}.parquet", columns=["solve_ms"])["solve_ms"])
+            except (OSError, ValueError, KeyError):
+                skipped += 1
+        ms = pd.to_numeric(pd.concat(parts), errors="coerce").to_numpy(float) if parts else np.empty(0)
+        ms = np.sort(ms[np.isfinite(ms) & (ms > 0)])
+        if ms.size:
+            ax.step(ms, np.arange(1, ms.size + 1) / ms.size, where="post", label=f"{v} ({ms.size} steps)")
+    ax.axvline(period_ms, color="black", linestyle="--", linewidth=1.2, label=f"sampling period {period_ms:g} ms")
+    ax.set_xscale("log")
+    title = "Solve times (empirical CDF)" + (f"; {skipped} steps file(s) missing" if skipped else "")
+    return _finish(fig, ax, path, title, "MPC solve time per step [ms]", "share of steps", loc="lower right")
+
+
+def plot_episode(
+    steps: pd.DataFrame, layout: Layout, r: float, path: str | Path | None = None, title: str | None = None
+) -> Figure:
+    """One flight: 3D path coloured by mode with every 50th box and the final r-sphere; p and v traces."""
+    df = _checked(steps, ["t", *_POS, *_VEL, "mode", *_BOX])
+    t, P = df["t"].to_numpy(float), df[_POS].to_numpy(float)
+    mode = df["mode"].astype(str).to_numpy()
+    obstacles, start, goal = layout.obstacle_set(), np.asarray(layout.start), np.asarray(layout.goal)
+    pts = np.vstack([obstacles.lo, obstacles.hi, P, start, goal])
+    limits = (pts.min(axis=0) - r, pts.max(axis=0) + r)
+    fig = plt.figure(figsize=(13, 6))
+    grid = fig.add_gridspec(2, 2, width_ratios=(1.2, 1))
+    ax = fig.add_subplot(grid[:, 0], projection="3d")
+    boxes = []
+    for k in range(0, len(df), 50):
+        c = df.loc[k, _BOX].to_numpy(float)
+        if np.all(np.isfinite(c)):
+            clipped = Box(np.maximum(c[:3], limits[0]), np.minimum(c[3:], limits[1]))
+            if not clipped.is_empty:
+                boxes.append((clipped, "red", "box (every 50th step)" if not boxes else ""))
+    draw_scene(
+        obstacles, boxes=boxes, points=[(start, "tab:green", "start"), (goal, "black", "goal")], ax=ax, limits=limits
+    )
+    cuts = np.r_[0, np.flatnonzero(mode[1:] != mode[:-1]) + 1, len(mode)]
+    seen: set[str] = set()
+    for a, b in itertools.pairwise(cuts):
+        m = mode[a]
+        ax.plot(*P[a : b + 1].T, color=_MODES.get(m, "0.5"), linewidth=2, label=None if m in seen else m)
+        seen.add(m)
+    _sphere(ax, P[-1], r, f"final position (r = {r:g} m)")
+    ax.view_init(elev=18, azim=-75)
+    ax.legend(loc="upper left", fontsize=7)
+    for row, (cols, ref, unit) in enumerate(((_POS, goal, "m"), (_VEL, np.zeros(3), "m/s"))):
+        tr = fig.add_subplot(grid[row, 1])
+        for a, b in _off_nominal_spans(t, mode):
+            tr.axvspan(a, b, color="#ffb347", alpha=0.35, linewidth=0)
+        for i, col in enumerate(cols):
+            line = tr.plot(t, df[col].to_numpy(float), linewidth=1.3, label=col)[0]
+            tr.axhline(ref[i], color=line.get_color(), linestyle=":", linewidth=1)
+        tr.set_ylabel(f"{('position', 'velocity')[row]} [{unit}]")
+        tr.grid(alpha=0.3)
+        tr.legend(fontsize=7, ncols=3, loc="best")
+    tr.set_xlabel("t [s]  (shaded: mode != nominal; dotted: goal / zero)")
+    fig.suptitle(title or f"Episode on layout {layout.name}")
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def worst_episodes(episodes: pd.DataFrame, k: int = 3) -> pd.DataFrame:
+    """Per variant the ``k`` episodes with the smallest min clearance, collisions first (NaN clearance last)."""
+    episodes = _check(episodes)
+    key = episodes.assign(
+        _c=(episodes["outcome"] != "collision").astype(int),
+        _m=pd.to_numeric(episodes["min_clearance_m"], errors="coerce"),
+    )
+    key = key.sort_values(["_c", "_m"], kind="stable", na_position="last")
+    out = [key[key["variant"] == v].head(k) for v in _variants(episodes)]
+    return pd.concat(out).drop(columns=["_c", "_m"]).reset_index(drop=True)
+
+
+def _md(c: Any) -> str:
+    text = str(c[0] if isinstance(c, tuple) else c).replace("|", "\\|").replace("\n", " ")
+    return f"[{text}]({c[1]})" if isinstance(c, tuple) else text
+
+
+def _ht(c: Any, tag: str = "td") -> str:
+    text = html.escape(str(c[0] if isinstance(c, tuple) else c))
+    return (
+        f'<{tag}><a href="#{html.escape(c[1])}">{text}</a></{tag}>'
+        if isinstance(c, tuple)
+        else f"<{tag}>{text}</{tag}>"
+    )
+
+
+def _render(blocks: list[tuple], images: dict[str, Path]) -> tuple[str, str]:
+    """(markdown, html) of ``(h1|h2|h3|p|pre, text)``, ``("table", head, rows)`` and ``("img", png name)`` blocks.
+
+    A table cell ``(text, png name)`` links to the PNG (markdown) or to its embedded figure (HTML).
+    """
+    md, ht = [], []
+    for kind, *rest in blocks:
+        if kind == "table":
+            head, rows = rest
+            md.append("\n".join("| " + " | ".join(map(_md, row)) + " |" for row in [head, ["---"] * len(head), *rows]))
+            trs = ["".join(_ht(c, "th") for c in head), *("".join(map(_ht, row)) for row in rows)]
+            ht.append("<table>" + "".join(f"<tr>{tr}</tr>" for tr in trs) + "</table>")
+        elif kind == "img":
+            name = html.escape(rest[0])
+            data = base64.b64encode(images[rest[0]].read_bytes()).decode("ascii")
+            md.append(f"![{rest[0]}]({rest[0]})")
+            ht.append(f'<figure id="{name}"><img src="data:image/png;base64,{data}" alt="{name}"><figcaption>{name}')
+            ht[-1] += "</figcaption></figure>"
+        else:
+            md.append(f"```\n{rest[0]}\n```" if kind == "pre" else _MD.get(kind, "") + rest[0])
+            ht.append(f"<{kind}>{html.escape(rest[0])}</{kind}>")
+    style = (
+        "body{font-family:sans-serif;max-width:1100px;margin:auto}table{border-collapse:collapse}"
+        "td,th{border:1px solid #bbb;padding:2px 6px;font-size:90%}img{max-width:100%}"
+    )
+    page = f'<!DOCTYPE html>\n<html><head><meta charset="utf-8"><title>Evaluation report</title><style>{style}</style>'
+    return "\n\n".join(md) + "\n", page + "</head><body>\n" + "\n".join(ht) + "\n</body></html>\n"
+
+
+def write_report(
+    out_dir: str | Path,
+    episodes: pd.DataFrame,
+    summary: dict,
+    layouts: dict[str, Layout],
+    steps_dir: str | Path,
+    r: float = 0.557,
+) -> dict[str, Path]:
+    """Write the figures, ``report.md`` and ``report.html`` into ``out_dir``; returns file name -> path."""
+    episodes = _check(episodes)
+    out, steps_dir = Path(out_dir), Path(steps_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    files: dict[str, Path] = {}
+    makers = {
+        "outcomes.png": lambda p: plot_outcomes(summary, p),
+        "clearance.png": lambda p: plot_clearance(episodes, p),
+        "time_to_goal.png": lambda p: plot_time_to_goal(episodes, p),
+        "solve_times.png": lambda p: plot_solve_times(steps_dir, episodes, p),
+    }
+    for name, make in makers.items():
+        plt.close(make(out / name))
+        files[name] = out / name
+    missing = [str(e) for e in episodes["episode_id"] if not (steps_dir / f"{e}.parquet").is_file()]
+    notes = [f"Steps files missing (skipped): {', '.join(missing)}."] if missing else []
+    worst = worst_episodes(episodes)
+    for _, w in worst.iterrows():
+        eid, name = str(w["episode_id"]), f"worst-{w['episode_id']}.png"
+        if eid in missing or w["layout"] not in layouts:
+            why = "no steps file." if eid in missing else f"layout {w['layout']} not given."
+            notes.append(f"No figure for worst episode {eid}: {why}")
+            continue
+        title = f"{eid}: {w['variant']}, {w['outcome']}, min clearance {_num(w['min_clearance_m'])} m"
+        steps = pd.read_parquet(steps_dir / f"{eid}.parquet")
+        if not len(steps):  # an episode that failed before its first step (outcome error)
+            notes.append(f"No figure for worst episode {eid}: it has no steps ({w['reason']}).")
+            continue
+        plt.close(plot_episode(steps, layouts[w["layout"]], r, out / name, title=title))
+        files[name] = out / name
+    stats, fams = summary.get("variants", {}), summary.get("by_family", {})
+    variants = list(dict.fromkeys([*stats, *_variants(episodes)]))
+    per_family = ", ".join(f"{f} {n}" for f, n in episodes.groupby("family")["layout"].nunique().items())
+    intro = (
+        f"Model: {summary.get('model') or '–'}. Variants: {', '.join(variants)}. Episodes: {len(episodes)}. "
+        f"Layouts per family: {per_family}. Wall time: {_num(summary.get('wall_s'), '.1f')} s. "
+        f"Episodes per core-minute: {_num(summary.get('episodes_per_core_minute'), '.2f')}."
+    )
+    blocks: list[tuple] = [
+        ("h1", "Evaluation report"),
+        ("p", intro),
+        ("pre", json.dumps(summary.get("config", {}), indent=1, sort_keys=True, default=str)),
+        ("p", _HOW_TO_READ),
+        *(("p", n) for n in notes),
+        ("h2", "Outcomes per variant"),
+    ]
+    for v in variants:
+        oc = stats.get(v, {}).get("outcomes", {})
+        rows = [[o, oc.get(o, {}).get("count", 0), _pct(oc.get(o))] for o in dict.fromkeys([*OUTCOMES, *oc])]
+        blocks += [
+            ("h3", f"{v} (n = {stats.get(v, {}).get('n', '–')})"),
+            ("table", ["outcome", "count", "rate [95 % CI]"], rows),
+        ]
+    rows = [
+        [v, f, e.get("n", "–"), *(_pct(e.get("outcomes", {}).get(o)) for o in ("success", "collision"))]
+        for v in variants
+        for f, e in fams.get(v, {}).items()
+    ]
+    blocks += [("h2", "Per family"), ("table", ["variant", "family", "n", "success", "collision"], rows)]
+    blocks += [("img", "outcomes.png"), ("h2", "Clearance, solve times, time to goal")]
+
+    def stat(v: str, key: str, q: str | None = None, fmt: str = ".3f") -> str:
+        value = stats.get(v, {}).get(key)
+        return _num((value or {}).get(q) if q else value, fmt)
+
+    rows = [[v, *(stat(v, "min_clearance_m", q) for q in ("min", "p5", "median"))] for v in variants]
+    blocks.append(("table", ["variant", "min clearance: min [m]", "p5 [m]", "median [m]"], rows))
+    rows = [[v, *(stat(v, "solve_ms", q, ".2f") for q in ("median", "p99", "max"))] for v in variants]
+    rows = [[*row, stat(row[0], "time_to_goal_s_median", fmt=".2f")] for row in rows]
+    head = ["variant", "solve median [ms]", "p99 [ms]", "max [ms]", "time to goal median [s]"]
+    blocks += [("table", head, rows), *(("img", n) for n in ("clearance.png", "time_to_goal.png", "solve_times.png"))]
+    rows = []
+    for _, w in worst.iterrows():
+        row = [*w[["variant", "episode_id", "layout", "family", "outcome", "reason"]], _num(w["min_clearance_m"])]
+        png = f"worst-{row[1]}.png"
+        rows.append([*row, _num(w["final_position_error_m"])])
+        rows[-1][1] = (row[1], png) if png in files else row[1]
+    head = ["variant", "episode", "layout", "family", "outcome", "reason", "min clearance [m]", "final error [m]"]
+    blocks += [("h2", "Worst episodes (smallest min clearance, collisions first)"), ("table", head, rows)]
+    blocks += [("img", n) for n in files if n.startswith("worst-")]
+    md, page = _render(blocks, files)
+    files["report.md"] = atomic_write_text(out / "report.md", md)
+    files["report.html"] = atomic_write_text(out / "report.html", page)
+    return files

@@ -1,0 +1,419 @@
+"""Closed-loop evaluation on Ray: every (layout, variant) episode, resumable, with a report.
+
+One Ray actor per worker builds the controllers of every variant once (compiled functions,
+the kernel, the abort OCP) and flies episodes; the driver keeps ``inflight_per_worker``
+episodes queued per actor, writes each finished episode as ``episodes/<id>.json`` and
+``steps/<id>.parquet`` (atomically) and prints progress.  Re-running the same config skips
+finished episodes.  An episode that raises (solver exception, NaN) is recorded as outcome
+``error`` with its reason; a worker that dies is replaced and its episodes resubmitted (twice,
+then recorded as errors).  At the end: ``episodes.parquet``, ``summary.json``, ``report.md``,
+``report.html`` and figures, and one MLflow run with the config, the model and the report.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import tempfile
+import time
+import traceback
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from vk.config import ConfigError, EvalConfig, load_mpc, load_plant
+from vk.files import atomic_write_text
+from vk.layouts import Layout, load_layouts, write_layouts
+from vk.metrics import aggregate, episode_metrics
+
+__all__ = ["EpisodeRunner", "build_layouts", "episode_id", "eval_dir", "evaluate"]
+
+MAX_RETRIES = 2
+
+
+def episode_id(layout: Layout, variant_name: str) -> str:
+    return f"{layout.name}__{variant_name}"
+
+
+def build_layouts(cfg: EvalConfig) -> list[Layout]:
+    """The config's layouts (generated families, then the layout file), validated; names unique."""
+    from vk.layout_gen import generate_family_set
+
+    r = cfg.platform.safety_radius
+    layouts: list[Layout] = []
+    if cfg.families:
+        specs = [{"family": f.family, "count": f.count, **f.params} for f in cfg.families]
+        try:
+            layouts += generate_family_set(specs, cfg.seed, r, cfg.margin)
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(cfg.name, [("families", str(exc))]) from None
+    if cfg.layout_file:
+        layouts += load_layouts(cfg.layout_file, safety_radius=r)
+    seen: set[str] = set()
+    for lay in layouts:
+        if lay.name in seen:
+            raise ConfigError(cfg.name, [("layouts", f"duplicate layout name {lay.name!r}")])
+        seen.add(lay.name)
+    if not layouts:
+        raise ConfigError(cfg.name, [("families", "no layouts (every count is 0)")])
+    return layouts
+
+
+def eval_hash(cfg: EvalConfig, layouts: list[Layout]) -> str:
+    """Hash of what determines the results (config content and the layouts, not where or how fast)."""
+    from vk.service.datasets import json_digest
+
+    content = cfg.model_dump(mode="json", exclude={"root", "workers", "inflight_per_worker", "mlflow", "layout_file"})
+    return json_digest({"config": content, "layouts": [lay.model_dump(mode="json") for lay in layouts]})
+
+
+def eval_dir(cfg: EvalConfig, layouts: list[Layout]) -> Path:
+    return Path(cfg.root) / f"{cfg.name}-{eval_hash(cfg, layouts)}"
+
+
+class EpisodeRunner:
+    """Flies episodes of one evaluation config; controllers built once per variant and reused."""
+
+    def __init__(self, cfg: EvalConfig, kernel=None):
+        self.cfg, self.kernel = cfg, kernel
+        self._controllers: dict[str, object] = {}
+        self._plants: dict[str, object] = {}
+
+    def _controller(self, variant):
+        from vk.abort import SafeAbort
+        from vk.mpc import MpcController
+        from vk.service.flight import with_terminal
+
+        if variant.name not in self._controllers:
+            mpc_cfg = with_terminal(load_mpc(self.cfg.mpc), variant.terminal)
+            mpc_cfg = mpc_cfg.model_copy(update={"abort": mpc_cfg.abort.model_copy(update={"enabled": variant.abort})})
+            kernel = self.kernel if variant.terminal == "kernel" else None
+            mpc = MpcController(mpc_cfg, self.cfg.platform, np.zeros(6), self.cfg.box, kernel)
+            self._controllers[variant.name] = SafeAbort(mpc, mpc_cfg.abort)
+        return self._controllers[variant.name]
+
+    def _plant(self, name: str, ts: float):
+        from vk.simulation import Plant
+
+        if name not in self._plants:
+            self._plants[name] = Plant(self.cfg.platform, load_plant(name), ts, np.zeros(12))
+        return self._plants[name]
+
+    def run(self, layout: Layout, variant, seed: int) -> tuple[dict, pd.DataFrame]:
+        """One episode: (episodes-table row, per-step table)."""
+        from vk.service.flight import trajectory_frame
+        from vk.simulation import closed_loop
+
+        t0 = time.perf_counter()
+        row = {
+            "episode_id": episode_id(layout, variant.name),
+            "layout": layout.name,
+            "family": layout.family or "custom",
+            "variant": variant.name,
+            "terminal": variant.terminal,
+            "abort": variant.abort,
+            "plant": variant.plant,
+            "reachable": layout.reachable,
+            "seed": seed,
+        }
+        goal = np.array(layout.goal, dtype=float)
+        records: list[dict] = []
+        error, final = None, np.zeros(12)
+        q = load_mpc(self.cfg.mpc).q
+        ts = load_mpc(self.cfg.mpc).ts
+        try:
+            if os.environ.get("VK_TEST_EPISODE_ERROR") == row["episode_id"]:  # test hook
+                raise FloatingPointError("injected failure (VK_TEST_EPISODE_ERROR)")
+            sup = self._controller(variant)
+            sup.mpc.set_target(np.concatenate([goal, np.zeros(3)]))
+            obstacles = layout.obstacle_set()
+            x0 = np.zeros(12)
+            x0[:3] = layout.start
+            plant = self._plant(variant.plant, sup.mpc.cfg.ts)
+            plant.reset(x0, [self.cfg.seed, seed])
+            sup.prepare(x0, obstacles)
+            steps = round(self.cfg.duration / sup.mpc.cfg.ts)
+            r = self.cfg.platform.safety_radius
+            closed_loop(sup, plant, obstacles, steps, lambda k, rec: records.append(rec), r, prepare=False)
+            final = plant.x.copy()
+        except Exception as exc:  # an episode that fails is an outcome, never the end of the batch
+            error = f"{type(exc).__name__}: {exc}".splitlines()[0][:300]
+            row["traceback"] = traceback.format_exc()[-2000:]
+            final = records[-1]["x"] if records else np.zeros(12)
+        df = trajectory_frame(records)
+        if not len(df):
+            df = pd.DataFrame(columns=["step", "t", "clearance", "mode", "status", "solve_ms"])
+        s = self.cfg.success
+        row.update(episode_metrics(df, final, goal, q, ts, s.position, s.speed, error))
+        row["wall_s"] = time.perf_counter() - t0
+        df.insert(0, "episode_id", row["episode_id"])
+        return row, df
+
+
+def _ray_worker():
+    import ray
+
+    @ray.remote(num_cpus=1)
+    class EpisodeWorker:
+        def __init__(self, cfg_json: str, kernel_files: dict[str, bytes] | None):
+            from vk.kernel import Kernel
+
+            cfg = EvalConfig.model_validate_json(cfg_json)
+            kernel = None
+            if kernel_files:
+                folder = Path(tempfile.mkdtemp(prefix="vk-kernel-"))
+                for name, data in kernel_files.items():
+                    (folder / name).write_bytes(data)
+                kernel = Kernel.load(folder)
+            self.runner = EpisodeRunner(cfg, kernel)
+
+        def run(self, layout_json: str, variant_name: str, seed: int) -> tuple[dict, bytes]:
+            layout = Layout.model_validate_json(layout_json)
+            variant = next(v for v in self.runner.cfg.variants if v.name == variant_name)
+            row, df = self.runner.run(layout, variant, seed)
+            buf = io.BytesIO()
+            df.to_parquet(buf, index=False)
+            return row, buf.getvalue()
+
+    return EpisodeWorker
+
+
+def _kernel_files(cfg: EvalConfig) -> tuple[dict[str, bytes] | None, dict | None]:
+    if not any(v.terminal == "kernel" for v in cfg.variants):
+        return None, None
+    from vk.service.models import load_kernel
+
+    kernel = load_kernel(cfg.model, cfg.mlflow.tracking_uri)
+    with tempfile.TemporaryDirectory() as tmp:
+        kernel.save(Path(tmp) / "k")
+        files = {p.name: p.read_bytes() for p in (Path(tmp) / "k").iterdir() if p.is_file()}
+    info = {"ref": cfg.model or "shipped", "name": kernel.meta.get("name"), "mlflow": kernel.meta.get("mlflow")}
+    return files, info
+
+
+def _done(out: Path, eid: str) -> dict | None:
+    path, steps = out / "episodes" / f"{eid}.json", out / "steps" / f"{eid}.parquet"
+    if not (path.is_file() and steps.is_file()):
+        return None
+    try:
+        row = json.loads(path.read_text())
+    except json.JSONDecodeError:
+        return None
+    return row if row.get("episode_id") == eid and "outcome" in row else None
+
+
+def _save(out: Path, row: dict, steps: bytes) -> None:
+    eid = row["episode_id"]
+    tmp = out / "steps" / f".{eid}.parquet.tmp"
+    tmp.write_bytes(steps)
+    os.replace(tmp, out / "steps" / f"{eid}.parquet")
+    atomic_write_text(out / "episodes" / f"{eid}.json", json.dumps(row, default=_json) + "\n")
+
+
+def _json(o):
+    if isinstance(o, (np.integer, np.bool_)):
+        return o.item()
+    if isinstance(o, np.floating):
+        return float(o)
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def evaluate(
+    cfg: EvalConfig,
+    address: str | None = None,
+    progress: Callable[[str], None] = print,
+    out_dir: str | Path | None = None,
+    tracking: bool = True,
+) -> dict:
+    """Run (or resume) the evaluation ``cfg``; returns the summary (see the module docstring)."""
+    import ray
+
+    from vk.service.generate import ensure_ray
+
+    layouts = build_layouts(cfg)  # bad layouts fail here, before any episode
+    load_mpc(cfg.mpc)
+    for v in cfg.variants:
+        load_plant(v.plant)
+    out = Path(out_dir) if out_dir else eval_dir(cfg, layouts)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "episodes").mkdir(exist_ok=True)
+    (out / "steps").mkdir(exist_ok=True)
+    cfg_json = cfg.model_dump_json()
+    stored = out / "config.json"
+    content = cfg.model_dump(mode="json", exclude={"root", "workers", "inflight_per_worker", "mlflow"})
+    if stored.exists():
+        old = {k: v for k, v in json.loads(stored.read_text()).items() if k in content}
+        if old != content:
+            raise ConfigError(str(stored), [("", "folder holds an evaluation of another config; not overwriting")])
+    else:
+        atomic_write_text(stored, cfg.model_dump_json(indent=2) + "\n")
+    write_layouts(out / "layouts.json", layouts, overwrite=True)
+    for stale in (out / "steps").glob(".*.tmp"):
+        stale.unlink()
+
+    episodes = [(lay, v, i) for i, lay in enumerate(layouts) for v in cfg.variants]
+    rows = {episode_id(lay, v.name): _done(out, episode_id(lay, v.name)) for lay, v, _ in episodes}
+    todo = [(lay, v, i) for lay, v, i in episodes if rows[episode_id(lay, v.name)] is None]
+    progress(
+        f"[eval {cfg.name}] {out}: {len(layouts)} layouts x {len(cfg.variants)} variants = {len(episodes)} episodes, "
+        f"{len(episodes) - len(todo)} finished, {len(todo)} to run"
+    )
+    kernel_files, kernel_info = _kernel_files(cfg)
+    t0 = time.perf_counter()
+    n_workers = 0
+    if todo:
+        ensure_ray(address, cfg.workers)
+        n_workers = max(1, min(cfg.workers or int(ray.available_resources().get("CPU", 1)), len(todo)))
+        Worker = _ray_worker()
+        env = {k: v for k, v in os.environ.items() if k.startswith("VK_")}
+        opts = {"runtime_env": {"env_vars": env}} if env else {}
+        kernel_ref = ray.put(kernel_files)
+        actors = [Worker.options(**opts).remote(cfg_json, kernel_ref) for _ in range(n_workers)]
+        queue, inflight, retries = list(todo), {}, {}
+        finished, last = 0, 0.0
+
+        def submit(slot: int) -> None:
+            if queue:
+                lay, v, i = queue.pop(0)
+                inflight[actors[slot].run.remote(lay.model_dump_json(), v.name, i)] = (slot, lay, v, i)
+
+        for slot in range(n_workers):
+            for _ in range(cfg.inflight_per_worker):
+                submit(slot)
+        while inflight:
+            (ref,), _ = ray.wait(list(inflight), num_returns=1)
+            slot, lay, v, i = inflight.pop(ref)
+            eid = episode_id(lay, v.name)
+            try:
+                row, steps = ray.get(ref)
+            except (ray.exceptions.RayActorError, ray.exceptions.WorkerCrashedError) as exc:
+                retries[eid] = retries.get(eid, 0) + 1
+                if retries[eid] <= MAX_RETRIES:
+                    progress(f"episode {eid}: worker died ({type(exc).__name__}); restarting it, resubmitting")
+                    actors[slot] = Worker.options(**opts).remote(cfg_json, kernel_ref)
+                    queue.insert(0, (lay, v, i))
+                    submit(slot)
+                    continue
+                row, df = _error_row(cfg, lay, v, i, f"worker died {retries[eid]} times: {exc}")
+                buf = io.BytesIO()
+                df.to_parquet(buf, index=False)
+                steps = buf.getvalue()
+            _save(out, row, steps)
+            rows[eid] = row
+            finished += 1
+            submit(slot)
+            now = time.perf_counter() - t0
+            if now - last > 5 or finished == len(todo):
+                last = now
+                rate = finished / now
+                counts = pd.Series([r["outcome"] for r in rows.values() if r]).value_counts().to_dict()
+                progress(
+                    f"[eval {cfg.name}] {finished}/{len(todo)} episodes  {rate:.2f} episodes/s  "
+                    f"ETA {(len(todo) - finished) / max(rate, 1e-9):.0f} s  outcomes {counts}"
+                )
+        for a in actors:
+            ray.kill(a)
+    wall = time.perf_counter() - t0
+    table = pd.DataFrame([rows[episode_id(lay, v.name)] for lay, v, _ in episodes])
+    table = table.drop(columns=["traceback"], errors="ignore")
+    tmp = out / ".episodes.parquet.tmp"
+    table.to_parquet(tmp, index=False)
+    os.replace(tmp, out / "episodes.parquet")
+    summary = aggregate(table)
+    summary.update(
+        name=cfg.name,
+        out_dir=str(out),
+        episodes=len(table),
+        layouts=len(layouts),
+        layouts_per_family=table.groupby("family")["layout"].nunique().to_dict(),
+        run_episodes=len(todo),
+        workers=n_workers,
+        wall_s=wall,
+        episodes_per_core_minute=(len(todo) / (wall * n_workers / 60)) if todo and wall > 0 else None,
+        model=kernel_info,
+        config=json.loads(cfg_json),
+    )
+    from vk.service.eval_report import write_report
+
+    write_report(out, table, summary, {lay.name: lay for lay in layouts}, out / "steps", cfg.platform.safety_radius)
+    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2, default=_json) + "\n")
+    if tracking:
+        summary["mlflow_run_id"] = _log_mlflow(cfg, out, summary)
+        summary["mlflow_tracking_uri"] = cfg.mlflow.tracking_uri or "(embedded) mlflow.db"
+        atomic_write_text(out / "summary.json", json.dumps(summary, indent=2, default=_json) + "\n")
+    return summary
+
+
+def _error_row(cfg: EvalConfig, lay: Layout, v, i: int, reason: str) -> tuple[dict, pd.DataFrame]:
+    df = pd.DataFrame(columns=["step", "t", "clearance", "mode", "status", "solve_ms"])
+    row = {
+        "episode_id": episode_id(lay, v.name),
+        "layout": lay.name,
+        "family": lay.family or "custom",
+        "variant": v.name,
+        "terminal": v.terminal,
+        "abort": v.abort,
+        "plant": v.plant,
+        "reachable": lay.reachable,
+        "seed": i,
+        **episode_metrics(df, np.zeros(12), lay.goal, load_mpc(cfg.mpc).q, 0.02, error=reason),
+        "wall_s": 0.0,
+    }
+    df.insert(0, "episode_id", row["episode_id"])
+    return row, df
+
+
+def _log_mlflow(cfg: EvalConfig, out: Path, summary: dict) -> str:
+    """One MLflow run per evaluation folder (reused on a re-run): config, model, rates, report."""
+    from mlflow.tracking import MlflowClient
+
+    from vk.service.datasets import code_version
+    from vk.service.models import resolve_tracking_uri
+
+    uri = resolve_tracking_uri(cfg.mlflow.tracking_uri)
+    client = MlflowClient(uri)
+    exp = client.get_experiment_by_name(cfg.mlflow.experiment)
+    if exp is None:
+        location = None
+        if uri.startswith("sqlite:"):
+            location = (Path(uri[len("sqlite:///") :]).parent / "mlartifacts").as_uri()
+        exp_id = client.create_experiment(cfg.mlflow.experiment, artifact_location=location)
+    else:
+        exp_id = exp.experiment_id
+    marker = out / "mlflow_run_id.txt"
+    run_id = marker.read_text().strip() if marker.exists() else None
+    if run_id is None:
+        tags = {"vk.role": "evaluation", "vk.eval_dir": str(out.resolve()), "mlflow.runName": cfg.name}
+        run_id = client.create_run(exp_id, tags=tags).info.run_id
+        atomic_write_text(marker, run_id + "\n")
+    model = summary.get("model") or {}
+    params = {
+        "mpc": cfg.mpc,
+        "model": (model or {}).get("ref", "none"),
+        "model_name": str((model or {}).get("name")),
+        "variants": ",".join(v.name for v in cfg.variants),
+        "layouts": summary["layouts"],
+        "episodes": summary["episodes"],
+        "duration": cfg.duration,
+        "seed": cfg.seed,
+        "code_version": code_version(),
+    }
+    existing = client.get_run(run_id).data.params
+    for k, v in params.items():
+        if k not in existing:
+            client.log_param(run_id, k, v)
+    for variant, s in summary["variants"].items():
+        for name, o in s["outcomes"].items():
+            client.log_metric(run_id, f"{variant}.{name}_rate", o["rate"])
+        clr = s["min_clearance_m"]["min"]
+        if np.isfinite(clr):
+            client.log_metric(run_id, f"{variant}.min_clearance_m", clr)
+    for name in ("report.md", "report.html", "episodes.parquet", "layouts.json", "summary.json"):
+        client.log_artifact(run_id, str(out / name))
+    for png in sorted(out.glob("*.png")):
+        client.log_artifact(run_id, str(png), "figures")
+    client.set_terminated(run_id, "FINISHED")
+    return run_id
