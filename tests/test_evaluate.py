@@ -101,3 +101,21 @@ def test_bad_layout_files_are_rejected_before_any_episode(tmp_path, capsys):
     with pytest.raises(ConfigError, match="nope"):
         evaluate(tiny(tmp_path, variants=[{"name": "k", "terminal": "none", "plant": "nope"}]))
     assert not (tmp_path / "eval").exists()
+
+
+def test_an_episode_is_deterministic_and_controllers_are_reused(tmp_path):
+    from vk.service.evaluate import EpisodeRunner, build_layouts
+    from vk.service.models import load_kernel
+
+    cfg = tiny(tmp_path, duration=0.6)
+    layouts = build_layouts(cfg)
+    runner = EpisodeRunner(cfg, load_kernel("shipped"))
+    variant = cfg.variants[0]
+    first, steps1 = runner.run(layouts[0], variant, 0)
+    runner.run(layouts[1], variant, 1)  # another goal in between: the controller is re-targeted, not rebuilt
+    again, steps2 = runner.run(layouts[0], variant, 0)
+    assert len(runner._controllers) == 1
+    for key in ("outcome", "min_clearance_m", "path_length_m", "final_position_error_m", "infeasible_steps"):
+        assert first[key] == again[key], key
+    cols = ["p_x", "p_y", "p_z", "v_x", "u_0", "mode", "status"]
+    pd.testing.assert_frame_equal(steps1[cols], steps2[cols])

@@ -354,7 +354,6 @@ def write_report(
     blocks: list[tuple] = [
         ("h1", "Evaluation report"),
         ("p", intro),
-        ("pre", json.dumps(summary.get("config", {}), indent=1, sort_keys=True, default=str)),
         ("p", _HOW_TO_READ),
         *(("p", n) for n in notes),
         ("h2", "Outcomes per variant"),
@@ -393,6 +392,10 @@ def write_report(
     head = ["variant", "episode", "layout", "family", "outcome", "reason", "min clearance [m]", "final error [m]"]
     blocks += [("h2", "Worst episodes (smallest min clearance, collisions first)"), ("table", head, rows)]
     blocks += [("img", n) for n in files if n.startswith("worst-")]
+    blocks += [
+        ("h2", "Configuration"),
+        ("pre", json.dumps(summary.get("config", {}), indent=1, sort_keys=True, default=str)),
+    ]
     md, page = _render(blocks, files)
     files["report.md"] = atomic_write_text(out / "report.md", md)
     files["report.html"] = atomic_write_text(out / "report.html", page)

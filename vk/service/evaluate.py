@@ -190,7 +190,9 @@ def _kernel_files(cfg: EvalConfig) -> tuple[dict[str, bytes] | None, dict | None
     with tempfile.TemporaryDirectory() as tmp:
         kernel.save(Path(tmp) / "k")
         files = {p.name: p.read_bytes() for p in (Path(tmp) / "k").iterdir() if p.is_file()}
-    info = {"ref": cfg.model or "shipped", "name": kernel.meta.get("name"), "mlflow": kernel.meta.get("mlflow")}
+    ref = cfg.model or "shipped"
+    info = {"ref": ref, "name": kernel.meta.get("name"), "mlflow": kernel.meta.get("mlflow"), "label": ""}
+    info["label"] = f"{info['name']} ({ref})"
     return files, info
 
 
@@ -333,7 +335,8 @@ def evaluate(
         workers=n_workers,
         wall_s=wall,
         episodes_per_core_minute=(len(todo) / (wall * n_workers / 60)) if todo and wall > 0 else None,
-        model=kernel_info,
+        model=(kernel_info or {}).get("label") or "none (no kernel variant)",
+        model_info=kernel_info,
         config=json.loads(cfg_json),
     )
     from vk.service.eval_report import write_report
@@ -389,7 +392,7 @@ def _log_mlflow(cfg: EvalConfig, out: Path, summary: dict) -> str:
         tags = {"vk.role": "evaluation", "vk.eval_dir": str(out.resolve()), "mlflow.runName": cfg.name}
         run_id = client.create_run(exp_id, tags=tags).info.run_id
         atomic_write_text(marker, run_id + "\n")
-    model = summary.get("model") or {}
+    model = summary.get("model_info") or {}
     params = {
         "mpc": cfg.mpc,
         "model": (model or {}).get("ref", "none"),
