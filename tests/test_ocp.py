@@ -45,6 +45,7 @@ def test_cost_diagonal_is_half_the_cost_up_to_a_constant(problem):
 
 def test_bounds(problem):
     x0 = np.arange(12) * 0.01
+    x0[:3] = [0.2, 0.0, 1.0]  # well inside: no face relaxed
     box = Box([-1.0, -2.0, -0.5], [1.5, 2.0, 2.5])
     lb, ub = problem.bounds(x0, box)
     xi, ui = problem.x_index(), problem.u_index()
@@ -78,3 +79,15 @@ def test_compiled_stage_equals_the_casadi_function_and_compiling_falls_back(prob
     with pytest.warns(UserWarning, match="could not compile"):
         slow = compile_function(F, tmp_path / "other")
     assert slow is F
+
+
+def test_position_bounds_relax_to_the_vehicle_inside_the_margin_band_never_past_r(problem):
+    box = Box([-1.0, -2.0, -0.5], [1.5, 2.0, 2.5])
+    r, m = problem.radius, problem.margin
+    x0 = np.zeros(12)
+    x0[:3] = [1.5 - r - m / 2, 0.0, -0.5 + r - 0.05]  # x: inside the band at x_hi; z: already past the r-box
+    lb, ub = problem.bounds(x0, box)
+    xi = problem.x_index()
+    assert ub[xi[1, 0]] == pytest.approx(x0[0])  # relaxed to where the vehicle is
+    assert lb[xi[1, 0]] == pytest.approx(-1.0 + r + m)  # the other face keeps its margin
+    assert lb[xi[1, 2]] == pytest.approx(-0.5 + r)  # never beyond the box eroded by r

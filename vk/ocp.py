@@ -139,13 +139,23 @@ class OcpProblem:
         return H, -H * ref
 
     def bounds(self, x0: np.ndarray, box: Box, inf: float = np.inf) -> tuple[np.ndarray, np.ndarray]:
-        """lbw, ubw: x_0 fixed, inputs in [0, 1], attitude, position in the box eroded by r + margin on x_1..x_N."""
+        """lbw, ubw: x_0 fixed, inputs in [0, 1], attitude, position in the box eroded by r + margin on x_1..x_N.
+
+        A face whose margin band already holds the vehicle is relaxed to the vehicle's position
+        (never past the box eroded by r).
+        """
         lb, ub = np.full(self.nw, -inf), np.full(self.nw, inf)
         xi, ui = self.x_index(), self.u_index()
         lb[ui], ub[ui] = 0.0, 1.0
         lb[xi[1:, 3:5]], ub[xi[1:, 3:5]] = -self.attitude_max, self.attitude_max
-        eroded = box.eroded(self.radius + self.margin)
-        lb[xi[1:, 0:3]], ub[xi[1:, 0:3]] = eroded.lo, eroded.hi
+        # positions in the box eroded by r + margin; where the vehicle already is inside the margin
+        # band (pushed there by a disturbance), the bound on that face relaxes to where it is, never
+        # beyond the box eroded by r: the QP stays feasible and the MPC keeps closed-loop control
+        inner, outer = box.eroded(self.radius + self.margin), box.eroded(self.radius)
+        p0 = np.asarray(x0, dtype=float)[:3]
+        lo = np.minimum(inner.lo, np.maximum(p0, outer.lo))
+        hi = np.maximum(inner.hi, np.minimum(p0, outer.hi))
+        lb[xi[1:, 0:3]], ub[xi[1:, 0:3]] = lo, hi
         if self.terminal == "equilibrium":
             lb[xi[-1, 6:12]], ub[xi[-1, 6:12]] = -self.rest_band, self.rest_band
         lb[xi[0]], ub[xi[0]] = x0, x0

@@ -246,12 +246,21 @@ def evaluate(
     cfg_json = cfg.model_dump_json()
     stored = out / "config.json"
     content = cfg.model_dump(mode="json", exclude={"root", "workers", "inflight_per_worker", "mlflow"})
+    from vk.service.datasets import code_version
+
+    version = code_version()
+    marker = out / "code_version.txt"
     if stored.exists():
         old = {k: v for k, v in json.loads(stored.read_text()).items() if k in content}
         if old != content:
             raise ConfigError(str(stored), [("", "folder holds an evaluation of another config; not overwriting")])
+        before = marker.read_text().strip() if marker.exists() else "unknown"
+        if before != version:
+            progress(f"[eval {cfg.name}] note: finished episodes were run by vk {before}, this is {version}; "
+                     "use another --out to re-run them with this code")  # fmt: skip
     else:
         atomic_write_text(stored, cfg.model_dump_json(indent=2) + "\n")
+        atomic_write_text(marker, version + "\n")
     write_layouts(out / "layouts.json", layouts, overwrite=True)
     for stale in (out / "steps").glob(".*.tmp"):
         stale.unlink()
@@ -337,6 +346,7 @@ def evaluate(
         episodes_per_core_minute=(len(todo) / (wall * n_workers / 60)) if todo and wall > 0 else None,
         model=(kernel_info or {}).get("label") or "none (no kernel variant)",
         model_info=kernel_info,
+        code_version=version,
         config=json.loads(cfg_json),
     )
     from vk.service.eval_report import write_report
