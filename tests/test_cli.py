@@ -153,7 +153,7 @@ def test_vboc_slice_writes_points_and_png(tmp_path, capsys):
     assert main(["vboc", "slice", "--out", str(out), "--points", "5", "--no-jit"]) == 1  # never overwrites
 
 
-@pytest.mark.parametrize("job", ["run.py", "generate.py", "train.py"])
+@pytest.mark.parametrize("job", ["run.py", "generate.py", "train.py", "evaluate.py"])
 def test_job_entrypoints_accept_help(job):
     res = subprocess.run([sys.executable, str(ROOT / "jobs" / job), "--help"], capture_output=True, text=True)
     assert res.returncode == 0, res.stderr
