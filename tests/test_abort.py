@@ -115,3 +115,24 @@ def test_background_abort_solve_gives_the_same_plan_as_inline(setup):
         plans.append(sup.abort_plan)
     np.testing.assert_array_equal(plans[0].X, plans[1].X)
     np.testing.assert_array_equal(plans[0].U, plans[1].U)
+
+
+def test_feedback_backup_tracks_the_stored_plan_under_mismatch(setup):
+    """A heavier, weaker vehicle drifts off a replayed plan; LQR feedback keeps it on the plan."""
+    scenario, cfg, mpc, obstacles = setup
+    errors = {}
+    for backup in ("open_loop", "feedback"):
+        sup = SafeAbort(mpc, cfg.abort.model_copy(update={"backup": backup}))
+        mpc.force_infeasible = lambda k: k >= 10
+        try:
+            plant = Plant(scenario.platform, PlantConfig(mass_scale=1.1, thrust_scale=0.95), cfg.ts, np.zeros(12))
+            recs = closed_loop(sup, plant, obstacles, 40, None, scenario.platform.safety_radius)
+        finally:
+            mpc.force_infeasible = None
+            sup.close()
+        assert [r["mode"] for r in recs[10:]] == ["backup"] * 30
+        plan = sup.plan  # the plan of step 9, played from step 10 on
+        errors[backup] = np.linalg.norm(plant.x[:3] - plan.X[31, :3])  # after step 39 the state should be X[31]
+        assert all(np.all(r["u"] >= 0) and np.all(r["u"] <= mpc.u_max) for r in recs)
+    assert errors["feedback"] < 0.3 * errors["open_loop"]
+    assert errors["open_loop"] > 0.05  # the mismatch is real

@@ -20,6 +20,9 @@ Modes and transitions, one control step at a time (N = MPC horizon):
   MPC's own first input is applied (reported, never hidden).
 
 With ``abort.enabled: false`` the supervisor is bypassed (the plain MPC of the baselines).
+With ``abort.backup: feedback`` (our extension; the paper replays open loop) the stored and
+abort plans are tracked: u = U_k + u_max K_k (X_k - x), with time-varying LQR gains along
+the plan's linearisation (the MPC's Q and R), computed once when the plan is first played.
 """
 
 from __future__ import annotations
@@ -140,6 +143,8 @@ class SafeAbort:
         self._abort_future: Future | None = None
         self._abort_logged = False
         self._abort_index = 0
+        self._plan_gains: np.ndarray | None = None
+        self._abort_gains: np.ndarray | None = None
         self.mpc.reset()
 
     def close(self) -> None:
@@ -180,13 +185,39 @@ class SafeAbort:
             self.plan = plan
         return plan
 
-    def _abort_input(self) -> np.ndarray:
+    def _tracking_gains(self, X: np.ndarray, U: np.ndarray) -> np.ndarray:
+        """Time-varying LQR gains K_k (k, 6, 12) along (X, U [Hz^2]): u = U_k + u_max K_k (X_k - x)."""
+        pb = self.mpc.problem
+        A, B = self.mpc.solver.linearize(X, U / pb.model.u_max)
+        Q, R = np.diag(pb.q), np.diag(pb.r)
+        P = np.diag(pb.p)
+        K = np.empty((len(U), B.shape[2], A.shape[1]))
+        for k in range(len(U) - 1, -1, -1):
+            BtP = B[k].T @ P
+            K[k] = np.linalg.solve(R + BtP @ B[k], BtP @ A[k])
+            P = Q + A[k].T @ P @ (A[k] - B[k] @ K[k])
+            P = 0.5 * (P + P.T)
+        return K
+
+    def _tracked(self, U: np.ndarray, X: np.ndarray, K: np.ndarray | None, j: int, state: np.ndarray) -> np.ndarray:
+        u = U[j]
+        if K is not None and state is not None:
+            u = u + self.mpc.u_max * (K[min(j, len(K) - 1)] @ (X[min(j, len(X) - 1)] - state))
+        return np.clip(u, 0.0, self.mpc.u_max)
+
+    def _abort_input(self, state: np.ndarray | None = None) -> np.ndarray:
         j = self._abort_index
         self._abort_index += 1
+        feedback = self.cfg.backup == "feedback"
+        if feedback and self._abort_gains is None:
+            self._abort_gains = self._tracking_gains(self.abort_plan.X, self.abort_plan.U)
+        K = self._abort_gains if feedback else None
         if j < len(self.abort_plan.U):
-            return self.abort_plan.U[j]
+            return self._tracked(self.abort_plan.U, self.abort_plan.X, K, j, state)
         self.mode = Mode.HOLD
-        return self.abort_plan.U[-1]
+        # hold: the last input toward the final (rest) state, with the last stage's gain
+        U, X = self.abort_plan.U, self.abort_plan.X
+        return self._tracked(U[-1:], X[-1:], None if K is None else K[-1:], 0, state)
 
     def step(self, state: np.ndarray, obstacles: ObstacleSet) -> tuple[np.ndarray, dict]:
         before = self.mode
@@ -198,7 +229,7 @@ class SafeAbort:
             return u, info
         if self.mode in (Mode.ABORT, Mode.HOLD):
             t0 = time.perf_counter()
-            u = self._abort_input()
+            u = self._abort_input(state)
             info = {
                 "status": "abort" if self.mode is Mode.ABORT else "hold",
                 "reason": "",
@@ -225,6 +256,7 @@ class SafeAbort:
             if plan.feasible:
                 self.plan, self.counter, self.mode = plan, 0, Mode.NOMINAL
                 self.abort_plan, self._abort_future, self._abort_logged = None, None, False
+                self._plan_gains = self._abort_gains = None
                 u = plan.U[0]
             elif self.plan is None:
                 self.mode = Mode.NO_PLAN
@@ -236,11 +268,13 @@ class SafeAbort:
                 self._abort_plan_record(info, wait=self.counter >= self.N)
                 if self.counter < self.N:
                     self.mode = Mode.BACKUP
-                    u = self.plan.U[self.counter]
+                    if self.cfg.backup == "feedback" and self._plan_gains is None:
+                        self._plan_gains = self._tracking_gains(self.plan.X, self.plan.U)
+                    u = self._tracked(self.plan.U, self.plan.X, self._plan_gains, self.counter, state)
                     info["box"], info["predicted"] = self.plan.box, self.plan.X[self.counter :]
                 else:
                     self.mode, self._abort_index = Mode.ABORT, 0
-                    u = self._abort_input()
+                    u = self._abort_input(state)
                     info["box"], info["predicted"] = self.abort_plan.box, self.abort_plan.X
         info["mode"] = str(self.mode)
         info["counter"] = self.counter

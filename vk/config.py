@@ -453,11 +453,15 @@ class AbortConfig(Frozen):
     feasible plan's terminal state, stays in that plan's box and ends at rest (x_M = x_{M-1});
     its cost tracks rest at the starting position, level attitude, same yaw.  Solved by IPOPT
     from the first infeasible step on (on a ``background`` thread, beside the control loop),
-    so it is ready long before the N-th infeasible step needs it.
+    so it is ready long before the N-th infeasible step needs it.  ``backup``: ``open_loop``
+    replays the stored inputs (the paper); ``feedback`` adds time-varying LQR feedback
+    (the MPC's Q and R, along the plan's linearisation) toward the stored states, for the
+    backup plan, the abort plan and the hold (our extension, for model mismatch).
     """
 
     enabled: bool = True
     background: bool = True
+    backup: Literal["open_loop", "feedback"] = "open_loop"
     horizon: Annotated[int, Field(strict=True, ge=2, le=1000)] = 50
     tol: Annotated[float, Field(strict=True, gt=0, lt=1)] = 1e-6
     max_iter: PosInt = 500
@@ -521,12 +525,16 @@ class LayoutFamilySpec(Frozen):
 
 
 class VariantSpec(Frozen):
-    """A controller to evaluate: terminal constraint, abort supervisor on/off, plant (preset or YAML)."""
+    """A controller to evaluate: terminal constraint, abort supervisor on/off, plant (preset or YAML).
+
+    ``mpc``: an MPC preset or YAML for this variant (default: the evaluation's ``mpc``).
+    """
 
     name: Name
     terminal: Literal["kernel", "equilibrium", "none"]
     abort: bool = True
     plant: str = "nominal"
+    mpc: str | None = None
 
 
 class SuccessConfig(Frozen):

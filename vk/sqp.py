@@ -120,6 +120,7 @@ class SqpSolver:
         step = ca.Function("vk_stage", [x, u], [xn])
         if cfg.compile:
             lin, step = compile_function(lin), compile_function(step)
+        self._lin_stage = lin
         self._lin = _Buffered(lin.map(N, "serial"))
         self._roll = _Buffered(step.mapaccum("vk_rollout", N))
         self._shoot = _Buffered(step.map(N, "serial"))
@@ -187,6 +188,15 @@ class SqpSolver:
         # HPIPM's plugin returns multipliers for the terminal row only, not for the dynamics: their
         # penalty is a fixed multiple (the cost-to-go gradients are O(1e3) with the paper's weights)
         self.gap_weight = 1e2
+
+    def linearize(self, X: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """A_k, B_k (k, 12, 12), (k, 12, 6) of the stage along states X (k+1 or k, 12), normalised inputs U (k, 6)."""
+        A, B = [], []
+        for x, u in zip(X[: len(U)], U, strict=True):
+            _, a, b = self._lin_stage(x, u)
+            A.append(np.asarray(a))
+            B.append(np.asarray(b))
+        return np.array(A), np.array(B)
 
     def set_problem(self, problem: OcpProblem) -> None:
         """Adopt a problem that differs only in its reference (same structure, new cost gradient)."""

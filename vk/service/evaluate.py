@@ -88,7 +88,7 @@ class EpisodeRunner:
         from vk.service.flight import with_terminal
 
         if variant.name not in self._controllers:
-            mpc_cfg = with_terminal(load_mpc(self.cfg.mpc), variant.terminal)
+            mpc_cfg = with_terminal(load_mpc(variant.mpc or self.cfg.mpc), variant.terminal)
             mpc_cfg = mpc_cfg.model_copy(update={"abort": mpc_cfg.abort.model_copy(update={"enabled": variant.abort})})
             kernel = self.kernel if variant.terminal == "kernel" else None
             mpc = MpcController(mpc_cfg, self.cfg.platform, np.zeros(6), self.cfg.box, kernel)
@@ -239,6 +239,7 @@ def evaluate(
     load_mpc(cfg.mpc)
     for v in cfg.variants:
         load_plant(v.plant)
+        load_mpc(v.mpc or cfg.mpc)
     out = Path(out_dir) if out_dir else eval_dir(cfg, layouts)
     out.mkdir(parents=True, exist_ok=True)
     (out / "episodes").mkdir(exist_ok=True)

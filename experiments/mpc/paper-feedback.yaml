@@ -1,0 +1,26 @@
+# The paper's controller with a closed-loop backup: while the last feasible plan (and then the abort plan)
+# is played, time-varying LQR feedback tracks its states. For robustness to model mismatch.
+name: paper-feedback
+horizon: 60
+ts: 0.02
+q: [100, 100, 100, 100, 100, 100, 10, 10, 10, 50, 50, 50]
+r: 1.0
+input_reference: zero     # ||u||_R^2 on u / u_max, as in the paper
+box_margin: 0.01          # m: the solver keeps positions this far inside the box eroded by r
+terminal:
+  kind: kernel            # kernel | equilibrium | none
+  alpha: 0.05
+  model: null             # null: the shipped kernel; or a folder, runs:/..., models:/vk-kernel@champion
+solver:
+  iterations: 1           # real-time iteration
+  init_iterations: 30
+  qp_max_iter: 30
+  hpipm_mode: speed_abs
+feasibility:
+  position_tol: 0.0       # m beyond the box eroded by r (the solver keeps box_margin inside it)
+  attitude_tol: 0.01      # rad
+  terminal_tol: 0.02      # m/s
+abort:
+  enabled: true
+  backup: feedback        # track the stored and abort plans with LQR feedback (our extension; the paper: open_loop)
+  horizon: 50             # M = 50 steps of 20 ms: 1 s to come to rest
