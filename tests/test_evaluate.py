@@ -100,6 +100,8 @@ def test_bad_layout_files_are_rejected_before_any_episode(tmp_path, capsys):
         evaluate(tiny(tmp_path, families=[{"family": "gap", "count": 1, "params": {"width": 3}}]))
     with pytest.raises(ConfigError, match="nope"):
         evaluate(tiny(tmp_path, variants=[{"name": "k", "terminal": "none", "plant": "nope"}]))
+    with pytest.raises(ConfigError, match="no mpc preset"):
+        evaluate(tiny(tmp_path, variants=[{"name": "k", "terminal": "none", "mpc": "nope"}]))
     assert not (tmp_path / "eval").exists()
 
 
