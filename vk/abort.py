@@ -139,13 +139,17 @@ class SafeAbort:
         self.mode = Mode.NOMINAL
         self.counter = 0
         self.plan: Plan | None = None
+        self._forget_abort()
+        self.mpc.reset()
+
+    def _forget_abort(self) -> None:
+        """Drop the abort plan (a solve still running on the thread is discarded) and the tracking gains."""
         self.abort_plan: AbortPlan | None = None
         self._abort_future: Future | None = None
         self._abort_logged = False
         self._abort_index = 0
         self._plan_gains: np.ndarray | None = None
         self._abort_gains: np.ndarray | None = None
-        self.mpc.reset()
 
     def close(self) -> None:
         """Stop the background solver thread (an abort OCP being solved is left to finish)."""
@@ -200,12 +204,11 @@ class SafeAbort:
         return K
 
     def _tracked(self, U: np.ndarray, X: np.ndarray, K: np.ndarray | None, j: int, state: np.ndarray) -> np.ndarray:
-        u = U[j]
-        if K is not None and state is not None:
-            u = u + self.mpc.u_max * (K[min(j, len(K) - 1)] @ (X[min(j, len(X) - 1)] - state))
+        """Input j of a plan: U_j, plus u_max K_j (X_j - x) with feedback gains K."""
+        u = U[j] if K is None else U[j] + self.mpc.u_max * (K[j] @ (X[j] - state))
         return np.clip(u, 0.0, self.mpc.u_max)
 
-    def _abort_input(self, state: np.ndarray | None = None) -> np.ndarray:
+    def _abort_input(self, state: np.ndarray) -> np.ndarray:
         j = self._abort_index
         self._abort_index += 1
         feedback = self.cfg.backup == "feedback"
@@ -255,8 +258,7 @@ class SafeAbort:
             info = plan.info()
             if plan.feasible:
                 self.plan, self.counter, self.mode = plan, 0, Mode.NOMINAL
-                self.abort_plan, self._abort_future, self._abort_logged = None, None, False
-                self._plan_gains = self._abort_gains = None
+                self._forget_abort()
                 u = plan.U[0]
             elif self.plan is None:
                 self.mode = Mode.NO_PLAN

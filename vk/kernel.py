@@ -33,7 +33,7 @@ import numpy as np
 from scipy.special import erf
 
 from vk.config import KernelArchConfig, validate
-from vk.files import atomic_write_text, sha256_file
+from vk.files import atomic_write_text, json_default, sha256_file
 from vk.vboc import INPUT_COLUMNS
 
 __all__ = ["FORMAT", "Kernel", "KernelFormatError", "activation_casadi", "feature_params", "physics_features"]
@@ -419,7 +419,7 @@ class Kernel:
             "n_params": self.n_params,
             **self.meta,
         }
-        atomic_write_text(out / "kernel.json", json.dumps(doc, indent=2, default=_json_default) + "\n")
+        atomic_write_text(out / "kernel.json", json.dumps(doc, indent=2, default=json_default) + "\n")
         return out
 
     @classmethod
@@ -557,11 +557,3 @@ def _dact_casadi(name: str, z):
     if name == "softplus":
         return ca.if_else(z > 20, 1, s)
     raise ValueError(f"unknown activation {name!r}")
-
-
-def _json_default(o):
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")

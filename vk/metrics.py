@@ -19,12 +19,13 @@ from collections.abc import Sequence
 import numpy as np
 import pandas as pd
 
+from vk.simulation import STATE_COLUMNS
+
 __all__ = ["OUTCOMES", "REST_SPEED", "aggregate", "episode_metrics", "outcome", "wilson"]
 
 OUTCOMES = ("success", "collision", "infeasible-stop", "abort-triggered", "abort-failed", "timeout", "error")
 REST_SPEED = 0.05  # m/s (twist norm): "at rest" after an abort
 _SOLVED = ("nominal", "backup", "no_plan", "unsupervised")
-_STATE = ["p_x", "p_y", "p_z", "eta_phi", "eta_theta", "eta_psi", "v_x", "v_y", "v_z", "omega_x", "omega_y", "omega_z"]
 
 
 def wilson(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
@@ -76,7 +77,7 @@ def episode_metrics(
     goal = np.asarray(goal, dtype=float)
     x_ref = np.zeros(12)
     x_ref[:3] = goal
-    X = df[_STATE].to_numpy() if len(df) else np.zeros((0, 12))
+    X = df[STATE_COLUMNS].to_numpy() if len(df) else np.zeros((0, 12))
     Xall = np.vstack([X, final_state[None]])
     err = np.linalg.norm(Xall[:, :3] - goal, axis=1)
     spd = np.linalg.norm(Xall[:, 6:12], axis=1)

@@ -134,9 +134,9 @@ class MpcController:
     def guess_from(self, plan: Plan, j: int) -> np.ndarray:
         """A warm start from a stored plan, from its j-th state on (padded with its last state and input)."""
         pb, N = self.problem, self.problem.horizon
-        X = np.vstack([plan.X[j:], np.repeat(plan.X[-1:], j, axis=0)])
         U = plan.U / pb.model.u_max
-        U = np.vstack([U[j:], np.repeat(U[-1:], j, axis=0)]) if j < N else np.repeat(U[-1:], N, axis=0)
+        X = np.vstack([plan.X[j:], np.repeat(plan.X[-1:], j, axis=0)])
+        U = np.vstack([U[j:], np.repeat(U[-1:], j, axis=0)])
         return pb.pack(X[: N + 1], U[:N])
 
     def solve(

@@ -22,7 +22,12 @@ from vk.config import PlantConfig, PlatformConfig
 from vk.dynamics import NX, rk4
 from vk.platforms.hexarotor import hexarotor_model
 
-__all__ = ["Plant", "closed_loop", "path_clearance", "replace_platform"]
+__all__ = ["STATE_COLUMNS", "Plant", "closed_loop", "path_clearance", "replace_platform"]
+
+#: Names of the 12 state components in tables (trajectories, episodes): x = [p, eta, v, omega].
+STATE_COLUMNS = [
+    "p_x", "p_y", "p_z", "eta_phi", "eta_theta", "eta_psi", "v_x", "v_y", "v_z", "omega_x", "omega_y", "omega_z",
+]  # fmt: skip
 
 
 class Plant:

@@ -206,19 +206,21 @@ class SqpSolver:
         self._H, self._g = problem.cost_diagonal()
         self._qp.args[0][:] = self._H
 
+    def _violation_of(self, w: np.ndarray, gap: np.ndarray, h: float, lbw: np.ndarray, ubw: np.ndarray) -> float:
+        """Weighted l1 violation of w from its dynamics gaps, terminal value h and the bounds."""
+        v = self.gap_weight * np.abs(gap).sum() + max(0.0, -h)
+        return float(v + np.maximum(lbw - w, 0).sum() + np.maximum(w - ubw, 0).sum())
+
     def _violation(self, w: np.ndarray, lbw: np.ndarray, ubw: np.ndarray, box: Box) -> float:
-        """l1 norm of the constraint violation of w: dynamics gaps, bounds, terminal constraint."""
+        """:meth:`_violation_of` w, its gaps from one shooting pass and h from the kernel."""
         N = self.problem.horizon
         X, U = w[self._xi], w[self._ui]
         sh = self._shoot
         sh.args[0][:] = X[:N].ravel()
         sh.args[1][:] = U.ravel()
         sh()
-        v = self.gap_weight * np.abs(sh.res[0] - X[1:].ravel()).sum()
-        v += np.maximum(lbw - w, 0).sum() + np.maximum(w - ubw, 0).sum()
-        if self.has_kernel_row:
-            v += max(0.0, -self.problem.kernel.value(X[N], box.lo, box.hi))
-        return float(v)
+        h = self.problem.kernel.value(X[N], box.lo, box.hi) if self.has_kernel_row else 0.0
+        return self._violation_of(w, sh.res[0] - X[1:].ravel(), h, lbw, ubw)
 
     def _cost(self, w: np.ndarray) -> float:
         return float(0.5 * w @ (self._H * w) + self._g @ w)
@@ -279,12 +281,7 @@ class SqpSolver:
             if status != "ok":
                 break
             dw = self._qp.res[0]
-            v0 = (
-                self.gap_weight * np.abs(gap).sum()
-                + max(0.0, -h)
-                + np.maximum(lbw - w, 0).sum()
-                + np.maximum(w - ubw, 0).sum()
-            )
+            v0 = self._violation_of(w, gap, h, lbw, ubw)
             w, step = self._line_search(w, dw.copy(), v0, lbw, ubw, box)
             times["line_search"] = times.get("line_search", 0.0) + (time.perf_counter() - t3) * 1e3
             if step < cfg.step_tol:
@@ -332,5 +329,4 @@ class SqpSolver:
             a *= 0.5
         else:
             trial = w + a * dw  # smallest step tried: still progress, and the QP decides feasibility
-        self.last_alpha = a
         return trial, float(a * np.abs(dw).max())

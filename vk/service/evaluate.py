@@ -25,13 +25,14 @@ import numpy as np
 import pandas as pd
 
 from vk.config import ConfigError, EvalConfig, load_mpc, load_plant
-from vk.files import atomic_write_text
+from vk.files import atomic_write_text, json_default
 from vk.layouts import Layout, load_layouts, write_layouts
 from vk.metrics import aggregate, episode_metrics
 
 __all__ = ["EpisodeRunner", "build_layouts", "episode_id", "eval_dir", "evaluate"]
 
 MAX_RETRIES = 2
+_EMPTY_STEPS = ["step", "t", "clearance", "mode", "status", "solve_ms"]  # an episode that failed before its first step
 
 
 def episode_id(layout: Layout, variant_name: str) -> str:
@@ -79,17 +80,27 @@ class EpisodeRunner:
 
     def __init__(self, cfg: EvalConfig, kernel=None):
         self.cfg, self.kernel = cfg, kernel
+        self._mpc_cfgs: dict[str, object] = {}
         self._controllers: dict[str, object] = {}
-        self._plants: dict[str, object] = {}
+        self._plants: dict[tuple[str, float], object] = {}
+
+    def mpc_config(self, variant):
+        """The variant's MPC config (its own preset or the evaluation's; its terminal kind, abort on/off)."""
+        from vk.service.flight import with_terminal
+
+        if variant.name not in self._mpc_cfgs:
+            cfg = with_terminal(load_mpc(variant.mpc or self.cfg.mpc), variant.terminal)
+            self._mpc_cfgs[variant.name] = cfg.model_copy(
+                update={"abort": cfg.abort.model_copy(update={"enabled": variant.abort})}
+            )
+        return self._mpc_cfgs[variant.name]
 
     def _controller(self, variant):
         from vk.abort import SafeAbort
         from vk.mpc import MpcController
-        from vk.service.flight import with_terminal
 
         if variant.name not in self._controllers:
-            mpc_cfg = with_terminal(load_mpc(variant.mpc or self.cfg.mpc), variant.terminal)
-            mpc_cfg = mpc_cfg.model_copy(update={"abort": mpc_cfg.abort.model_copy(update={"enabled": variant.abort})})
+            mpc_cfg = self.mpc_config(variant)
             kernel = self.kernel if variant.terminal == "kernel" else None
             mpc = MpcController(mpc_cfg, self.cfg.platform, np.zeros(6), self.cfg.box, kernel)
             self._controllers[variant.name] = SafeAbort(mpc, mpc_cfg.abort)
@@ -98,16 +109,16 @@ class EpisodeRunner:
     def _plant(self, name: str, ts: float):
         from vk.simulation import Plant
 
-        if name not in self._plants:
-            self._plants[name] = Plant(self.cfg.platform, load_plant(name), ts, np.zeros(12))
-        return self._plants[name]
+        if (name, ts) not in self._plants:
+            self._plants[name, ts] = Plant(self.cfg.platform, load_plant(name), ts, np.zeros(12))
+        return self._plants[name, ts]
 
-    def run(self, layout: Layout, variant, seed: int) -> tuple[dict, pd.DataFrame]:
-        """One episode: (episodes-table row, per-step table)."""
+    def row(self, layout: Layout, variant, seed: int, records: list[dict], final, error: str | None, t0: float):
+        """(episodes-table row, per-step table) of a flown (or failed) episode."""
         from vk.service.flight import trajectory_frame
-        from vk.simulation import closed_loop
 
-        t0 = time.perf_counter()
+        mpc_cfg, s = self.mpc_config(variant), self.cfg.success
+        df = trajectory_frame(records) if records else pd.DataFrame(columns=_EMPTY_STEPS)
         row = {
             "episode_id": episode_id(layout, variant.name),
             "layout": layout.name,
@@ -118,14 +129,22 @@ class EpisodeRunner:
             "plant": variant.plant,
             "reachable": layout.reachable,
             "seed": seed,
+            **episode_metrics(df, final, layout.goal, mpc_cfg.q, mpc_cfg.ts, s.position, s.speed, error),
+            "wall_s": time.perf_counter() - t0,
         }
+        df.insert(0, "episode_id", row["episode_id"])
+        return row, df
+
+    def run(self, layout: Layout, variant, seed: int) -> tuple[dict, pd.DataFrame]:
+        """One episode: (episodes-table row, per-step table)."""
+        from vk.simulation import closed_loop
+
+        t0 = time.perf_counter()
         goal = np.array(layout.goal, dtype=float)
         records: list[dict] = []
-        error, final = None, np.zeros(12)
-        q = load_mpc(self.cfg.mpc).q
-        ts = load_mpc(self.cfg.mpc).ts
+        error, final, trace = None, np.zeros(12), None
         try:
-            if os.environ.get("VK_TEST_EPISODE_ERROR") == row["episode_id"]:  # test hook
+            if os.environ.get("VK_TEST_EPISODE_ERROR") == episode_id(layout, variant.name):  # test hook
                 raise FloatingPointError("injected failure (VK_TEST_EPISODE_ERROR)")
             sup = self._controller(variant)
             sup.mpc.set_target(np.concatenate([goal, np.zeros(3)]))
@@ -141,15 +160,11 @@ class EpisodeRunner:
             final = plant.x.copy()
         except Exception as exc:  # an episode that fails is an outcome, never the end of the batch
             error = f"{type(exc).__name__}: {exc}".splitlines()[0][:300]
-            row["traceback"] = traceback.format_exc()[-2000:]
+            trace = traceback.format_exc()[-2000:]
             final = records[-1]["x"] if records else np.zeros(12)
-        df = trajectory_frame(records)
-        if not len(df):
-            df = pd.DataFrame(columns=["step", "t", "clearance", "mode", "status", "solve_ms"])
-        s = self.cfg.success
-        row.update(episode_metrics(df, final, goal, q, ts, s.position, s.speed, error))
-        row["wall_s"] = time.perf_counter() - t0
-        df.insert(0, "episode_id", row["episode_id"])
+        row, df = self.row(layout, variant, seed, records, final, error, t0)
+        if trace:
+            row["traceback"] = trace
         return row, df
 
 
@@ -174,9 +189,7 @@ def _ray_worker():
             layout = Layout.model_validate_json(layout_json)
             variant = next(v for v in self.runner.cfg.variants if v.name == variant_name)
             row, df = self.runner.run(layout, variant, seed)
-            buf = io.BytesIO()
-            df.to_parquet(buf, index=False)
-            return row, buf.getvalue()
+            return row, _parquet_bytes(df)
 
     return EpisodeWorker
 
@@ -212,15 +225,13 @@ def _save(out: Path, row: dict, steps: bytes) -> None:
     tmp = out / "steps" / f".{eid}.parquet.tmp"
     tmp.write_bytes(steps)
     os.replace(tmp, out / "steps" / f"{eid}.parquet")
-    atomic_write_text(out / "episodes" / f"{eid}.json", json.dumps(row, default=_json) + "\n")
+    atomic_write_text(out / "episodes" / f"{eid}.json", json.dumps(row, default=json_default) + "\n")
 
 
-def _json(o):
-    if isinstance(o, (np.integer, np.bool_)):
-        return o.item()
-    if isinstance(o, np.floating):
-        return float(o)
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+def _parquet_bytes(df: pd.DataFrame) -> bytes:
+    buf = io.BytesIO()
+    df.to_parquet(buf, index=False)
+    return buf.getvalue()
 
 
 def evaluate(
@@ -283,6 +294,7 @@ def evaluate(
         env = {k: v for k, v in os.environ.items() if k.startswith("VK_")}
         opts = {"runtime_env": {"env_vars": env}} if env else {}
         kernel_ref = ray.put(kernel_files)
+        bookkeeper = EpisodeRunner(cfg)  # rows of episodes lost with their worker (builds no controller)
         actors = [Worker.options(**opts).remote(cfg_json, kernel_ref) for _ in range(n_workers)]
         queue, inflight, retries = list(todo), {}, {}
         finished, last = 0, 0.0
@@ -309,10 +321,9 @@ def evaluate(
                     queue.insert(0, (lay, v, i))
                     submit(slot)
                     continue
-                row, df = _error_row(cfg, lay, v, i, f"worker died {retries[eid]} times: {exc}")
-                buf = io.BytesIO()
-                df.to_parquet(buf, index=False)
-                steps = buf.getvalue()
+                reason = f"worker died {retries[eid]} times: {exc}"
+                row, df = bookkeeper.row(lay, v, i, [], np.zeros(12), reason, time.perf_counter())
+                steps = _parquet_bytes(df)
             _save(out, row, steps)
             rows[eid] = row
             finished += 1
@@ -353,31 +364,12 @@ def evaluate(
     from vk.service.eval_report import write_report
 
     write_report(out, table, summary, {lay.name: lay for lay in layouts}, out / "steps", cfg.platform.safety_radius)
-    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2, default=_json) + "\n")
+    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2, default=json_default) + "\n")
     if tracking:
         summary["mlflow_run_id"] = _log_mlflow(cfg, out, summary)
         summary["mlflow_tracking_uri"] = cfg.mlflow.tracking_uri or "(embedded) mlflow.db"
-        atomic_write_text(out / "summary.json", json.dumps(summary, indent=2, default=_json) + "\n")
+        atomic_write_text(out / "summary.json", json.dumps(summary, indent=2, default=json_default) + "\n")
     return summary
-
-
-def _error_row(cfg: EvalConfig, lay: Layout, v, i: int, reason: str) -> tuple[dict, pd.DataFrame]:
-    df = pd.DataFrame(columns=["step", "t", "clearance", "mode", "status", "solve_ms"])
-    row = {
-        "episode_id": episode_id(lay, v.name),
-        "layout": lay.name,
-        "family": lay.family or "custom",
-        "variant": v.name,
-        "terminal": v.terminal,
-        "abort": v.abort,
-        "plant": v.plant,
-        "reachable": lay.reachable,
-        "seed": i,
-        **episode_metrics(df, np.zeros(12), lay.goal, load_mpc(cfg.mpc).q, 0.02, error=reason),
-        "wall_s": 0.0,
-    }
-    df.insert(0, "episode_id", row["episode_id"])
-    return row, df
 
 
 def _log_mlflow(cfg: EvalConfig, out: Path, summary: dict) -> str:
@@ -385,18 +377,11 @@ def _log_mlflow(cfg: EvalConfig, out: Path, summary: dict) -> str:
     from mlflow.tracking import MlflowClient
 
     from vk.service.datasets import code_version
-    from vk.service.models import resolve_tracking_uri
+    from vk.service.models import experiment_id, resolve_tracking_uri
 
     uri = resolve_tracking_uri(cfg.mlflow.tracking_uri)
     client = MlflowClient(uri)
-    exp = client.get_experiment_by_name(cfg.mlflow.experiment)
-    if exp is None:
-        location = None
-        if uri.startswith("sqlite:"):
-            location = (Path(uri[len("sqlite:///") :]).parent / "mlartifacts").as_uri()
-        exp_id = client.create_experiment(cfg.mlflow.experiment, artifact_location=location)
-    else:
-        exp_id = exp.experiment_id
+    exp_id = experiment_id(client, cfg.mlflow.experiment, uri)
     marker = out / "mlflow_run_id.txt"
     run_id = marker.read_text().strip() if marker.exists() else None
     if run_id is None:

@@ -25,7 +25,7 @@ from vk.boxes import ObstacleSet
 from vk.config import MpcConfig, PlantConfig, ScenarioConfig
 from vk.files import atomic_write_text
 from vk.mpc import MpcController
-from vk.simulation import Plant, closed_loop
+from vk.simulation import STATE_COLUMNS, Plant, closed_loop
 
 __all__ = [
     "FLIGHT_FILES",
@@ -40,7 +40,6 @@ __all__ = [
 FLIGHT_FILES = ("trajectory.parquet", "summary.json", "snapshots.png", "tracking.png", "solve_times.png")
 REACHED_POSITION_M = 0.05  # final position error for "reached the target"
 REACHED_SPEED = 0.05  # final twist norm for "at rest"
-_STATE = ["p_x", "p_y", "p_z", "eta_phi", "eta_theta", "eta_psi", "v_x", "v_y", "v_z", "omega_x", "omega_y", "omega_z"]
 
 
 def with_terminal(cfg: MpcConfig, terminal: str | None, model: str | None = None) -> MpcConfig:
@@ -69,7 +68,7 @@ def trajectory_frame(records: list[dict]) -> pd.DataFrame:
     rows = []
     for r in records:
         row = {"step": r["step"], "t": r["t"]}
-        row.update(dict(zip(_STATE, r["x"], strict=True)))
+        row.update(dict(zip(STATE_COLUMNS, r["x"], strict=True)))
         row.update({f"u_{i}": float(v) for i, v in enumerate(r["u"])})
         box = r.get("box")
         for a, ax in enumerate("xyz"):

@@ -18,7 +18,7 @@ from pathlib import Path
 
 from vk.kernel import Kernel
 
-__all__ = ["SHIPPED", "ModelRefError", "load_kernel", "resolve_tracking_uri"]
+__all__ = ["SHIPPED", "ModelRefError", "experiment_id", "load_kernel", "resolve_tracking_uri"]
 
 SHIPPED = Path(__file__).resolve().parents[1] / "kernels" / "alpha-ted6r"
 ARTIFACT = "kernel"  # the artifact folder of a training run that holds the kernel
@@ -26,6 +26,17 @@ ARTIFACT = "kernel"  # the artifact folder of a training run that holds the kern
 
 class ModelRefError(ValueError):
     """A model reference cannot be resolved; the message says what was tried."""
+
+
+def experiment_id(client, name: str, tracking_uri: str) -> str:
+    """The id of MLflow experiment ``name``, created if missing (embedded store: artifacts beside the database)."""
+    exp = client.get_experiment_by_name(name)
+    if exp is not None:
+        return exp.experiment_id
+    location = None
+    if tracking_uri.startswith("sqlite:"):
+        location = (Path(tracking_uri[len("sqlite:///") :]).parent / "mlartifacts").as_uri()
+    return client.create_experiment(name, artifact_location=location)
 
 
 def resolve_tracking_uri(uri: str | None = None) -> str:

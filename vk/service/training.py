@@ -36,7 +36,7 @@ import numpy as np
 from vk.config import ConfigError, TrainConfig, TrialConfig, load_vboc
 from vk.files import sha256_file
 from vk.service.datasets import dataset_dir, json_digest, load_dataset, read_manifest
-from vk.service.models import ARTIFACT, resolve_tracking_uri
+from vk.service.models import ARTIFACT, experiment_id, resolve_tracking_uri
 from vk.vboc import INPUT_COLUMNS
 
 __all__ = ["DatasetInfo", "SweepResult", "load_training_data", "resolve_dataset", "run_sweep", "sweep_table"]
@@ -267,16 +267,6 @@ class SweepResult:
         return dict(self.__dict__)
 
 
-def _experiment(client, cfg: TrainConfig, tracking_uri: str) -> str:
-    exp = client.get_experiment_by_name(cfg.mlflow.experiment)
-    if exp is not None:
-        return exp.experiment_id
-    location = None
-    if tracking_uri.startswith("sqlite:"):  # embedded: artifacts beside the database
-        location = (Path(tracking_uri[len("sqlite:///") :]).parent / "mlartifacts").as_uri()
-    return client.create_experiment(cfg.mlflow.experiment, artifact_location=location)
-
-
 def _find_runs(client, exp_id: str, filt: str):
     return client.search_runs([exp_id], filter_string=filt, order_by=["attributes.start_time DESC"], max_results=100)
 
@@ -303,7 +293,7 @@ def run_sweep(
     sizes = {k: len(v[1]) for k, v in data.items()}
     log(f"dataset {info.name} ({info.path}): {info.labelled} labels, split {sizes}, M = {info.horizon}, dt = {info.dt}")
     client = MlflowClient(tracking_uri=uri)
-    exp_id = _experiment(client, cfg, uri)
+    exp_id = experiment_id(client, cfg.mlflow.experiment, uri)
     shash = sweep_hash(cfg, info)
     parents = _find_runs(client, exp_id, f"tags.`vk.sweep_hash` = '{shash}' and tags.`vk.role` = 'sweep'")
     if parents:
