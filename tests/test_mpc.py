@@ -95,6 +95,10 @@ def test_active_kernel_constraint_holds_on_the_plan(scenario, kernel):
     margin = term.margin(plan.X[-1], plan.box.lo, plan.box.hi)
     assert -c.cfg.feasibility.terminal_tol <= margin < 0.1
     assert np.linalg.norm(plan.X[-1, 6:12]) > 0.1
+    # the merit penalty grew with the active constraint's multiplier; a reset (a new episode) starts it afresh
+    assert c.solver.mu > 1.0
+    c.reset()
+    assert c.solver.mu == 1.0
 
 
 def test_infeasible_ocp_is_reported_not_applied_as_feasible(scenario, kernel):

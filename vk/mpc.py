@@ -98,8 +98,9 @@ class MpcController:
         return self.problem.model.u_max
 
     def reset(self) -> None:
-        """Forget the warm start (the next solve is a cold start from hover)."""
+        """Forget the warm start and the solver's merit penalty (the next solve is a cold start from hover)."""
         self._w = None
+        self.solver.reset()
         self._prepared = False
         self.steps = 0
 

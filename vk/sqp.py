@@ -184,10 +184,14 @@ class SqpSolver:
         self._qp.args[1][:] = g
         self._H, self._g = H, g  # the QP's gradient is g + H w_bar (it is solved for the step)
         self._xi, self._ui = pb.x_index(), pb.u_index()
-        self.mu = 1.0  # penalty of the l1 merit function, only ever increased
+        self.reset()
         # HPIPM's plugin returns multipliers for the terminal row only, not for the dynamics: their
         # penalty is a fixed multiple (the cost-to-go gradients are O(1e3) with the paper's weights)
         self.gap_weight = 1e2
+
+    def reset(self) -> None:
+        """Start a new problem sequence: the l1 merit penalty (only ever increased while solving) back to 1."""
+        self.mu = 1.0
 
     def linearize(self, X: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """A_k, B_k (k, 12, 12), (k, 12, 6) of the stage along states X (k+1 or k, 12), normalised inputs U (k, 6)."""
