@@ -12,6 +12,7 @@ import numpy as np
 from vk.config import ConfigError
 from vk.kernel import KernelFormatError
 from vk.service.models import ModelRefError
+from vk.service.reach import Unreachable
 
 __all__ = ["main"]
 
@@ -407,6 +408,9 @@ def _cmd_pipeline(args: argparse.Namespace) -> int:
 
     t0 = __import__("time").perf_counter()
     vboc, train, ev = load_vboc(args.preset), load_train(args.preset), load_eval(args.preset)
+    from vk.service.reach import check_tracking_uri, tracking_source
+
+    check_tracking_uri(resolve_tracking_uri(args.tracking_uri), tracking_source(args.tracking_uri))  # before step 1
     log(f"vk pipeline {args.preset}: 1/3 dataset {vboc.name} ({vboc.problems} VBOC problems)")
     generate(vboc, address=args.address, progress=log)
     train = train.model_validate(train.model_dump() | {"dataset": args.preset})
@@ -760,6 +764,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ConfigError, UsageError, ModelRefError, KernelFormatError) as exc:
         print(f"vk: error: {exc}", file=sys.stderr)
         return 2
+    except Unreachable as exc:  # the cluster or the tracking server does not answer
+        print(f"vk: error: {exc}", file=sys.stderr)
+        return 3
     except (ValueError, FileExistsError, FileNotFoundError) as exc:
         print(f"vk: error: {exc}", file=sys.stderr)
         return 1

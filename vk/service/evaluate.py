@@ -5,8 +5,9 @@ the kernel, the abort OCP) and flies episodes; the driver keeps ``inflight_per_w
 episodes queued per actor, writes each finished episode as ``episodes/<id>.json`` and
 ``steps/<id>.parquet`` (atomically) and prints progress.  Re-running the same config skips
 finished episodes.  An episode that raises (solver exception, NaN) is recorded as outcome
-``error`` with its reason; a worker that dies is replaced and its episodes resubmitted (twice,
-then recorded as errors).  At the end: ``episodes.parquet``, ``summary.json``, ``report.md``,
+``error`` with its reason; a worker that dies (its process or its node) is replaced and its
+episodes go to the workers that are left (``vk.service.pool``; twice, then recorded as errors).
+Each episode row names the Ray node that flew it.  At the end: ``episodes.parquet``, ``summary.json``, ``report.md``,
 ``report.html`` and figures, and one MLflow run with the config, the model and the report.
 """
 
@@ -185,6 +186,9 @@ def _ray_worker():
                 kernel = Kernel.load(folder)
             self.runner = EpisodeRunner(cfg, kernel)
 
+        def describe(self) -> dict:
+            return {"node": ray.get_runtime_context().get_node_id()}
+
         def run(self, layout_json: str, variant_name: str, seed: int) -> tuple[dict, bytes]:
             layout = Layout.model_validate_json(layout_json)
             variant = next(v for v in self.runner.cfg.variants if v.name == variant_name)
@@ -247,6 +251,11 @@ def evaluate(
     from vk.service.generate import ensure_ray
 
     layouts = build_layouts(cfg)  # bad layouts fail here, before any episode
+    if tracking:  # an unreachable tracking server fails now, not after the episodes
+        from vk.service.models import resolve_tracking_uri
+        from vk.service.reach import check_tracking_uri, tracking_source
+
+        check_tracking_uri(resolve_tracking_uri(cfg.mlflow.tracking_uri), tracking_source(cfg.mlflow.tracking_uri))
     load_mpc(cfg.mpc)
     for v in cfg.variants:
         load_plant(v.plant)
@@ -286,7 +295,7 @@ def evaluate(
     )
     kernel_files, kernel_info = _kernel_files(cfg)
     t0 = time.perf_counter()
-    n_workers = 0
+    n_workers, run_nodes, worker_deaths = 0, [], 0
     if todo:
         ensure_ray(address, cfg.workers)
         n_workers = max(1, min(cfg.workers or int(ray.available_resources().get("CPU", 1)), len(todo)))
@@ -294,51 +303,46 @@ def evaluate(
         env = {k: v for k, v in os.environ.items() if k.startswith("VK_")}
         opts = {"runtime_env": {"env_vars": env}} if env else {}
         kernel_ref = ray.put(kernel_files)
+        from vk.service.pool import ActorPool
+
         bookkeeper = EpisodeRunner(cfg)  # rows of episodes lost with their worker (builds no controller)
-        actors = [Worker.options(**opts).remote(cfg_json, kernel_ref) for _ in range(n_workers)]
-        queue, inflight, retries = list(todo), {}, {}
+        pool = ActorPool(
+            lambda: Worker.options(**opts).remote(cfg_json, kernel_ref),
+            lambda actor, e: actor.run.remote(e[0].model_dump_json(), e[1].name, e[2]),
+            n_workers,
+            per_actor=cfg.inflight_per_worker,
+            max_retries=MAX_RETRIES,
+            key=lambda e: episode_id(e[0], e[1].name),
+            progress=progress,
+        )
         finished, last = 0, 0.0
-
-        def submit(slot: int) -> None:
-            if queue:
-                lay, v, i = queue.pop(0)
-                inflight[actors[slot].run.remote(lay.model_dump_json(), v.name, i)] = (slot, lay, v, i)
-
-        for slot in range(n_workers):
-            for _ in range(cfg.inflight_per_worker):
-                submit(slot)
-        while inflight:
-            (ref,), _ = ray.wait(list(inflight), num_returns=1)
-            slot, lay, v, i = inflight.pop(ref)
-            eid = episode_id(lay, v.name)
-            try:
-                row, steps = ray.get(ref)
-            except (ray.exceptions.RayActorError, ray.exceptions.WorkerCrashedError) as exc:
-                retries[eid] = retries.get(eid, 0) + 1
-                if retries[eid] <= MAX_RETRIES:
-                    progress(f"episode {eid}: worker died ({type(exc).__name__}); restarting it, resubmitting")
-                    actors[slot] = Worker.options(**opts).remote(cfg_json, kernel_ref)
-                    queue.insert(0, (lay, v, i))
-                    submit(slot)
-                    continue
-                reason = f"worker died {retries[eid]} times: {exc}"
-                row, df = bookkeeper.row(lay, v, i, [], np.zeros(12), reason, time.perf_counter())
-                steps = _parquet_bytes(df)
-            _save(out, row, steps)
-            rows[eid] = row
-            finished += 1
-            submit(slot)
-            now = time.perf_counter() - t0
-            if now - last > 5 or finished == len(todo):
-                last = now
-                rate = finished / now
-                counts = pd.Series([r["outcome"] for r in rows.values() if r]).value_counts().to_dict()
-                progress(
-                    f"[eval {cfg.name}] {finished}/{len(todo)} episodes  {rate:.2f} episodes/s  "
-                    f"ETA {(len(todo) - finished) / max(rate, 1e-9):.0f} s  outcomes {counts}"
-                )
-        for a in actors:
-            ray.kill(a)
+        try:
+            for o in pool.run(todo):
+                lay, v, i = o.item
+                eid = episode_id(lay, v.name)
+                if o.lost is not None:
+                    reason = f"worker died {MAX_RETRIES + 1} times: {o.lost}"
+                    row, df = bookkeeper.row(lay, v, i, [], np.zeros(12), reason, time.perf_counter())
+                    steps = _parquet_bytes(df)
+                else:
+                    row, steps = o.result
+                row["node"] = o.node
+                _save(out, row, steps)
+                rows[eid] = row
+                finished += 1
+                now = time.perf_counter() - t0
+                if now - last > 5 or finished == len(todo):
+                    last = now
+                    rate = finished / now
+                    counts = pd.Series([r["outcome"] for r in rows.values() if r]).value_counts().to_dict()
+                    progress(
+                        f"[eval {cfg.name}] {finished}/{len(todo)} episodes  {rate:.2f} episodes/s  "
+                        f"ETA {(len(todo) - finished) / max(rate, 1e-9):.0f} s  outcomes {counts}"
+                    )
+        finally:
+            pool.close()
+        run_nodes = sorted({d["node"] for d in pool.described})
+        worker_deaths = pool.deaths
     wall = time.perf_counter() - t0
     table = pd.DataFrame([rows[episode_id(lay, v.name)] for lay, v, _ in episodes])
     table = table.drop(columns=["traceback"], errors="ignore")
@@ -354,6 +358,8 @@ def evaluate(
         layouts_per_family=table.groupby("family")["layout"].nunique().to_dict(),
         run_episodes=len(todo),
         workers=n_workers,
+        run_nodes=run_nodes,
+        worker_deaths=worker_deaths,
         wall_s=wall,
         episodes_per_core_minute=(len(todo) / (wall * n_workers / 60)) if todo and wall > 0 else None,
         model=(kernel_info or {}).get("label") or "none (no kernel variant)",

@@ -3,8 +3,9 @@
 One Ray actor per worker builds the VBOC solver once and solves whole shards;
 the driver keeps one shard in flight per actor, records each finished shard in
 ``manifest.json`` (atomically) and prints progress.  Re-running skips complete
-shards and rebuilds missing or corrupt ones; a dead worker is replaced and its
-shard resubmitted.
+shards and rebuilds missing or corrupt ones.  A worker that dies (its process or its
+node) is replaced and its shard goes to the workers that are left (``vk.service.pool``);
+each shard's entry names the Ray node that solved it.
 """
 
 from __future__ import annotations
@@ -28,6 +29,8 @@ from vk.service.datasets import (
     solve_shard,
     verify_shard,
 )
+from vk.service.pool import ActorPool
+from vk.service.reach import check_ray_address
 
 __all__ = ["ensure_ray", "generate"]
 
@@ -39,8 +42,10 @@ def ensure_ray(address: str | None = None, num_cpus: int | None = None) -> None:
     else start a fresh local Ray with ``num_cpus``; no-op when already connected."""
     if ray.is_initialized():
         return
+    source = "--address" if address else "RAY_ADDRESS"
     address = address or os.environ.get("RAY_ADDRESS")
     if address:
+        check_ray_address(address, source)  # fail in seconds, not after Ray's minutes of retries
         ray.init(address=address, log_to_driver=False)
     else:
         ray.init(address="local", num_cpus=num_cpus, include_dashboard=False, log_to_driver=False)
@@ -56,8 +61,8 @@ class ShardWorker:
         self.cfg = VbocDatasetConfig.model_validate_json(config_json)
         self.solver = VbocSolver(self.cfg.platform, self.cfg.ocp)
 
-    def build_time(self) -> float:
-        return self.solver.build_time
+    def describe(self) -> dict:
+        return {"node": ray.get_runtime_context().get_node_id(), "build_seconds": self.solver.build_time}
 
     def solve(self, index: int, out_dir: str) -> dict:
         _fault_injection(index, Path(out_dir))
@@ -71,6 +76,14 @@ def _fault_injection(index: int, out_dir: Path) -> None:
         if not marker.exists():
             marker.touch()
             os._exit(1)
+
+
+def _earlier_nodes(path: Path) -> dict[str, str | None]:
+    """sha256 -> Ray node of the shards an earlier run recorded (a resumed run keeps where they were solved)."""
+    try:
+        return {s["sha256"]: s.get("node") for s in json.loads(path.read_text())["shards"]}
+    except (OSError, ValueError, KeyError, TypeError):
+        return {}
 
 
 def _write_json_atomic(path: Path, data: dict) -> None:
@@ -105,10 +118,11 @@ def generate(
         stale.unlink()
     ranges = shard_ranges(cfg)
     done: dict[int, dict] = {}
+    earlier = _earlier_nodes(out / "manifest.json")
     for k in range(len(ranges)):
         entry = verify_shard(cfg, k, out)
         if entry is not None:
-            done[k] = entry
+            done[k] = entry | {"node": earlier.get(entry["sha256"])}
         elif (out / f"shard-{k:05d}.parquet").exists():
             progress(f"shard {k}: corrupt or incomplete, rebuilding")
     todo = [k for k in range(len(ranges)) if k not in done]
@@ -126,7 +140,6 @@ def generate(
         "dt": cfg.ocp.dt,
     }
     t_start = time.perf_counter()
-    build_times: list[float] = []
     if todo:
         ensure_ray(address, cfg.workers)
         n_workers = min(cfg.workers or int(ray.available_resources().get("CPU", 1)), len(todo))
@@ -134,51 +147,38 @@ def generate(
         # VK_* settings of the driver (e.g. VK_EXPERIMENTS) reach the workers too.
         env = {k: v for k, v in os.environ.items() if k.startswith("VK_")}
         worker = ShardWorker.options(runtime_env={"env_vars": env}) if env else ShardWorker
-        actors = [worker.remote(cfg_json) for _ in range(n_workers)]
-        queue = list(todo)
-        inflight: dict[ray.ObjectRef, tuple[int, int]] = {}  # ref -> (actor slot, shard)
-        retries: dict[int, int] = {}
-
-        def submit(slot: int) -> None:
-            if queue:
-                k = queue.pop(0)
-                inflight[actors[slot].solve.remote(k, str(out))] = (slot, k)
-
-        for slot in range(n_workers):
-            submit(slot)
+        pool = ActorPool(
+            lambda: worker.remote(cfg_json),
+            lambda actor, k: actor.solve.remote(k, str(out)),
+            n_workers,
+            max_retries=MAX_SHARD_RETRIES,
+            progress=progress,
+        )
         solved_now = labelled_now = 0
-        while inflight:
-            ready, _ = ray.wait(list(inflight), num_returns=1)
-            ref = ready[0]
-            slot, k = inflight.pop(ref)
-            try:
-                entry = ray.get(ref)
-            except (ray.exceptions.RayActorError, ray.exceptions.WorkerCrashedError) as exc:
-                retries[k] = retries.get(k, 0) + 1
-                if retries[k] > MAX_SHARD_RETRIES:
-                    raise RuntimeError(f"shard {k} failed {retries[k]} times; last error: {exc}") from exc
-                progress(f"shard {k}: worker died ({type(exc).__name__}); restarting it and resubmitting")
-                actors[slot] = worker.remote(cfg_json)
-                queue.insert(0, k)
-                submit(slot)
-                continue
-            done[k] = entry
-            solved_now += entry["rows"]
-            labelled_now += entry["labelled"]
-            submit(slot)
-            elapsed = time.perf_counter() - t_start
-            rate = solved_now / elapsed
-            left = sum(len(ranges[j]) for j in range(len(ranges)) if j not in done)
-            progress(
-                f"[{cfg.name}] shards {len(done)}/{len(ranges)}  {rate:.1f} OCP/s  "
-                f"success {100 * labelled_now / max(solved_now, 1):.1f} %  ETA {_fmt_eta(left / max(rate, 1e-9))}"
-            )
-            _write_json_atomic(out / "manifest.json", _manifest(manifest, done, ranges, elapsed, solved_now, n_workers))
-        build_times = ray.get([a.build_time.remote() for a in actors])
-        for a in actors:
-            ray.kill(a)
+        try:
+            for o in pool.run(todo):
+                if o.lost is not None:
+                    raise RuntimeError(f"shard {o.item}: its worker died {MAX_SHARD_RETRIES + 1} times; last: {o.lost}")
+                entry = done[o.item] = o.result | {"node": o.node}
+                solved_now += entry["rows"]
+                labelled_now += entry["labelled"]
+                elapsed = time.perf_counter() - t_start
+                rate = solved_now / elapsed
+                left = sum(len(ranges[j]) for j in range(len(ranges)) if j not in done)
+                progress(
+                    f"[{cfg.name}] shards {len(done)}/{len(ranges)}  {rate:.1f} OCP/s  "
+                    f"success {100 * labelled_now / max(solved_now, 1):.1f} %  "
+                    f"ETA {_fmt_eta(left / max(rate, 1e-9))}"
+                )
+                _write_json_atomic(
+                    out / "manifest.json", _manifest(manifest, done, ranges, elapsed, solved_now, n_workers)
+                )
+        finally:
+            pool.close()
         manifest["workers"] = n_workers
-        manifest["solver_build_seconds"] = build_times
+        manifest["worker_deaths"] = pool.deaths
+        manifest["run_nodes"] = sorted({d["node"] for d in pool.described})
+        manifest["solver_build_seconds"] = [d["build_seconds"] for d in pool.described]
     elapsed = time.perf_counter() - t_start
     solved_now = sum(len(ranges[k]) for k in todo)
     final = _manifest(manifest, done, ranges, elapsed, solved_now, manifest.get("workers", 0))

@@ -72,6 +72,9 @@ def _load_mlflow(ref: str, tracking_uri: str) -> Kernel:
     from mlflow.exceptions import MlflowException
     from mlflow.tracking import MlflowClient
 
+    from vk.service.reach import check_tracking_uri
+
+    check_tracking_uri(tracking_uri, f"looking up {ref}")
     client = MlflowClient(tracking_uri=tracking_uri, registry_uri=tracking_uri)
     try:
         if ref.startswith("runs:/"):

@@ -37,6 +37,7 @@ from vk.config import ConfigError, TrainConfig, TrialConfig, load_vboc
 from vk.files import sha256_file
 from vk.service.datasets import dataset_dir, json_digest, load_dataset, read_manifest
 from vk.service.models import ARTIFACT, experiment_id, resolve_tracking_uri
+from vk.service.reach import check_tracking_uri, tracking_source
 from vk.vboc import INPUT_COLUMNS
 
 __all__ = ["DatasetInfo", "SweepResult", "load_training_data", "resolve_dataset", "run_sweep", "sweep_table"]
@@ -135,6 +136,12 @@ def sweep_hash(cfg: TrainConfig, info: DatasetInfo) -> str:
 # --- one trial (runs inside a Ray task, or inline) ---------------------------------------------
 
 
+def _ray_node() -> str | None:
+    import ray
+
+    return ray.get_runtime_context().get_node_id() if ray.is_initialized() else None
+
+
 def run_trial(
     trial_json: str,
     cfg_json: str,
@@ -161,6 +168,9 @@ def run_trial(
     client = MlflowClient(tracking_uri=tracking_uri)
     torch.set_num_threads(cfg.threads_per_trial)
     t0 = time.perf_counter()
+    node = _ray_node()
+    if node:
+        client.set_tag(run_id, "vk.ray_node", node)  # where the trial ran (one Ray node id)
     try:
         epochs = trial.optim.epochs
 
@@ -288,7 +298,9 @@ def run_sweep(
 
     t0 = time.perf_counter()
     log = log or _print
-    uri = resolve_tracking_uri(tracking_uri or cfg.mlflow.tracking_uri)
+    explicit = tracking_uri or cfg.mlflow.tracking_uri
+    uri = resolve_tracking_uri(explicit)
+    check_tracking_uri(uri, tracking_source(explicit))  # before any work: fail in seconds, not minutes
     data, info = load_training_data(cfg.dataset, cfg.split)
     sizes = {k: len(v[1]) for k, v in data.items()}
     log(f"dataset {info.name} ({info.path}): {info.labelled} labels, split {sizes}, M = {info.horizon}, dt = {info.dt}")

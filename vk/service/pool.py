@@ -1,0 +1,153 @@
+"""A pool of Ray actors that survives losing some of them (a killed worker, a lost node).
+
+Every actor first answers ``describe()`` (its node id and whatever else it reports); only then
+does it get work, ``per_actor`` items at a time.  When an actor dies, the items it held go back
+to the front of the queue and whichever actor is up takes them, so the job goes on with the
+nodes that are left; a replacement actor is started at once and joins when the cluster has
+room for it.  An item whose actor died more than ``max_retries`` times comes back as lost.
+
+Used by dataset generation (one shard per item) and evaluation (one episode per item).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from typing import Any
+
+import ray
+
+__all__ = ["WORKER_LOST", "ActorPool", "Outcome"]
+
+# What Ray raises for work whose worker process or node went away (the work itself did not fail).
+WORKER_LOST = (
+    ray.exceptions.RayActorError,
+    ray.exceptions.WorkerCrashedError,
+    ray.exceptions.NodeDiedError,
+    ray.exceptions.ObjectLostError,  # a result that lived in a lost node's object store
+)
+
+
+@dataclass
+class Outcome:
+    item: Any
+    result: Any = None
+    node: str | None = None  # Ray node id of the actor that did the work
+    lost: BaseException | None = None  # set when the item's actor died more than max_retries times
+
+
+@dataclass
+class _Slot:
+    actor: Any
+    generation: int
+    info: dict | None = None  # describe() once up; None while starting
+    load: int = 0
+
+
+class ActorPool:
+    """``make()`` creates an actor (with ``describe()``); ``call(actor, item)`` submits one item."""
+
+    def __init__(
+        self,
+        make: Callable[[], Any],
+        call: Callable[[Any, Any], Any],
+        n_actors: int,
+        per_actor: int = 1,
+        max_retries: int = 2,
+        key: Callable[[Any], Any] = lambda item: item,
+        progress: Callable[[str], None] = print,
+        wait_report_s: float = 30.0,
+    ):
+        self.make, self.call, self.key, self.progress = make, call, key, progress
+        self.per_actor, self.max_retries, self.wait_report_s = per_actor, max_retries, wait_report_s
+        self.slots = [self._start(gen) for gen in range(n_actors)]
+        self._generations = n_actors
+        self.described: list[dict] = []  # describe() of every actor that came up, replacements included
+        self.deaths = 0
+
+    def _start(self, generation: int) -> _Slot:
+        actor = self.make()
+        return _Slot(actor, generation)
+
+    def run(self, items: list) -> Iterator[Outcome]:
+        """Yields one Outcome per item, in completion order."""
+        queue = list(items)
+        done, fail_after = 0, int(os.environ.get("VK_TEST_FAIL_AFTER") or -1)
+        retries: dict[Any, int] = {}
+        tasks: dict[Any, tuple[int, int, Any, str | None]] = {}  # ref -> (slot index, generation, item, node)
+        probes: dict[Any, tuple[int, int]] = {}  # describe() ref -> (slot index, generation)
+        for i, slot in enumerate(self.slots):
+            probes[slot.actor.describe.remote()] = (i, slot.generation)
+
+        def fill() -> None:
+            for i, slot in enumerate(self.slots):
+                while slot.info is not None and slot.load < self.per_actor and queue:
+                    item = queue.pop(0)
+                    tasks[self.call(slot.actor, item)] = (i, slot.generation, item, slot.info.get("node"))
+                    slot.load += 1
+
+        def replace(i: int, generation: int, exc: BaseException) -> None:
+            if self.slots[i].generation != generation:
+                return  # already replaced (its other items report the same death)
+            self.deaths += 1
+            try:
+                ray.kill(self.slots[i].actor)
+            except Exception:  # already gone
+                pass
+            self.progress(
+                f"a worker died (slot {i}, {type(exc).__name__}): its work goes back to the queue; replacement started"
+            )
+            self.slots[i] = self._start(self._generations)
+            self._generations += 1
+            probes[self.slots[i].actor.describe.remote()] = (i, self.slots[i].generation)
+
+        while queue or tasks:
+            ready, _ = ray.wait([*tasks, *probes], num_returns=1, timeout=self.wait_report_s)
+            if not ready:
+                if not tasks:
+                    self.progress(
+                        f"{len(queue)} item(s) wait for a worker: none is up "
+                        "(does the cluster have a free CPU for one? see `ray status`)"
+                    )
+                continue
+            ref = ready[0]
+            if ref in probes:
+                i, generation = probes.pop(ref)
+                try:
+                    info = ray.get(ref)
+                except WORKER_LOST as exc:
+                    replace(i, generation, exc)
+                    continue
+                if self.slots[i].generation == generation:
+                    self.slots[i].info = info
+                    self.described.append(info)
+                fill()
+                continue
+            i, generation, item, node = tasks.pop(ref)
+            if self.slots[i].generation == generation:
+                self.slots[i].load -= 1
+            try:
+                result = ray.get(ref)
+            except WORKER_LOST as exc:
+                replace(i, generation, exc)
+                k = self.key(item)
+                retries[k] = retries.get(k, 0) + 1
+                if retries[k] > self.max_retries:
+                    yield Outcome(item, lost=exc)
+                else:
+                    queue.insert(0, item)
+                fill()
+                continue
+            yield Outcome(item, result, node)
+            done += 1
+            if done == fail_after:  # test hook: the driver fails once the caller has stored `done` items
+                raise RuntimeError(f"injected driver failure after {done} items (VK_TEST_FAIL_AFTER)")
+            fill()
+
+    def close(self) -> None:
+        for slot in self.slots:
+            try:
+                ray.kill(slot.actor)
+            except Exception:  # already gone
+                pass
