@@ -1,0 +1,98 @@
+"""The actor pool on a local Ray: a dead worker's items go to the workers left, nothing is lost or doubled."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+from vk.service.pool import ActorPool
+
+
+@pytest.fixture(scope="module")
+def Doubler(ray_session):
+    ray = ray_session
+
+    @ray.remote(num_cpus=0)
+    class Doubler:
+        def describe(self) -> dict:
+            return {"node": ray.get_runtime_context().get_node_id(), "pid": os.getpid()}
+
+        def work(self, x: int, die_once: str | None, die_always: bool) -> tuple[int, int]:
+            if die_always or (die_once and not Path(die_once).exists()):
+                if die_once:
+                    Path(die_once).touch()
+                os._exit(1)
+            return 2 * x, os.getpid()
+
+    return Doubler
+
+
+def call(die: dict, tmp: Path):
+    def submit(actor, x):
+        kind = die.get(x)
+        return actor.work.remote(x, str(tmp / f"died-{x}") if kind == "once" else None, kind == "always")
+
+    return submit
+
+
+def test_every_item_once_when_a_worker_dies(Doubler, tmp_path):
+    messages, made = [], []
+
+    def make():
+        made.append(Doubler.remote())
+        return made[-1]
+
+    pool = ActorPool(make, call({3: "once"}, tmp_path), 2, per_actor=2, progress=messages.append)
+    try:
+        out = list(pool.run(list(range(10))))
+    finally:
+        pool.close()
+    assert sorted(o.item for o in out) == list(range(10))  # no gaps, no duplicates
+    assert all(o.result[0] == 2 * o.item and o.lost is None for o in out)
+    assert pool.deaths == 1 and any("a worker died" in m for m in messages)
+    assert len(made) == 3  # two workers and the replacement (which may come up after the work is done)
+    assert all(o.node == pool.described[0]["node"] for o in out)  # one node here
+
+
+def test_work_goes_on_when_the_replacement_cannot_start(Doubler, tmp_path):
+    """A lost node leaves no room for a replacement: the surviving worker takes the dead one's items."""
+    made = []
+
+    def make():
+        made.append(1)
+        # the third actor asks for a resource no node has: it never starts
+        return (Doubler if len(made) <= 2 else Doubler.options(resources={"no-such-node": 1})).remote()
+
+    pool = ActorPool(make, call({4: "once"}, tmp_path), 2, progress=lambda _: None, wait_report_s=1)
+    try:
+        out = list(pool.run(list(range(8))))
+    finally:
+        pool.close()
+    assert sorted(o.item for o in out) == list(range(8))
+    assert len(made) == 3 and len(pool.described) == 2
+    survivor = {o.result[1] for o in out if o.item > 4}
+    assert len(survivor) == 1  # after the death, one worker did all the rest
+
+
+def test_an_item_that_always_kills_its_worker_is_reported_lost(Doubler, tmp_path):
+    pool = ActorPool(Doubler.remote, call({1: "always"}, tmp_path), 2, max_retries=2, progress=lambda _: None)
+    try:
+        out = {o.item: o for o in pool.run([0, 1, 2])}
+    finally:
+        pool.close()
+    assert out[1].lost is not None and out[1].result is None
+    assert out[0].result[0] == 0 and out[2].result[0] == 4
+    assert pool.deaths == 3  # the first try and both retries
+
+
+def test_an_injected_driver_failure_stops_after_the_stored_items(Doubler, tmp_path, monkeypatch):
+    monkeypatch.setenv("VK_TEST_FAIL_AFTER", "2")
+    pool = ActorPool(Doubler.remote, call({}, tmp_path), 1, progress=lambda _: None)
+    seen = []
+    with pytest.raises(RuntimeError, match="injected driver failure after 2 items"):
+        for o in pool.run([5, 6, 7]):
+            seen.append(o.item)
+    pool.close()
+    assert seen == [5, 6]
