@@ -315,24 +315,33 @@ def test_the_three_jobs_run_on_both_nodes_and_track_to_the_mlflow_server(cluster
     assert {a.path for a in client.list_artifacts(run.info.run_id)} >= {"report.md", "episodes.parquet"}
 
 
+def kill_second_node_once(cluster: Cluster, proc: subprocess.Popen, ready) -> str:
+    """Once ``ready()`` (the second node has done some work), SIGKILL its raylet; the job's output when it
+    has succeeded anyway."""
+    deadline = time.time() + 300
+    while not ready():
+        assert proc.poll() is None, f"the job ended before the kill:\n{log_of(proc.stdout.read())}"
+        assert time.time() < deadline, "the second node did no work in 300 s"
+        time.sleep(0.5)
+    cluster.kill_worker_raylet()
+    out, _ = proc.communicate(timeout=600)
+    assert proc.returncode == 0, log_of(out)
+    return out
+
+
 def test_a_killed_worker_node_loses_no_data(cluster, tmp_path):
     cluster.ensure_worker()
     worker = next(n for n, head in cluster.alive_nodes().items() if not head)
 
     # the dataset job: kill the second node's raylet once it has solved a shard
     proc = cluster.submit("jobs/generate.py", "--config", str(vboc_config(tmp_path, "kill", 160)), wait=False)
-    deadline = time.time() + 300
-    while True:
+
+    def solved_by_worker() -> bool:
         manifests = list((tmp_path / "data").glob("kill-*/manifest.json"))
-        shards = json.loads(manifests[0].read_text())["shards"] if manifests else []
-        if any(s["node"] == worker for s in shards):
-            break
-        assert proc.poll() is None, f"the job ended before the kill:\n{log_of(proc.stdout.read())}"
-        assert time.time() < deadline, "no shard from the second node"
-        time.sleep(0.5)
-    cluster.kill_worker_raylet()
-    out, _ = proc.communicate(timeout=600)
-    assert proc.returncode == 0, log_of(out)
+        return manifests and any(s["node"] == worker for s in json.loads(manifests[0].read_text())["shards"])
+
+    out = kill_second_node_once(cluster, proc, solved_by_worker)
+    manifests = list((tmp_path / "data").glob("kill-*/manifest.json"))
     assert "a worker died" in out
     manifest = json.loads(manifests[0].read_text())
     assert manifest["complete"] and manifest["worker_deaths"] >= 1
@@ -351,17 +360,12 @@ def test_a_killed_worker_node_loses_no_data(cluster, tmp_path):
         cluster.tracking_uri, duration=2.0,
     )  # fmt: skip
     proc = cluster.submit("jobs/evaluate.py", "--config", str(cfg), wait=False)
-    deadline = time.time() + 300
-    while True:
+
+    def flown_by_worker() -> bool:
         rows = [json.loads(p.read_text()) for p in (tmp_path / "eval").glob("kill-*/episodes/*.json")]
-        if any(r.get("node") == worker for r in rows):
-            break
-        assert proc.poll() is None, f"the job ended before the kill:\n{log_of(proc.stdout.read())}"
-        assert time.time() < deadline, "no episode from the second node"
-        time.sleep(0.5)
-    cluster.kill_worker_raylet()
-    out, _ = proc.communicate(timeout=600)
-    assert proc.returncode == 0, log_of(out)
+        return any(r.get("node") == worker for r in rows)
+
+    kill_second_node_once(cluster, proc, flown_by_worker)
     folder = only_dir(tmp_path / "eval" / "kill-*")
     eps = pd.read_parquet(folder / "episodes.parquet")
     expected = sorted(f"{lay['name']}__none" for lay in json.loads((folder / "layouts.json").read_text()))

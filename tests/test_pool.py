@@ -96,3 +96,18 @@ def test_an_injected_driver_failure_stops_after_the_stored_items(Doubler, tmp_pa
             seen.append(o.item)
     pool.close()
     assert seen == [5, 6]
+
+
+def test_workers_that_cannot_start_fail_the_run_with_their_error(ray_session, tmp_path):
+    @ray_session.remote(num_cpus=0)
+    class Broken:
+        def __init__(self):
+            raise ValueError("solver build failed")
+
+        def describe(self) -> dict:
+            return {}
+
+    pool = ActorPool(Broken.remote, lambda actor, x: actor.describe.remote(), 2, progress=lambda _: None)
+    with pytest.raises(RuntimeError, match=r"no worker could start .*solver build failed"):
+        list(pool.run([1, 2, 3]))
+    pool.close()

@@ -65,6 +65,7 @@ class ActorPool:
         self._generations = n_actors
         self.described: list[dict] = []  # describe() of every actor that came up, replacements included
         self.deaths = 0
+        self.start_failures = 0  # actors that died before describe() answered (e.g. their __init__ raised)
 
     def _start(self, generation: int) -> _Slot:
         actor = self.make()
@@ -117,6 +118,9 @@ class ActorPool:
                 try:
                     info = ray.get(ref)
                 except WORKER_LOST as exc:
+                    self.start_failures += 1
+                    if self.start_failures > max(3, 2 * len(self.slots)) and not self.described:
+                        raise RuntimeError(f"no worker could start ({self.start_failures} tried); last: {exc}") from exc
                     replace(i, generation, exc)
                     continue
                 if self.slots[i].generation == generation:
