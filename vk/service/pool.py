@@ -120,7 +120,10 @@ class ActorPool:
                 except WORKER_LOST as exc:
                     self.start_failures += 1
                     if self.start_failures > max(3, 2 * len(self.slots)) and not self.described:
-                        raise RuntimeError(f"no worker could start ({self.start_failures} tried); last: {exc}") from exc
+                        last = str(exc).strip().splitlines()[-1]  # the creation task's own error, not Ray's frame
+                        raise RuntimeError(
+                            f"no worker could start ({self.start_failures} tried); last: {last}"
+                        ) from exc
                     replace(i, generation, exc)
                     continue
                 if self.slots[i].generation == generation:
