@@ -400,7 +400,7 @@ def _cmd_pipeline(args: argparse.Namespace) -> int:
     from vk.config import load_eval, load_train, load_vboc
     from vk.service.evaluate import evaluate
     from vk.service.generate import generate
-    from vk.service.models import resolve_tracking_uri
+    from vk.service.models import checked_tracking_uri
     from vk.service.training import run_sweep
 
     def log(m: str) -> None:
@@ -408,9 +408,7 @@ def _cmd_pipeline(args: argparse.Namespace) -> int:
 
     t0 = __import__("time").perf_counter()
     vboc, train, ev = load_vboc(args.preset), load_train(args.preset), load_eval(args.preset)
-    from vk.service.reach import check_tracking_uri, tracking_source
-
-    check_tracking_uri(resolve_tracking_uri(args.tracking_uri), tracking_source(args.tracking_uri))  # before step 1
+    uri = checked_tracking_uri(args.tracking_uri)  # before step 1
     log(f"vk pipeline {args.preset}: 1/3 dataset {vboc.name} ({vboc.problems} VBOC problems)")
     generate(vboc, address=args.address, progress=log)
     train = train.model_validate(train.model_dump() | {"dataset": args.preset})
@@ -427,7 +425,6 @@ def _cmd_pipeline(args: argparse.Namespace) -> int:
     ev = ev.model_validate(ev.model_dump() | {"model": ref, "mlflow": mlflow_cfg.model_dump()})
     log(f"vk pipeline {args.preset}: 3/3 evaluation {ev.name} with {ref}")
     summary = evaluate(ev, address=args.address, progress=log)
-    uri = resolve_tracking_uri(args.tracking_uri)
     print(_eval_table(summary))
     print(f"registered model: {ref} (version {sweep.champion.get('version')})")
     print(f"MLflow: {uri}")
@@ -556,6 +553,20 @@ def _parser() -> argparse.ArgumentParser:
         )
         p.add_argument("--tracking-uri", help="MLflow tracking URI for runs:/ and models:/ references")
 
+    def address_option(p: argparse.ArgumentParser) -> None:
+        p.add_argument(
+            "--address",
+            help="Ray address host:6379, or 'auto' for the cluster started on this machine "
+            "(default: RAY_ADDRESS, else a new local Ray)",
+        )
+
+    def tracking_option(p: argparse.ArgumentParser) -> None:
+        p.add_argument(
+            "--tracking-uri",
+            help="MLflow tracking URI (default: the config's mlflow.tracking_uri, else MLFLOW_TRACKING_URI, "
+            "else sqlite:///mlflow.db)",
+        )
+
     for name, func, text in (
         ("run", _cmd_run, "the main job on embedded defaults: the paper's flight with the shipped kernel"),
         ("simulate", _cmd_simulate, "a closed-loop flight: MPC + safe abort on the simulated plant"),
@@ -597,11 +608,7 @@ def _parser() -> argparse.ArgumentParser:
 
     gen = sub.add_parser("generate", help="generate (or resume) a VBOC dataset on Ray")
     gen.add_argument("--config", default="quick", help="VBOC dataset preset (quick, paper) or YAML file")
-    gen.add_argument(
-        "--address",
-        help="Ray address, or 'auto' for the cluster started on this machine "
-        "(default: RAY_ADDRESS, else a new local Ray)",
-    )
+    address_option(gen)
     gen.add_argument("--workers", type=int, help="Ray workers (default: the config's, else all CPUs)")
     gen.add_argument("--root", help="output root folder (default: the config's)")
     gen.add_argument("--json", action="store_true")
@@ -610,11 +617,8 @@ def _parser() -> argparse.ArgumentParser:
     tr = sub.add_parser("train", help="a kernel training sweep: trials on Ray, runs in MLflow, the best registered")
     tr.add_argument("--config", default="quick", help="training preset (quick, paper) or YAML file")
     tr.add_argument("--dataset", help="dataset preset, YAML or folder (default: the config's)")
-    tr.add_argument("--address", help="Ray address (default: RAY_ADDRESS, else a new local Ray)")
-    tr.add_argument(
-        "--tracking-uri",
-        help="MLflow tracking URI (default: the config's, MLFLOW_TRACKING_URI, else sqlite:///mlflow.db)",
-    )
+    address_option(tr)
+    tracking_option(tr)
     tr.add_argument("--json", action="store_true")
     tr.set_defaults(func=_cmd_train)
 
@@ -623,9 +627,9 @@ def _parser() -> argparse.ArgumentParser:
     ev.add_argument("--layouts", help="a layout file (JSON) to evaluate instead of the config's generated layouts")
     ev.add_argument("--terminal", help="variants, e.g. kernel,equilibrium,none (abort on; default: the config's)")
     ev.add_argument("--model", help="kernel reference (default: the config's, else the shipped kernel)")
-    ev.add_argument("--address", help="Ray address (default: RAY_ADDRESS, else a new local Ray)")
+    address_option(ev)
     ev.add_argument("--workers", type=int, help="Ray workers (default: the config's, else all CPUs)")
-    ev.add_argument("--tracking-uri", help="MLflow tracking URI (default: MLFLOW_TRACKING_URI, else mlflow.db)")
+    tracking_option(ev)
     ev.add_argument("--no-mlflow", action="store_true", help="do not log an MLflow run")
     ev.add_argument("--out", help="output folder (default: <root>/<name>-<config hash>; re-running resumes)")
     ev.add_argument("--json", action="store_true")
@@ -639,7 +643,7 @@ def _parser() -> argparse.ArgumentParser:
 
     pl = sub.add_parser("pipeline", help="dataset -> training sweep -> evaluation, end to end")
     pl.add_argument("--preset", default="quick", help="the vboc, train and eval presets of this name (default quick)")
-    pl.add_argument("--address", help="Ray address (default: RAY_ADDRESS, else a new local Ray)")
+    address_option(pl)
     pl.add_argument("--tracking-uri", help="MLflow tracking URI (default: MLFLOW_TRACKING_URI, else mlflow.db)")
     pl.set_defaults(func=_cmd_pipeline)
 
@@ -724,11 +728,7 @@ def _parser() -> argparse.ArgumentParser:
     model_options(bk)
     bk.set_defaults(func=_cmd_bench_kernel)
     bm = bsub.add_parser("mpc", help="MPC step time on the paper flight, against IPOPT on the same steps")
-    bm.add_argument("--scenario", default="paper")
-    bm.add_argument("--mpc", default="paper")
-    bm.add_argument("--terminal", choices=("kernel", "equilibrium", "none"))
-    bm.add_argument("--model", help="kernel reference (default: the shipped kernel)")
-    bm.add_argument("--tracking-uri")
+    flight_options(bm)
     bm.add_argument("--baseline-every", type=int, default=10, help="solve IPOPT on every k-th step (default 10)")
     bm.add_argument("--json", action="store_true")
     bm.set_defaults(func=_cmd_bench_mpc)

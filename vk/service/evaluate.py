@@ -252,10 +252,9 @@ def evaluate(
 
     layouts = build_layouts(cfg)  # bad layouts fail here, before any episode
     if tracking:  # an unreachable tracking server fails now, not after the episodes
-        from vk.service.models import resolve_tracking_uri
-        from vk.service.reach import check_tracking_uri, tracking_source
+        from vk.service.models import checked_tracking_uri
 
-        check_tracking_uri(resolve_tracking_uri(cfg.mlflow.tracking_uri), tracking_source(cfg.mlflow.tracking_uri))
+        checked_tracking_uri(cfg.mlflow.tracking_uri)
     load_mpc(cfg.mpc)
     for v in cfg.variants:
         load_plant(v.plant)
@@ -298,16 +297,15 @@ def evaluate(
     n_workers, run_nodes, worker_deaths = 0, [], 0
     if todo:
         ensure_ray(address, cfg.workers)
-        n_workers = max(1, min(cfg.workers or int(ray.available_resources().get("CPU", 1)), len(todo)))
-        Worker = _ray_worker()
-        env = {k: v for k, v in os.environ.items() if k.startswith("VK_")}
-        opts = {"runtime_env": {"env_vars": env}} if env else {}
+        from vk.service.pool import ActorPool, pool_size, vk_env_options
+
+        n_workers = pool_size(cfg.workers, len(todo))
+        Worker = _ray_worker().options(**vk_env_options())
         kernel_ref = ray.put(kernel_files)
-        from vk.service.pool import ActorPool
 
         bookkeeper = EpisodeRunner(cfg)  # rows of episodes lost with their worker (builds no controller)
         pool = ActorPool(
-            lambda: Worker.options(**opts).remote(cfg_json, kernel_ref),
+            lambda: Worker.remote(cfg_json, kernel_ref),
             lambda actor, e: actor.run.remote(e[0].model_dump_json(), e[1].name, e[2]),
             n_workers,
             per_actor=cfg.inflight_per_worker,
@@ -341,8 +339,7 @@ def evaluate(
                     )
         finally:
             pool.close()
-        run_nodes = sorted({d["node"] for d in pool.described})
-        worker_deaths = pool.deaths
+        run_nodes, worker_deaths = pool.nodes, pool.deaths
     wall = time.perf_counter() - t0
     table = pd.DataFrame([rows[episode_id(lay, v.name)] for lay, v, _ in episodes])
     table = table.drop(columns=["traceback"], errors="ignore")

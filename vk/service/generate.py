@@ -29,7 +29,7 @@ from vk.service.datasets import (
     solve_shard,
     verify_shard,
 )
-from vk.service.pool import ActorPool
+from vk.service.pool import ActorPool, pool_size, vk_env_options
 from vk.service.reach import check_ray_address
 
 __all__ = ["ensure_ray", "generate"]
@@ -142,11 +142,8 @@ def generate(
     t_start = time.perf_counter()
     if todo:
         ensure_ray(address, cfg.workers)
-        n_workers = min(cfg.workers or int(ray.available_resources().get("CPU", 1)), len(todo))
-        n_workers = max(n_workers, 1)
-        # VK_* settings of the driver (e.g. VK_EXPERIMENTS) reach the workers too.
-        env = {k: v for k, v in os.environ.items() if k.startswith("VK_")}
-        worker = ShardWorker.options(runtime_env={"env_vars": env}) if env else ShardWorker
+        n_workers = pool_size(cfg.workers, len(todo))
+        worker = ShardWorker.options(**vk_env_options())
         pool = ActorPool(
             lambda: worker.remote(cfg_json),
             lambda actor, k: actor.solve.remote(k, str(out)),
@@ -177,7 +174,7 @@ def generate(
             pool.close()
         manifest["workers"] = n_workers
         manifest["worker_deaths"] = pool.deaths
-        manifest["run_nodes"] = sorted({d["node"] for d in pool.described})
+        manifest["run_nodes"] = pool.nodes
         manifest["solver_build_seconds"] = [d["build_seconds"] for d in pool.described]
     elapsed = time.perf_counter() - t_start
     solved_now = sum(len(ranges[k]) for k in todo)

@@ -18,7 +18,7 @@ from pathlib import Path
 
 from vk.kernel import Kernel
 
-__all__ = ["SHIPPED", "ModelRefError", "experiment_id", "load_kernel", "resolve_tracking_uri"]
+__all__ = ["SHIPPED", "ModelRefError", "checked_tracking_uri", "experiment_id", "load_kernel", "resolve_tracking_uri"]
 
 SHIPPED = Path(__file__).resolve().parents[1] / "kernels" / "alpha-ted6r"
 ARTIFACT = "kernel"  # the artifact folder of a training run that holds the kernel
@@ -47,6 +47,16 @@ def resolve_tracking_uri(uri: str | None = None) -> str:
             uri = "sqlite:///" + str(Path(uri[len("sqlite:///") :]).resolve())  # workers have other cwds
         return uri
     return f"sqlite:///{Path.cwd().resolve() / 'mlflow.db'}"
+
+
+def checked_tracking_uri(uri: str | None = None) -> str:
+    """:func:`resolve_tracking_uri`, after checking that its server answers (``vk.service.reach``): a job that
+    cannot track fails in seconds, before its work, naming the URI and where it came from."""
+    from vk.service.reach import check_tracking_uri, tracking_source
+
+    resolved = resolve_tracking_uri(uri)
+    check_tracking_uri(resolved, tracking_source(uri))
+    return resolved
 
 
 def load_kernel(ref: str | os.PathLike | None = None, tracking_uri: str | None = None) -> Kernel:

@@ -18,7 +18,7 @@ from typing import Any
 
 import ray
 
-__all__ = ["WORKER_LOST", "ActorPool", "Outcome"]
+__all__ = ["WORKER_LOST", "ActorPool", "Outcome", "pool_size", "vk_env_options"]
 
 # What Ray raises for work whose worker process or node went away (the work itself did not fail).
 WORKER_LOST = (
@@ -29,6 +29,24 @@ WORKER_LOST = (
 )
 
 
+def pool_size(requested: int | None, n_items: int) -> int:
+    """Actors for ``n_items`` items: ``requested``, else every CPU the connected cluster has; at most one per item."""
+    return max(1, min(requested or int(ray.available_resources().get("CPU", 1)), n_items))
+
+
+def vk_env_options() -> dict:
+    """Actor options that hand the driver's ``VK_*`` settings (e.g. VK_EXPERIMENTS) to the workers."""
+    env = {k: v for k, v in os.environ.items() if k.startswith("VK_")}
+    return {"runtime_env": {"env_vars": env}} if env else {}
+
+
+def _kill(actor) -> None:
+    try:
+        ray.kill(actor)
+    except Exception:  # already gone
+        pass
+
+
 @dataclass
 class Outcome:
     item: Any
@@ -37,10 +55,9 @@ class Outcome:
     lost: BaseException | None = None  # set when the item's actor died more than max_retries times
 
 
-@dataclass
+@dataclass(eq=False)  # compared by identity: a replaced slot is a new object
 class _Slot:
     actor: Any
-    generation: int
     info: dict | None = None  # describe() once up; None while starting
     load: int = 0
 
@@ -61,47 +78,43 @@ class ActorPool:
     ):
         self.make, self.call, self.key, self.progress = make, call, key, progress
         self.per_actor, self.max_retries, self.wait_report_s = per_actor, max_retries, wait_report_s
-        self.slots = [self._start(gen) for gen in range(n_actors)]
-        self._generations = n_actors
+        self.slots = [_Slot(make()) for _ in range(n_actors)]
         self.described: list[dict] = []  # describe() of every actor that came up, replacements included
         self.deaths = 0
         self.start_failures = 0  # actors that died before describe() answered (e.g. their __init__ raised)
 
-    def _start(self, generation: int) -> _Slot:
-        actor = self.make()
-        return _Slot(actor, generation)
+    @property
+    def nodes(self) -> list[str]:
+        """The Ray nodes the actors that came up ran on, sorted."""
+        return sorted({d["node"] for d in self.described})
 
     def run(self, items: list) -> Iterator[Outcome]:
         """Yields one Outcome per item, in completion order."""
         queue = list(items)
         done, fail_after = 0, int(os.environ.get("VK_TEST_FAIL_AFTER") or -1)
         retries: dict[Any, int] = {}
-        tasks: dict[Any, tuple[int, int, Any, str | None]] = {}  # ref -> (slot index, generation, item, node)
-        probes: dict[Any, tuple[int, int]] = {}  # describe() ref -> (slot index, generation)
+        tasks: dict[Any, tuple[int, _Slot, Any]] = {}  # ref -> (slot index, the slot it went to, item)
+        probes: dict[Any, tuple[int, _Slot]] = {}  # describe() ref -> (slot index, slot)
         for i, slot in enumerate(self.slots):
-            probes[slot.actor.describe.remote()] = (i, slot.generation)
+            probes[slot.actor.describe.remote()] = (i, slot)
 
         def fill() -> None:
             for i, slot in enumerate(self.slots):
                 while slot.info is not None and slot.load < self.per_actor and queue:
                     item = queue.pop(0)
-                    tasks[self.call(slot.actor, item)] = (i, slot.generation, item, slot.info.get("node"))
+                    tasks[self.call(slot.actor, item)] = (i, slot, item)
                     slot.load += 1
 
-        def replace(i: int, generation: int, exc: BaseException) -> None:
-            if self.slots[i].generation != generation:
+        def replace(i: int, dead: _Slot, exc: BaseException) -> None:
+            if self.slots[i] is not dead:
                 return  # already replaced (its other items report the same death)
             self.deaths += 1
-            try:
-                ray.kill(self.slots[i].actor)
-            except Exception:  # already gone
-                pass
+            _kill(dead.actor)
             self.progress(
                 f"a worker died (slot {i}, {type(exc).__name__}): its work goes back to the queue; replacement started"
             )
-            self.slots[i] = self._start(self._generations)
-            self._generations += 1
-            probes[self.slots[i].actor.describe.remote()] = (i, self.slots[i].generation)
+            self.slots[i] = _Slot(self.make())
+            probes[self.slots[i].actor.describe.remote()] = (i, self.slots[i])
 
         while queue or tasks:
             ready, _ = ray.wait([*tasks, *probes], num_returns=1, timeout=self.wait_report_s)
@@ -114,7 +127,7 @@ class ActorPool:
                 continue
             ref = ready[0]
             if ref in probes:
-                i, generation = probes.pop(ref)
+                i, slot = probes.pop(ref)
                 try:
                     info = ray.get(ref)
                 except WORKER_LOST as exc:
@@ -124,20 +137,19 @@ class ActorPool:
                         raise RuntimeError(
                             f"no worker could start ({self.start_failures} tried); last: {last}"
                         ) from exc
-                    replace(i, generation, exc)
+                    replace(i, slot, exc)
                     continue
-                if self.slots[i].generation == generation:
-                    self.slots[i].info = info
+                if self.slots[i] is slot:
+                    slot.info = info
                     self.described.append(info)
                 fill()
                 continue
-            i, generation, item, node = tasks.pop(ref)
-            if self.slots[i].generation == generation:
-                self.slots[i].load -= 1
+            i, slot, item = tasks.pop(ref)
+            slot.load -= 1
             try:
                 result = ray.get(ref)
             except WORKER_LOST as exc:
-                replace(i, generation, exc)
+                replace(i, slot, exc)
                 k = self.key(item)
                 retries[k] = retries.get(k, 0) + 1
                 if retries[k] > self.max_retries:
@@ -146,7 +158,7 @@ class ActorPool:
                     queue.insert(0, item)
                 fill()
                 continue
-            yield Outcome(item, result, node)
+            yield Outcome(item, result, slot.info["node"])
             done += 1
             if done == fail_after:  # test hook: the driver fails once the caller has stored `done` items
                 raise RuntimeError(f"injected driver failure after {done} items (VK_TEST_FAIL_AFTER)")
@@ -154,7 +166,4 @@ class ActorPool:
 
     def close(self) -> None:
         for slot in self.slots:
-            try:
-                ray.kill(slot.actor)
-            except Exception:  # already gone
-                pass
+            _kill(slot.actor)

@@ -36,8 +36,7 @@ import numpy as np
 from vk.config import ConfigError, TrainConfig, TrialConfig, load_vboc
 from vk.files import sha256_file
 from vk.service.datasets import dataset_dir, json_digest, load_dataset, read_manifest
-from vk.service.models import ARTIFACT, experiment_id, resolve_tracking_uri
-from vk.service.reach import check_tracking_uri, tracking_source
+from vk.service.models import ARTIFACT, checked_tracking_uri, experiment_id
 from vk.vboc import INPUT_COLUMNS
 
 __all__ = ["DatasetInfo", "SweepResult", "load_training_data", "resolve_dataset", "run_sweep", "sweep_table"]
@@ -298,9 +297,7 @@ def run_sweep(
 
     t0 = time.perf_counter()
     log = log or _print
-    explicit = tracking_uri or cfg.mlflow.tracking_uri
-    uri = resolve_tracking_uri(explicit)
-    check_tracking_uri(uri, tracking_source(explicit))  # before any work: fail in seconds, not minutes
+    uri = checked_tracking_uri(tracking_uri or cfg.mlflow.tracking_uri)  # before any work
     data, info = load_training_data(cfg.dataset, cfg.split)
     sizes = {k: len(v[1]) for k, v in data.items()}
     log(f"dataset {info.name} ({info.path}): {info.labelled} labels, split {sizes}, M = {info.horizon}, dt = {info.dt}")
