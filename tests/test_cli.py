@@ -52,9 +52,7 @@ def test_box_errors_are_clear(tmp_path, capsys):
     assert "[0].size.1" in err and "greater than 0" in err
     assert main(["box", "--obstacles", str(paper_obstacles(tmp_path)), "--position", "2", "0", "0.5"]) == 1
     assert "inside obstacle 0" in capsys.readouterr().err
-    with pytest.raises(SystemExit) as info:
-        main(["box", "--obstacles", str(bad), "--position", "0", "0", "0", "--half-width", "1", "2"])
-    assert info.value.code == 2
+    assert main(["box", "--obstacles", str(bad), "--position", "0", "0", "0", "--half-width", "1", "2"]) == 2
     assert "--half-width" in capsys.readouterr().err
 
 

@@ -117,5 +117,6 @@ def test_validation_is_the_same_in_python():
 
 
 def test_scientific_notation_is_a_number(tmp_path):
-    cfg = load_platform(write(tmp_path, "thrust_coefficient: 1.5e-3\ntorque_coefficient: 5e-5\nmass: 3\n"))
+    text = "name: p\nextends: alpha-ted6r\nthrust_coefficient: 1.5e-3\ntorque_coefficient: 5e-5\nmass: 3\n"
+    cfg = load_platform(write(tmp_path, text))
     assert cfg.torque_coefficient == 5e-5 and cfg.mass == 3.0

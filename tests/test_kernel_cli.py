@@ -49,12 +49,15 @@ def test_predict_adds_phi_to_any_parquet_with_the_input_columns(tmp_path, capsys
     )
     out = pd.read_parquet(tmp_path / "out.parquet")
     assert list(out.columns) == [*INPUT_COLUMNS, "note", "phi"]
-    np.testing.assert_allclose(out["phi"], load_kernel()(X))
+    unit = X.copy()
+    unit[:, 3:9] /= np.linalg.norm(unit[:, 3:9], axis=1, keepdims=True)  # d is normalised, as in `vk vboc solve`
+    np.testing.assert_allclose(out["phi"], load_kernel()(unit))
+    np.testing.assert_array_equal(out[INPUT_COLUMNS].to_numpy(), X)  # the input columns are kept as given
     assert json.loads(capsys.readouterr().out)["rows"] == 50
-    # never overwrites; bad input is exit code 2 with the reason
+    # never overwrites: exit code 1, as for every existing output; bad input is exit code 2 with the reason
     assert (
         main(["kernel", "predict", "--input", str(tmp_path / "in.parquet"), "--output", str(tmp_path / "out.parquet")])
-        == 2
+        == 1
     )
     assert "never overwritten" in capsys.readouterr().err
     df.drop(columns=["d_3"]).to_parquet(tmp_path / "bad.parquet")
@@ -82,3 +85,23 @@ def test_bad_model_references_are_usage_errors(ref, tmp_path, capsys, monkeypatc
     monkeypatch.chdir(tmp_path)
     assert main(["kernel", "info", "--model", ref, "--tracking-uri", f"sqlite:///{tmp_path}/m.db"]) == 2
     assert "model" in capsys.readouterr().err
+
+
+def test_predict_does_not_depend_on_the_length_of_d(tmp_path, capsys):
+    rng = np.random.default_rng(1)
+    X = rng.uniform(-1, 1, (20, 15))
+    scaled = X.copy()
+    scaled[:, 3:9] *= rng.uniform(0.1, 10, (20, 1))
+    for name, data in (("unit", X), ("scaled", scaled)):
+        pd.DataFrame(data, columns=INPUT_COLUMNS).to_parquet(tmp_path / f"{name}.parquet")
+        assert main(["kernel", "predict", "--input", str(tmp_path / f"{name}.parquet"),
+                     "--out", str(tmp_path / f"{name}-phi.parquet")]) == 0  # fmt: skip
+    a, b = (pd.read_parquet(tmp_path / f"{n}-phi.parquet")["phi"] for n in ("unit", "scaled"))
+    np.testing.assert_allclose(a, b, rtol=1e-9)
+    capsys.readouterr()
+    zero = X.copy()
+    zero[3, 3:9] = 0
+    pd.DataFrame(zero, columns=INPUT_COLUMNS).to_parquet(tmp_path / "zero.parquet")
+    args = ["kernel", "predict", "--input", str(tmp_path / "zero.parquet"), "--out", str(tmp_path / "z.parquet")]
+    assert main(args) == 2
+    assert "d = 0" in capsys.readouterr().err and not (tmp_path / "z.parquet").exists()

@@ -21,6 +21,106 @@ class UsageError(ValueError):
     """A command-line argument that is well-formed but not acceptable (exit code 2)."""
 
 
+# --- argument types: a bad value is an argparse error (exit 2, the subcommand's usage) -------------
+
+
+def _number(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not np.isfinite(value):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+    return value
+
+
+def _positive(text: str) -> float:
+    value = _number(text)
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {text!r}")
+    return value
+
+
+def _nonnegative(text: str) -> float:
+    value = _number(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {text!r}")
+    return value
+
+
+def _fraction(text: str) -> float:
+    value = _number(text)
+    if not 0 < value < 1:
+        raise argparse.ArgumentTypeError(f"must lie in (0, 1), got {text!r}")
+    return value
+
+
+def _integer(minimum: int):
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"must be >= {minimum}, got {text!r}")
+        return value
+
+    parse.__name__ = f"integer >= {minimum}"
+    return parse
+
+
+_count, _count0 = _integer(1), _integer(0)
+
+
+def _override(cfg, options: dict[str, tuple[str, object]]):
+    """``cfg`` with fields replaced, ``{option: (dotted field path, value)}``; None values are skipped.
+
+    A value the config refuses is a :class:`UsageError` naming the option the user typed.
+    """
+    from pydantic import ValidationError
+
+    options = {opt: (path, value) for opt, (path, value) in options.items() if value is not None}
+    if not options:
+        return cfg
+    data = cfg.model_dump()
+    for path, value in options.values():
+        *parents, leaf = path.split(".")
+        node = data
+        for key in parents:
+            node = node[key]
+        node[leaf] = value
+    try:
+        return type(cfg).model_validate(data)
+    except ValidationError as exc:
+        reasons = []
+        for err in exc.errors():
+            loc = ".".join(str(p) for p in err["loc"])
+            option = next((o for o, (path, _) in options.items() if loc == path or loc.startswith(path + ".")), loc)
+            reasons.append(f"{option}: {err['msg'].removeprefix('Value error, ')} (got {err.get('input')!r})")
+        raise UsageError("; ".join(reasons)) from None
+
+
+def _unit_direction(d, option: str = "--d") -> np.ndarray:
+    """The twist direction d / ||d|| (every tool that takes d normalises it; d = 0 is refused)."""
+    d = np.asarray(d, dtype=float)
+    norm = np.linalg.norm(d)
+    if not norm > 0:
+        raise UsageError(f"{option}: the twist direction must be non-zero")
+    return d / norm
+
+
+def _check_free_output(path, option: str, kind: str = "folder") -> None:
+    """An output that already holds something is never overwritten (exit 1, like every 'already exists')."""
+    from pathlib import Path
+
+    path = Path(path)
+    if kind == "file" and path.exists():
+        raise FileExistsError(f"{option} {path}: exists (never overwritten); choose another path")
+    if kind == "folder" and path.exists() and (not path.is_dir() or any(path.iterdir())):
+        what = "is a file" if not path.is_dir() else "is not empty"
+        raise FileExistsError(f"{option} {path}: {what} (never overwritten); choose a new or empty folder")
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     """The main job: the paper's flight with the shipped kernel (``vk simulate`` with defaults)."""
     return _cmd_simulate(args)
@@ -79,15 +179,34 @@ def _cmd_bench_mpc(args: argparse.Namespace) -> int:
 def _cmd_box(args: argparse.Namespace) -> int:
     from vk.config import load_platform
     from vk.layouts import load_obstacles
-    from vk.shrinking import greedy_box
+    from vk.shrinking import PositionInObstacleError, greedy_box
 
+    if len(args.half_width) not in (1, 3):
+        raise UsageError(f"--half-width: give 1 or 3 values, got {len(args.half_width)}")
     obstacles = load_obstacles(args.obstacles)
     r = args.radius if args.radius is not None else load_platform(args.platform).safety_radius
     half = args.half_width[0] if len(args.half_width) == 1 else args.half_width
-    g = greedy_box(args.position, obstacles, half, r, args.method)
+    if r >= min(args.half_width):
+        source = "--radius" if args.radius is not None else f"the safety radius of --platform {args.platform}"
+        raise UsageError(
+            f"{source}: r = {r} m does not fit the initial box (--half-width {min(args.half_width)} m): "
+            "the box eroded by r would be empty"
+        )
+    try:
+        g = greedy_box(args.position, obstacles, half, r, args.method)
+    except PositionInObstacleError as exc:
+        raise ValueError(f"--position: {exc}") from None
+    eroded = g.eroded(r)
+    if eroded.is_empty or not eroded.contains(args.position):
+        clear = obstacles.clearance(args.position, r) if len(obstacles) else np.zeros(0)
+        j = int(np.argmin(clear)) if len(clear) else -1
+        raise ValueError(
+            f"--position: the greedy box {np.round(g.box.lo, 4).tolist()} .. {np.round(g.box.hi, 4).tolist()} "
+            f"cannot hold the safety sphere (r = {r} m) at the position"
+            + (f": the sphere overlaps obstacle {j} by {-clear[j]:.4f} m" if j >= 0 and clear[j] < 0 else "")
+        )
     out = {"lo": g.box.lo.tolist(), "hi": g.box.hi.tolist(), "b": g.b.tolist()}
     if args.verbose:
-        eroded = g.eroded(r)
         out |= {
             "method": g.method,
             "radius": r,
@@ -110,6 +229,7 @@ def _cmd_platform(args: argparse.Namespace) -> int:
     model = hexarotor_model(cfg)
     info = {
         "platform": cfg.model_dump(),
+        "extends": cfg.extends,
         "fully_actuated": model.is_fully_actuated(),
         "wrench_map_rank": int(np.linalg.matrix_rank(model.wrench_map)),
         "F": model.F.tolist(),
@@ -121,7 +241,8 @@ def _cmd_platform(args: argparse.Namespace) -> int:
         print(json.dumps(info, indent=2))
     else:
         tilt = info["hover_tilt_limits_deg"]
-        print(f"platform {cfg.name}: m = {cfg.mass} kg, {cfg.n_rotors} rotors, tilt {cfg.tilt_deg} deg")
+        based = f" (extends {cfg.extends})" if cfg.extends else ""
+        print(f"platform {cfg.name}{based}: m = {cfg.mass} kg, {cfg.n_rotors} rotors, tilt {cfg.tilt_deg} deg")
         print(f"rank [F; M] = {info['wrench_map_rank']} (fully actuated: {info['fully_actuated']})")
         print(f"level hover input: {np.round(info['hover_input_level_hz2'], 1).tolist()} Hz^2 (u_max {cfg.u_max})")
         print(f"hover-feasible roll  [{tilt['roll'][0]:.3f}, {tilt['roll'][1]:.3f}] deg (pitch 0)")
@@ -180,7 +301,8 @@ def _cmd_layouts(args: argparse.Namespace) -> int:
 
     r = load_platform(args.platform).safety_radius
     layouts = load_layouts(args.file, safety_radius=r)
-    print(json.dumps({"file": args.file, "layouts": len(layouts), "names": [lay.name for lay in layouts]}))
+    info = {"file": args.file, "layouts": len(layouts), "names": [lay.name for lay in layouts], "radius": r}
+    print(json.dumps(info))  # JSON with or without --json
     return 0
 
 
@@ -188,27 +310,29 @@ def _cmd_generate(args: argparse.Namespace) -> int:
     from vk.config import load_vboc
     from vk.service.generate import generate
 
-    cfg = load_vboc(args.config)
-    updates = {k: v for k, v in (("workers", args.workers), ("root", args.root)) if v is not None}
-    if updates:
-        cfg = cfg.model_validate(cfg.model_dump() | updates)
+    cfg = _override(load_vboc(args.config), {"--workers": ("workers", args.workers), "--root": ("root", args.root)})
     manifest = generate(cfg, address=args.address)
+    report = {k: manifest[k] for k in ("path", "totals", "throughput", "horizon", "dt")}
     if args.json:
-        print(json.dumps({k: manifest[k] for k in ("path", "totals", "throughput", "horizon", "dt")}, indent=2))
+        print(json.dumps(report, indent=2, default=str))
+    else:
+        t = manifest["totals"]
+        print(f"dataset {manifest['path']}: {t.get('labelled')} labelled of {t.get('problems')} problems")
     return 0
 
 
 def _vboc_setup(args: argparse.Namespace):
     from vk.config import load_vboc
 
-    cfg = load_vboc(args.config)
-    ocp = cfg.ocp.model_dump()
-    for key in ("horizon", "dt", "substeps"):
-        if getattr(args, key, None) is not None:
-            ocp[key] = getattr(args, key)
-    if getattr(args, "no_jit", False):
-        ocp["jit"] = False
-    return cfg.model_validate(cfg.model_dump() | {"ocp": ocp})
+    return _override(
+        load_vboc(args.config),
+        {
+            "--horizon": ("ocp.horizon", getattr(args, "horizon", None)),
+            "--dt": ("ocp.dt", getattr(args, "dt", None)),
+            "--substeps": ("ocp.substeps", getattr(args, "substeps", None)),
+            "--no-jit": ("ocp.jit", False if getattr(args, "no_jit", False) else None),
+        },
+    )
 
 
 def _cmd_vboc_solve(args: argparse.Namespace) -> int:
@@ -216,15 +340,18 @@ def _cmd_vboc_solve(args: argparse.Namespace) -> int:
     from vk.vboc import VbocProblem, VbocSolver
 
     cfg = _vboc_setup(args)
-    d = np.array(args.d)
-    if not np.linalg.norm(d) > 0:
-        raise UsageError("--d: the twist direction must be non-zero")
-    problem = VbocProblem(np.array(args.eta), d / np.linalg.norm(d), np.array(args.b))
-    r = cfg.platform.safety_radius
-    for i, face in enumerate(FACES):
-        if (problem.b[i] > -r) if i % 2 == 0 else (problem.b[i] < r):
-            bound = f"<= -{r}" if i % 2 == 0 else f">= {r}"
-            raise UsageError(f"--b: {face} = {problem.b[i]} must be {bound} (the box eroded by r must contain p0)")
+    d = _unit_direction(args.d)
+    r, att = cfg.platform.safety_radius, cfg.platform.attitude_max_deg
+    if max(abs(args.eta[0]), abs(args.eta[1])) > cfg.platform.attitude_max:
+        raise UsageError(f"--eta: |roll| and |pitch| must be <= attitude_max_deg = {att} deg, got {args.eta[:2]} rad")
+    bad = [
+        f"{face} = {b:g} must be {'<= -' if i % 2 == 0 else '>= '}{r}"
+        for i, (face, b) in enumerate(zip(FACES, args.b, strict=True))
+        if ((b > -r) if i % 2 == 0 else (b < r))
+    ]
+    if bad:
+        raise UsageError(f"--b: {'; '.join(bad)} (the box eroded by r = {r} m must contain the origin)")
+    problem = VbocProblem(np.array(args.eta), d, np.array(args.b))
     res = VbocSolver(cfg.platform, cfg.ocp).solve(problem)
     out = {
         "gamma": None if np.isnan(res.gamma) else res.gamma,
@@ -235,6 +362,7 @@ def _cmd_vboc_solve(args: argparse.Namespace) -> int:
         "solve_time_ms": res.solve_time * 1e3,
         "horizon": cfg.ocp.horizon,
         "dt": cfg.ocp.dt,
+        "d": d.tolist(),
     }
     if args.json:
         print(json.dumps(out))
@@ -286,9 +414,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
     from vk.config import load_train
     from vk.service.training import run_sweep
 
-    cfg = load_train(args.config)
-    if args.dataset:
-        cfg = cfg.model_validate(cfg.model_dump() | {"dataset": args.dataset})
+    cfg = _override(load_train(args.config), {"--dataset": ("dataset", args.dataset)})
     result = run_sweep(cfg, address=args.address, tracking_uri=args.tracking_uri)
     if args.json:
         print(json.dumps(result.to_json(), indent=2, default=str))
@@ -320,13 +446,24 @@ def _eval_config(args: argparse.Namespace):
         if bad or not kinds:
             raise UsageError(f"--terminal: expected a comma-separated list of kernel, equilibrium, none; got {bad}")
         update["variants"] = tuple(VariantSpec(name=t, terminal=t) for t in dict.fromkeys(kinds))
-    if args.model:
-        update["model"] = args.model
-    if args.workers:
-        update["workers"] = args.workers
-    if args.tracking_uri:
-        update["mlflow"] = cfg.mlflow.model_copy(update={"tracking_uri": args.tracking_uri})
-    return cfg.model_validate(cfg.model_dump() | update) if update else cfg
+    if update:
+        from pydantic import ValidationError
+
+        try:
+            cfg = cfg.model_validate(cfg.model_dump() | update)
+        except ValidationError as exc:
+            option = {"layout_file": "--layouts", "name": "--layouts", "variants": "--terminal"}
+            raise UsageError(
+                "; ".join(f"{option.get(str(e['loc'][0]), e['loc'][0])}: {e['msg']}" for e in exc.errors())
+            ) from None
+    return _override(
+        cfg,
+        {
+            "--model": ("model", args.model),
+            "--workers": ("workers", args.workers),
+            "--tracking-uri": ("mlflow.tracking_uri", args.tracking_uri),
+        },
+    )
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
@@ -390,9 +527,11 @@ def _cmd_report(args: argparse.Namespace) -> int:
     if layout_name not in layouts:
         raise UsageError(f"--episode: layout {layout_name!r} is not in {root}/layouts.json")
     out = Path(args.out) if args.out else root / f"episode-{args.episode}.png"
+    if out.exists():
+        raise FileExistsError(f"--out {out}: exists (never overwritten); choose another path")
     r = PlatformConfig().safety_radius
     plot_episode(df, layouts[layout_name], r, out, title=args.episode)
-    print(out)
+    print(json.dumps({"png": str(out), "episode": args.episode}) if args.json else out)
     return 0
 
 
@@ -407,30 +546,42 @@ def _cmd_pipeline(args: argparse.Namespace) -> int:
         print(m, file=sys.stderr, flush=True)
 
     t0 = __import__("time").perf_counter()
-    vboc, train, ev = load_vboc(args.preset), load_train(args.preset), load_eval(args.preset)
+    vboc, train, ev = load_vboc(args.config), load_train(args.config), load_eval(args.config)
     uri = checked_tracking_uri(args.tracking_uri)  # before step 1
-    log(f"vk pipeline {args.preset}: 1/3 dataset {vboc.name} ({vboc.problems} VBOC problems)")
+    log(f"vk pipeline {args.config}: 1/3 dataset {vboc.name} ({vboc.problems} VBOC problems)")
     generate(vboc, address=args.address, progress=log)
-    train = train.model_validate(train.model_dump() | {"dataset": args.preset})
+    train = train.model_validate(train.model_dump() | {"dataset": args.config})
     if args.tracking_uri:
         train = train.model_validate(
             train.model_dump() | {"mlflow": {**train.mlflow.model_dump(), "tracking_uri": args.tracking_uri}}
         )
-    log(f"vk pipeline {args.preset}: 2/3 training sweep {train.name}")
+    log(f"vk pipeline {args.config}: 2/3 training sweep {train.name}")
     sweep = run_sweep(train, address=args.address, tracking_uri=args.tracking_uri, log=log)
     if sweep.champion is None:
         raise UsageError("the training sweep produced no champion (see the sweep table); evaluation skipped")
     ref = f"models:/{train.mlflow.registered_model}@{train.mlflow.alias}"
     mlflow_cfg = ev.mlflow.model_copy(update={"tracking_uri": args.tracking_uri})
     ev = ev.model_validate(ev.model_dump() | {"model": ref, "mlflow": mlflow_cfg.model_dump()})
-    log(f"vk pipeline {args.preset}: 3/3 evaluation {ev.name} with {ref}")
+    log(f"vk pipeline {args.config}: 3/3 evaluation {ev.name} with {ref}")
     summary = evaluate(ev, address=args.address, progress=log)
+    seconds = __import__("time").perf_counter() - t0
+    if args.json:
+        report = {
+            "dataset": vboc.name,
+            "model": ref,
+            "model_version": sweep.champion.get("version"),
+            "tracking_uri": uri,
+            "evaluation": {k: v for k, v in summary.items() if k != "config"},
+            "seconds": seconds,
+        }
+        print(json.dumps(report, indent=2, default=str))
+        return 0
     print(_eval_table(summary))
     print(f"registered model: {ref} (version {sweep.champion.get('version')})")
     print(f"MLflow: {uri}")
     if uri.startswith("sqlite:"):
         print(f"  browse: mlflow ui --backend-store-uri {uri}   (then open http://127.0.0.1:5000)")
-    print(f"pipeline done in {__import__('time').perf_counter() - t0:.0f} s")
+    print(f"pipeline done in {seconds:.0f} s")
     return 0
 
 
@@ -454,9 +605,8 @@ def _cmd_kernel_predict(args: argparse.Namespace) -> int:
     from vk.service.models import load_kernel
     from vk.vboc import INPUT_COLUMNS
 
-    out = Path(args.output)
-    if out.exists():
-        raise UsageError(f"--output {out}: file exists (never overwritten); choose another path")
+    out = Path(args.out)
+    _check_free_output(out, "--out", kind="file")
     try:
         table = pq.read_table(args.input)
     except (OSError, pa.ArrowInvalid) as exc:
@@ -473,13 +623,22 @@ def _cmd_kernel_predict(args: argparse.Namespace) -> int:
             f"--input {args.input}: {int(bad.sum())} rows have missing or non-finite inputs "
             f"(first: row {int(np.argmax(bad))})"
         )
+    norm = np.linalg.norm(X[:, 3:9], axis=1)
+    if (norm == 0).any():
+        raise UsageError(
+            f"--input {args.input}: {int((norm == 0).sum())} rows have d = 0 (first: row {int(np.argmax(norm == 0))}); "
+            "d is a twist direction"
+        )
+    X[:, 3:9] /= norm[:, None]  # every tool that takes d normalises it
     kernel = load_kernel(args.model, args.tracking_uri)
     phi = kernel(X) if len(X) else np.zeros(0)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(f".{out.name}.tmp")
     pq.write_table(table.append_column("phi", pa.array(phi, pa.float64())), tmp)
     tmp.replace(out)
-    print(json.dumps({"output": str(out), "rows": len(phi), "model": args.model or "shipped"}))
+    normalised = int((np.abs(norm - 1) > 1e-9).sum())
+    info = {"output": str(out), "rows": len(phi), "d_normalised_rows": normalised, "model": args.model or "shipped"}
+    print(json.dumps(info))  # JSON with or without --json
     return 0
 
 
@@ -519,9 +678,11 @@ def _cmd_kernel_info(args: argparse.Namespace) -> int:
 def _cmd_kernel_export(args: argparse.Namespace) -> int:
     from vk.service.models import load_kernel
 
+    _check_free_output(args.out, "--out")
     kernel = load_kernel(args.model, args.tracking_uri)
     out = kernel.save(args.out)
-    print(json.dumps({"exported": str(out), "model": args.model, "n_params": kernel.n_params}))
+    info = {"exported": str(out), "model": args.model or "shipped", "n_params": kernel.n_params}
+    print(json.dumps(info))  # JSON with or without --json
     return 0
 
 
@@ -538,238 +699,235 @@ def _cmd_bench_kernel(args: argparse.Namespace) -> int:
     return 0
 
 
+def _presets(kind: str, default: str | None = None) -> str:
+    from vk.config import presets
+
+    names = ", ".join(presets(kind)) or "none"
+    return f"{kind} preset ({names}) or YAML file" + (f" (default: {default})" if default else "")
+
+
+JSON_HELP = "print the result as JSON (keys: see the README's CLI section)"
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="vk", description="Safe flight by learned viability kernels.")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    def flight_options(p: argparse.ArgumentParser) -> None:
-        p.add_argument("--scenario", default="paper", help="scenario preset name or YAML file (default: paper)")
-        p.add_argument("--mpc", default="paper", help="MPC preset or YAML file (default: paper)")
-        p.add_argument("--terminal", choices=("kernel", "equilibrium", "none"), help="override terminal.kind")
-        p.add_argument(
-            "--model",
-            help="kernel: folder, 'shipped', runs:/<id>, models:/<name>@<alias> (default: the MPC config's, "
-            "else the shipped kernel)",
-        )
-        p.add_argument("--tracking-uri", help="MLflow tracking URI for runs:/ and models:/ references")
+    def command(parent, name: str, func, text: str) -> argparse.ArgumentParser:
+        c = parent.add_parser(name, help=text, description=text)
+        c.set_defaults(func=func, command_parser=c)
+        return c
 
-    def address_option(p: argparse.ArgumentParser) -> None:
-        p.add_argument(
+    def json_option(c: argparse.ArgumentParser, always: bool = False) -> None:
+        c.add_argument("--json", action="store_true", help="accepted for uniformity: the output is JSON anyway"
+                       if always else JSON_HELP)  # fmt: skip
+
+    def model_options(c: argparse.ArgumentParser) -> None:
+        c.add_argument(
+            "--model",
+            metavar="REF",
+            help="kernel: a kernel folder, 'shipped', runs:/<run_id>, models:/<name>@<alias> or "
+            "models:/<name>/<version> (default: the config's, else the shipped kernel)",
+        )
+        tracking_option(c)
+
+    def tracking_option(c: argparse.ArgumentParser) -> None:
+        c.add_argument(
+            "--tracking-uri",
+            metavar="URI",
+            help="MLflow tracking URI (default: the config's mlflow.tracking_uri, else MLFLOW_TRACKING_URI, "
+            "else sqlite:///mlflow.db in the working folder)",
+        )
+
+    def address_option(c: argparse.ArgumentParser) -> None:
+        c.add_argument(
             "--address",
+            metavar="RAY",
             help="Ray address host:6379, or 'auto' for the cluster started on this machine "
             "(default: RAY_ADDRESS, else a new local Ray)",
         )
 
-    def tracking_option(p: argparse.ArgumentParser) -> None:
-        p.add_argument(
-            "--tracking-uri",
-            help="MLflow tracking URI (default: the config's mlflow.tracking_uri, else MLFLOW_TRACKING_URI, "
-            "else sqlite:///mlflow.db)",
-        )
+    def workers_option(c: argparse.ArgumentParser) -> None:
+        c.add_argument("--workers", type=_count, metavar="N", help="Ray workers (default: the config's, else all CPUs)")
+
+    def flight_options(c: argparse.ArgumentParser) -> None:
+        c.add_argument("--scenario", default="paper", help=_presets("scenario", "paper"))
+        c.add_argument("--mpc", default="paper", help=_presets("mpc", "paper"))
+        c.add_argument("--terminal", choices=("kernel", "equilibrium", "none"), help="override the MPC's terminal.kind")
+        model_options(c)
 
     for name, func, text in (
         ("run", _cmd_run, "the main job on embedded defaults: the paper's flight with the shipped kernel"),
         ("simulate", _cmd_simulate, "a closed-loop flight: MPC + safe abort on the simulated plant"),
     ):
-        fl = sub.add_parser(name, help=text)
+        fl = command(sub, name, func, text)
         flight_options(fl)
-        fl.add_argument("--plant", default="nominal", help="plant preset or YAML (nominal, mismatch)")
-        fl.add_argument("--out", help="output folder (default: results/<scenario>-<terminal>-<UTC timestamp>)")
-        fl.add_argument("--json", action="store_true", help="print the summary as JSON")
-        fl.set_defaults(func=func)
+        fl.add_argument("--plant", default="nominal", help=_presets("plant", "nominal"))
+        fl.add_argument("--out", metavar="DIR", help="new output folder (default: results/<scenario>-<terminal>-<UTC>)")
+        json_option(fl)
 
-    scn = sub.add_parser("scene", help="a scenario's geometry: the greedy box at the start, printed and drawn")
-    scn.add_argument("--scenario", default="paper", help="scenario preset name or YAML file (default: paper)")
-    scn.add_argument("--out", help="output folder (default: results/<scenario>-<UTC timestamp>)")
-    scn.add_argument("--json", action="store_true", help="print the summary as JSON")
-    scn.set_defaults(func=_cmd_scene)
+    scn = command(sub, "scene", _cmd_scene, "a scenario's geometry: the greedy box at the start, printed and drawn")
+    scn.add_argument("--scenario", default="paper", help=_presets("scenario", "paper"))
+    scn.add_argument("--out", metavar="DIR", help="new output folder (default: results/<scenario>-<UTC timestamp>)")
+    json_option(scn)
 
-    box = sub.add_parser("box", help="greedy obstacle-free box around a position, as JSON {lo, hi, b}")
-    box.add_argument("--obstacles", required=True, help="obstacles JSON file: [{center: [x,y,z], size: [lx,ly,lz]}]")
-    box.add_argument("--position", required=True, type=float, nargs=3, metavar=("X", "Y", "Z"))
-    box.add_argument(
-        "--half-width", type=float, nargs="+", default=[2.0], metavar="H", help="initial box p0 +- H (1 or 3 values)"
-    )
-    box.add_argument("--method", choices=("robust", "paper"), default="robust")
-    box.add_argument("--radius", type=float, help="safety radius r (default: the platform's)")
-    box.add_argument("--platform", default="alpha-ted6r", help="platform preset or YAML (for r)")
+    box = command(sub, "box", _cmd_box, "greedy obstacle-free box around a position, as JSON {lo, hi, b}")
+    box.add_argument("--obstacles", required=True, metavar="FILE",
+                     help="obstacles JSON file: [{center: [x, y, z], size: [lx, ly, lz]}], m")  # fmt: skip
+    box.add_argument("--position", required=True, type=_number, nargs=3, metavar=("X", "Y", "Z"),
+                     help="the position p0 the box is grown around, m")  # fmt: skip
+    box.add_argument("--half-width", type=_positive, nargs="+", default=[2.0], metavar="H",
+                     help="initial box p0 +- H, m (1 value, or 3 per axis; default 2)")  # fmt: skip
+    box.add_argument("--method", choices=("robust", "paper"), default="robust",
+                     help="greedy shrinking: robust (vk's, default) or paper (Sec. IV-A as written)")  # fmt: skip
+    box.add_argument("--radius", type=_nonnegative, metavar="R", help="safety radius r, m (default: the platform's)")
+    box.add_argument("--platform", default="alpha-ted6r", help=_presets("platform", "alpha-ted6r") + ", for r")
     box.add_argument("--verbose", action="store_true", help="also print the eroded box and the moves")
-    box.set_defaults(func=_cmd_box)
+    json_option(box, always=True)
 
-    plat = sub.add_parser("platform", help="allocation, hover input and hover-feasible tilts of a platform")
-    plat.add_argument("--platform", default="alpha-ted6r", help="platform preset or YAML file")
-    plat.add_argument("--json", action="store_true")
-    plat.set_defaults(func=_cmd_platform)
+    plat = command(sub, "platform", _cmd_platform, "allocation, hover input and hover-feasible tilts of a platform")
+    plat.add_argument("--platform", default="alpha-ted6r", help=_presets("platform", "alpha-ted6r"))
+    json_option(plat)
 
-    lay = sub.add_parser("layouts", help="validate a layout file")
-    lay.add_argument("file")
-    lay.add_argument("--platform", default="alpha-ted6r", help="platform preset or YAML (for r)")
-    lay.set_defaults(func=_cmd_layouts)
+    lay = command(sub, "layouts", _cmd_layouts, "validate a layout file and list its layouts")
+    lay.add_argument("file", help="layout JSON file: [{name, start, goal, obstacles}]")
+    lay.add_argument("--platform", default="alpha-ted6r", help=_presets("platform", "alpha-ted6r") + ", for r")
+    json_option(lay, always=True)
 
-    gen = sub.add_parser("generate", help="generate (or resume) a VBOC dataset on Ray")
-    gen.add_argument("--config", default="quick", help="VBOC dataset preset (quick, paper) or YAML file")
+    gen = command(sub, "generate", _cmd_generate, "generate (or resume) a VBOC dataset on Ray")
+    gen.add_argument("--config", default="quick", help=_presets("vboc", "quick"))
     address_option(gen)
-    gen.add_argument("--workers", type=int, help="Ray workers (default: the config's, else all CPUs)")
-    gen.add_argument("--root", help="output root folder (default: the config's)")
-    gen.add_argument("--json", action="store_true")
-    gen.set_defaults(func=_cmd_generate)
+    workers_option(gen)
+    gen.add_argument("--root", metavar="DIR", help="output root folder (default: the config's)")
+    json_option(gen)
 
-    tr = sub.add_parser("train", help="a kernel training sweep: trials on Ray, runs in MLflow, the best registered")
-    tr.add_argument("--config", default="quick", help="training preset (quick, paper) or YAML file")
-    tr.add_argument("--dataset", help="dataset preset, YAML or folder (default: the config's)")
+    tr = command(
+        sub, "train", _cmd_train, "a kernel training sweep: trials on Ray, runs in MLflow, the best registered"
+    )
+    tr.add_argument("--config", default="quick", help=_presets("train", "quick"))
+    tr.add_argument("--dataset", help="dataset: a vboc preset, YAML or dataset folder (default: the config's)")
     address_option(tr)
     tracking_option(tr)
-    tr.add_argument("--json", action="store_true")
-    tr.set_defaults(func=_cmd_train)
+    json_option(tr)
 
-    ev = sub.add_parser("evaluate", help="closed-loop episodes over layouts x variants on Ray, with a report")
-    ev.add_argument("--config", help="evaluation preset (quick, default) or YAML (default: quick)")
-    ev.add_argument("--layouts", help="a layout file (JSON) to evaluate instead of the config's generated layouts")
+    ev = command(sub, "evaluate", _cmd_evaluate, "closed-loop episodes over layouts x variants on Ray, with a report")
+    ev.add_argument("--config", default="quick", help=_presets("eval", "quick"))
+    ev.add_argument("--layouts", metavar="FILE", help="a layout file (JSON) instead of the config's generated layouts")
     ev.add_argument("--terminal", help="variants, e.g. kernel,equilibrium,none (abort on; default: the config's)")
-    ev.add_argument("--model", help="kernel reference (default: the config's, else the shipped kernel)")
+    ev.add_argument("--model", metavar="REF", help="kernel reference (default: the config's, else the shipped kernel)")
     address_option(ev)
-    ev.add_argument("--workers", type=int, help="Ray workers (default: the config's, else all CPUs)")
+    workers_option(ev)
     tracking_option(ev)
     ev.add_argument("--no-mlflow", action="store_true", help="do not log an MLflow run")
-    ev.add_argument("--out", help="output folder (default: <root>/<name>-<config hash>; re-running resumes)")
-    ev.add_argument("--json", action="store_true")
-    ev.set_defaults(func=_cmd_evaluate)
+    ev.add_argument("--out", metavar="DIR", help="output folder (default: <root>/<name>-<config hash>; re-run resumes)")
+    json_option(ev)
 
-    rp = sub.add_parser("report", help="draw one episode of an evaluation: 3D path, boxes, obstacles, traces")
-    rp.add_argument("--episodes", required=True, help="the evaluation's output folder")
-    rp.add_argument("--episode", required=True, help="episode id (<layout>__<variant>)")
-    rp.add_argument("--out", help="PNG to write (default: <folder>/episode-<id>.png)")
-    rp.set_defaults(func=_cmd_report)
+    rp = command(sub, "report", _cmd_report, "draw one episode of an evaluation: 3D path, boxes, obstacles, traces")
+    rp.add_argument("--episodes", required=True, metavar="DIR", help="the evaluation's output folder")
+    rp.add_argument("--episode", required=True, metavar="ID", help="episode id (<layout>__<variant>)")
+    rp.add_argument("--out", metavar="PNG", help="new PNG file (default: <folder>/episode-<id>.png)")
+    json_option(rp)
 
-    pl = sub.add_parser("pipeline", help="dataset -> training sweep -> evaluation, end to end")
-    pl.add_argument("--preset", default="quick", help="the vboc, train and eval presets of this name (default quick)")
+    pl = command(sub, "pipeline", _cmd_pipeline, "dataset -> training sweep -> evaluation, end to end")
+    text = "the vboc, train and eval presets of this name (default: quick; --preset is the old name)"
+    pl.add_argument("--config", "--preset", dest="config", default="quick", help=text)
     address_option(pl)
-    pl.add_argument("--tracking-uri", help="MLflow tracking URI (default: MLFLOW_TRACKING_URI, else mlflow.db)")
-    pl.set_defaults(func=_cmd_pipeline)
+    tracking_option(pl)
+    json_option(pl)
 
     kn = sub.add_parser("kernel", help="use a trained kernel: predict, info, export")
     ksub = kn.add_subparsers(dest="kernel", required=True, metavar="WHAT")
-
-    def model_options(p: argparse.ArgumentParser) -> None:
-        p.add_argument(
-            "--model",
-            help="kernel folder, runs:/<run_id>, models:/vk-kernel@champion or models:/vk-kernel/<version> "
-            "(default: the shipped kernel)",
-        )
-        p.add_argument(
-            "--tracking-uri",
-            help="MLflow tracking URI for runs:/ and models:/ (default: MLFLOW_TRACKING_URI, else sqlite:///mlflow.db)",
-        )
-
-    kp = ksub.add_parser("predict", help="add a phi column to a Parquet file with the 15 input columns")
-    kp.add_argument("--input", required=True, help="Parquet file with eta_0..2, d_0..5, b_0..5")
-    kp.add_argument("--output", required=True, help="Parquet file to write (must not exist)")
+    kp = command(ksub, "predict", _cmd_kernel_predict, "add a phi column to a Parquet file with the 15 input columns")
+    kp.add_argument("--input", required=True, metavar="FILE",
+                    help="Parquet file with eta_0..2, d_0..5, b_0..5 (d is normalised, d = 0 refused)")  # fmt: skip
+    kp.add_argument("--out", "--output", dest="out", required=True, metavar="FILE",
+                    help="new Parquet file to write (--output is the old name)")  # fmt: skip
     model_options(kp)
-    kp.set_defaults(func=_cmd_kernel_predict)
-    ki = ksub.add_parser("info", help="architecture, training data (horizon M, dt) and test metrics")
-    ki.add_argument("--json", action="store_true")
+    json_option(kp, always=True)
+    ki = command(ksub, "info", _cmd_kernel_info, "architecture, training data (horizon M, dt) and test metrics")
     model_options(ki)
-    ki.set_defaults(func=_cmd_kernel_info)
-    ke = ksub.add_parser("export", help="copy a kernel (e.g. the champion) into a new folder")
-    ke.add_argument("--out", required=True, help="new or empty folder")
+    json_option(ki)
+    ke = command(ksub, "export", _cmd_kernel_export, "copy a kernel (e.g. the champion) into a new folder")
+    ke.add_argument("--out", required=True, metavar="DIR", help="new or empty folder")
     model_options(ke)
-    ke.set_defaults(func=_cmd_kernel_export)
+    json_option(ke, always=True)
 
     vb = sub.add_parser("vboc", help="single VBOC problems: solve, the y-axis slice, horizon adequacy")
     vsub = vb.add_subparsers(dest="vboc", required=True, metavar="WHAT")
 
-    def ocp_options(p: argparse.ArgumentParser) -> None:
-        p.add_argument("--config", default="quick", help="VBOC dataset preset or YAML (platform, OCP, sampling)")
-        p.add_argument("--horizon", type=int, help="M (default: the config's)")
-        p.add_argument("--dt", type=float, help="OCP step, s (default: the config's)")
-        p.add_argument("--substeps", type=int, help="RK4 substeps per step")
-        p.add_argument("--no-jit", action="store_true", help="skip compiling the NLP (faster start, slower solves)")
-        p.add_argument("--json", action="store_true")
+    def ocp_options(c: argparse.ArgumentParser) -> None:
+        c.add_argument("--config", default="quick", help=_presets("vboc", "quick") + ": platform, OCP, sampling")
+        c.add_argument("--horizon", type=_integer(2), metavar="M", help="OCP steps M (default: the config's)")
+        c.add_argument("--dt", type=_positive, metavar="S", help="OCP step, s (default: the config's)")
+        c.add_argument("--substeps", type=_count, metavar="K", help="RK4 substeps per step (default: the config's)")
+        c.add_argument("--no-jit", action="store_true", help="do not compile the NLP (faster start, slower solves)")
+        json_option(c)
 
-    vs = vsub.add_parser("solve", help="solve one problem (eta, d, b) and print gamma")
-    vs.add_argument("--eta", type=float, nargs=3, required=True, metavar="RAD", help="roll pitch yaw, rad")
-    vs.add_argument("--d", type=float, nargs=6, required=True, metavar="D", help="twist direction (normalised)")
-    vs.add_argument("--b", type=float, nargs=6, required=True, metavar="M", help="x_lo x_hi y_lo y_hi z_lo z_hi, m")
+    vs = command(vsub, "solve", _cmd_vboc_solve, "solve one problem (eta, d, b) and print gamma")
+    vs.add_argument("--eta", type=_number, nargs=3, required=True, metavar="RAD", help="roll pitch yaw, rad")
+    vs.add_argument("--d", type=_number, nargs=6, required=True, metavar="D",
+                    help="twist direction [v; omega] (normalised; must be non-zero)")  # fmt: skip
+    vs.add_argument("--b", type=_number, nargs=6, required=True, metavar="M",
+                    help="box faces x_lo x_hi y_lo y_hi z_lo z_hi from p0, m (lo <= -r, hi >= r)")  # fmt: skip
     ocp_options(vs)
-    vs.set_defaults(func=_cmd_vboc_solve)
 
-    vl = vsub.add_parser("slice", help="the paper's Fig. 2 data: gamma along +-e_y across a box, PNG + Parquet")
-    vl.add_argument("--out", required=True, help="output folder")
-    vl.add_argument("--points", type=int, default=41, help="positions across the box (default 41)")
+    vl = command(vsub, "slice", _cmd_vboc_slice, "the paper's Fig. 2 data: gamma along +-e_y across a box")
+    vl.add_argument("--out", required=True, metavar="DIR", help="new output folder")
+    vl.add_argument("--points", type=_count, default=41, help="positions across the box (default 41)")
     ocp_options(vl)
-    vl.set_defaults(func=_cmd_vboc_slice)
 
-    vh = vsub.add_parser("horizon-check", help="re-solve a sample with a longer horizon: does gamma still grow?")
-    vh.add_argument("--problems", type=int, default=60)
-    vh.add_argument("--longer", type=int, help="longer horizon (default 1.5 M)")
-    vh.add_argument("--threshold", type=float, default=0.02)
-    vh.add_argument("--seed", type=int, default=12345)
+    vh = command(vsub, "horizon-check", _cmd_vboc_horizon, "re-solve a sample with a longer horizon: does gamma grow?")
+    vh.add_argument("--problems", type=_count, default=60, help="random problems to compare (default 60)")
+    vh.add_argument("--longer", type=_integer(3), metavar="M2", help="the longer horizon (default 1.5 M)")
+    vh.add_argument("--threshold", type=_fraction, default=0.02, help="relative growth counted (default 0.02)")
+    vh.add_argument("--seed", type=_count0, default=12345, help="sampling seed (default 12345)")
     ocp_options(vh)
-    vh.set_defaults(func=_cmd_vboc_horizon)
 
     bench = sub.add_parser("bench", help="benchmarks (speed, not tests)")
     bsub = bench.add_subparsers(dest="bench", required=True, metavar="WHAT")
-    bb = bsub.add_parser("box", help="greedy box time per call and quality on random scenes")
-    bb.add_argument("--sizes", type=int, nargs="+", default=[3, 30, 300])
-    bb.add_argument("--calls", type=int, default=500)
-    bb.add_argument("--scenes", type=int, default=2000, help="random scenes for the quality comparison (0: skip)")
-    bb.add_argument("--seed", type=int, default=0)
-    bb.add_argument("--json", action="store_true")
-    bb.set_defaults(func=_cmd_bench_box)
-    bv = bsub.add_parser("vboc", help="labelled VBOC samples per second with 1 and 2 Ray workers")
-    bv.add_argument("--config", default="quick")
-    bv.add_argument("--problems", type=int, default=400)
-    bv.add_argument("--workers", type=int, nargs="+", default=[1, 2])
-    bv.add_argument("--json", action="store_true")
-    bv.set_defaults(func=_cmd_bench_vboc)
-    bk = bsub.add_parser("kernel", help="kernel value and Jacobian time per call: numpy, CasADi")
-    bk.add_argument("--calls", type=int, default=2000)
-    bk.add_argument("--json", action="store_true")
+    bb = command(bsub, "box", _cmd_bench_box, "greedy box time per call and quality on random scenes")
+    bb.add_argument("--sizes", type=_count, nargs="+", default=[3, 30, 300], help="obstacle counts (default 3 30 300)")
+    bb.add_argument("--calls", type=_count, default=500, help="timed calls per size (default 500)")
+    bb.add_argument("--scenes", type=_count0, default=2000, help="random scenes for the quality comparison (0: skip)")
+    bb.add_argument("--seed", type=_count0, default=0, help="random seed (default 0)")
+    json_option(bb)
+    bv = command(bsub, "vboc", _cmd_bench_vboc, "labelled VBOC samples per second with 1 and 2 Ray workers")
+    bv.add_argument("--config", default="quick", help=_presets("vboc", "quick"))
+    bv.add_argument("--problems", type=_count, default=400, help="problems per run (default 400)")
+    bv.add_argument("--workers", type=_count, nargs="+", default=[1, 2], help="worker counts to time (default 1 2)")
+    json_option(bv)
+    bk = command(bsub, "kernel", _cmd_bench_kernel, "kernel value and Jacobian time per call: numpy, CasADi")
+    bk.add_argument("--calls", type=_count, default=2000, help="timed calls (default 2000)")
     model_options(bk)
-    bk.set_defaults(func=_cmd_bench_kernel)
-    bm = bsub.add_parser("mpc", help="MPC step time on the paper flight, against IPOPT on the same steps")
+    json_option(bk)
+    bm = command(bsub, "mpc", _cmd_bench_mpc, "MPC step time on the paper flight, against IPOPT on the same steps")
     flight_options(bm)
-    bm.add_argument("--baseline-every", type=int, default=10, help="solve IPOPT on every k-th step (default 10)")
-    bm.add_argument("--json", action="store_true")
-    bm.set_defaults(func=_cmd_bench_mpc)
+    bm.add_argument("--baseline-every", type=_count, default=10, metavar="K",
+                    help="solve IPOPT on every k-th step (default 10)")  # fmt: skip
+    json_option(bm)
     return p
 
 
-def _check(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
-    if getattr(args, "half_width", None) is not None:
-        if len(args.half_width) not in (1, 3):
-            parser.error("--half-width: give 1 or 3 values")
-        if any(h <= 0 for h in args.half_width):
-            parser.error("--half-width: must be > 0")
-    if getattr(args, "radius", None) is not None and args.radius < 0:
-        parser.error("--radius: must be >= 0")
-    for name in ("workers", "points", "problems", "horizon", "substeps", "baseline_every"):
-        value = getattr(args, name, None)
-        values = value if isinstance(value, list) else [value]
-        if value is not None and min(values) < 1:
-            parser.error(f"--{name}: must be >= 1")
-    if getattr(args, "dt", None) is not None and args.dt <= 0:
-        parser.error("--dt: must be > 0")
-    for name in ("calls", "scenes"):
-        if getattr(args, name, 1) < (1 if name == "calls" else 0):
-            parser.error(f"--{name}: must be positive")
+def _fail(args: argparse.Namespace, exc: Exception, code: int) -> int:
+    """The error as argparse prints its own: the subcommand's usage, then ``vk <command>: error: ...``."""
+    parser = getattr(args, "command_parser", None)
+    if parser is not None and code == 2:
+        parser.print_usage(sys.stderr)
+    prog = parser.prog if parser is not None else "vk"
+    print(f"{prog}: error: {exc}", file=sys.stderr)
+    return code
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = _parser()
-    args = parser.parse_args(argv)
-    _check(args, parser)
+    args = _parser().parse_args(argv)
     try:
         return args.func(args)
     except (ConfigError, UsageError, ModelRefError, KernelFormatError) as exc:
-        print(f"vk: error: {exc}", file=sys.stderr)
-        return 2
+        return _fail(args, exc, 2)
     except Unreachable as exc:  # the cluster or the tracking server does not answer
-        print(f"vk: error: {exc}", file=sys.stderr)
-        return 3
-    except (ValueError, FileExistsError, FileNotFoundError) as exc:
-        print(f"vk: error: {exc}", file=sys.stderr)
-        return 1
+        return _fail(args, exc, 3)
+    except (ValueError, FileExistsError, FileNotFoundError, NotADirectoryError, IsADirectoryError) as exc:
+        return _fail(args, exc, 1)
 
 
 if __name__ == "__main__":

@@ -90,9 +90,14 @@ class PlatformConfig(Frozen):
     """A star-shaped tilted multirotor (defaults: the paper's alpha-Ted6R).
 
     Units: kg, kg m^2, m, Hz^2 (squared spin rates), N/Hz^2, N m/Hz^2, deg, m/s^2.
+    A platform *file* (or a ``platform:`` mapping in another config) gives every field, or
+    names the platform it changes with ``extends: <preset or file>`` and gives only what
+    differs; ``extends`` is kept for display and is not part of any config hash.  Loading
+    also checks the physics (:func:`vk.platforms.hexarotor.platform_problems`).
     """
 
     name: str = "alpha-ted6r"
+    extends: str | None = Field(default=None, exclude=True)
     mass: PosReal = 3.5
     inertia: PosVec3 = (0.155, 0.147, 0.251)
     arm_length: PosReal = 0.385
@@ -150,12 +155,26 @@ class BoxConfig(Frozen):
     method: Literal["robust", "paper"] = "robust"
 
 
+class SuccessConfig(Frozen):
+    """The one definition of success, for flights and evaluations (:func:`vk.metrics.at_goal` applies it).
+
+    A flight or episode succeeds when its final state is within ``position`` m of the goal
+    position and its twist norm ``||[v; omega]||`` is at most ``speed`` (m/s and rad/s mixed).
+    The defaults are what the evaluations were measured with; the paper's flight ends far
+    inside them (final error ~2e-5 m, at rest).
+    """
+
+    position: PosReal = 0.2
+    speed: PosReal = 0.5
+
+
 class ScenarioConfig(Frozen):
     """A flight scenario: start at rest at ``start``, reach pose ``target``.
 
     ``target`` is the pose xi_r = (p, eta) with eta in radians; ``duration`` in s.
     ``obstacles`` is a list of obstacles or the path of an obstacles JSON file
-    (relative to the YAML file that names it).
+    (relative to the YAML file that names it).  ``success``: when the flight counts as
+    having reached the target (:class:`SuccessConfig`, the same default as evaluations).
     """
 
     name: str
@@ -165,6 +184,7 @@ class ScenarioConfig(Frozen):
     duration: PosReal = 5.0
     obstacles: tuple[ObstacleSpec, ...] = ()
     box: BoxConfig = BoxConfig()
+    success: SuccessConfig = SuccessConfig()
 
     @model_validator(mode="after")
     def _start_free(self) -> ScenarioConfig:
@@ -537,20 +557,14 @@ class VariantSpec(Frozen):
     mpc: str | None = None
 
 
-class SuccessConfig(Frozen):
-    """Success: the final state within ``position`` m of the goal and at most ``speed`` m/s (twist norm)."""
-
-    position: PosReal = 0.2
-    speed: PosReal = 0.5
-
-
 class EvalConfig(Frozen):
     """An evaluation: layouts (generated families and/or a layout file) x variants, as Ray work.
 
     ``layout_file`` is relative to the YAML file that names it.  ``model`` is the kernel
     reference of the ``kernel`` variants (None: the shipped kernel).  ``margin``: the
-    clearance start and goal keep from every obstacle in generated layouts.  Results go to
-    ``<root>/<name>-<config hash>``; re-running the same config resumes there.
+    clearance start and goal keep from every obstacle in generated layouts.  ``success``: the
+    success criterion (:class:`SuccessConfig`, the same definition and default as a flight's).
+    Results go to ``<root>/<name>-<config hash>``; re-running the same config resumes there.
     """
 
     name: Name
@@ -660,6 +674,57 @@ def _read_yaml(path: Path) -> Any:
         raise ConfigError(str(path), [("", f"not valid YAML{where}: {getattr(exc, 'problem', exc)}")]) from exc
 
 
+_PLATFORM_FIELDS = [f for f in PlatformConfig.model_fields if f != "extends"]
+
+
+def _is_file_ref(ref: str) -> bool:
+    return ref.endswith((".yaml", ".yml")) or "/" in ref
+
+
+def _platform_mapping(data: dict, base: Path, where: str, seen: tuple[Path, ...] = ()) -> tuple[dict, list]:
+    """A platform mapping with its ``extends`` base merged in, and the fields it lacks.
+
+    Returns ``(data, errors)``: errors are ``(path, reason)`` pairs for missing fields (a
+    mapping without ``extends`` must give them all) or a base that cannot be loaded.
+    """
+    prefix = f"{where}." if where else ""
+    if "extends" not in data:
+        missing = [f for f in _PLATFORM_FIELDS if f not in data]
+        if not missing:
+            return data, []
+        reason = (
+            f"missing fields {', '.join(missing)}: a platform gives every field, "
+            "or names the platform it changes with `extends: alpha-ted6r` (a preset or a YAML file)"
+        )
+        return data, [(where, reason)]
+    ref = data["extends"]
+    if not isinstance(ref, str) or not ref:
+        return data, [(f"{prefix}extends", f"must be a platform preset name or YAML file, got {ref!r}")]
+    path = (base / ref) if _is_file_ref(ref) and not Path(ref).is_absolute() else Path(ref)
+    try:
+        path = preset_path("platform", path if _is_file_ref(ref) else ref).resolve()
+        if path in seen:
+            chain = " -> ".join(p.name for p in (*seen, path))
+            return data, [(f"{prefix}extends", f"platforms extend each other in a circle: {chain}")]
+        raw = _read_yaml(path)
+        if not isinstance(raw, dict):
+            return data, [(f"{prefix}extends", f"{path}: top level must be a mapping")]
+        parent, errors = _platform_mapping(raw, path.parent, "", (*seen, path))
+        if errors:
+            return data, [(f"{prefix}extends", f"{path}: {p}: {r}") for p, r in errors]
+    except ConfigError as exc:
+        return data, [(f"{prefix}extends", "; ".join(f"{p or exc.source}: {r}" for p, r in exc.errors))]
+    merged = {k: v for k, v in parent.items() if k != "extends"} | data
+    return merged, []
+
+
+def _platform_errors(cfg: PlatformConfig, where: str) -> list[tuple[str, str]]:
+    from vk.platforms.hexarotor import platform_problems  # local: the platform model imports this module
+
+    prefix = f"{where}." if where else ""
+    return [(f"{prefix}{field}", reason) for field, reason in platform_problems(cfg)]
+
+
 def _resolve_files(data: Any, base: Path) -> Any:
     """Inline an obstacles file named by path inside a scenario mapping."""
     if isinstance(data, dict) and isinstance(data.get("obstacles"), str):
@@ -670,6 +735,9 @@ def _resolve_files(data: Any, base: Path) -> Any:
     if isinstance(data, dict) and isinstance(data.get("layout_file"), str):
         data = dict(data)
         data["layout_file"] = str((base / data["layout_file"]).resolve())
+    if isinstance(data, dict) and isinstance(data.get("platform"), str) and _is_file_ref(data["platform"]):
+        data = dict(data)
+        data["platform"] = str(base / data["platform"])  # relative to the file that names it
     return data
 
 
@@ -702,7 +770,23 @@ def load_config(cls: type[ModelT], ref: str | os.PathLike) -> ModelT:
         data = _resolve_files(data, path.parent)
     except ConfigError as exc:
         raise ConfigError(str(path), [("obstacles", str(exc))]) from None
-    return validate(cls, data, str(path))
+    where = "" if cls is PlatformConfig else "platform"
+    errors: list[tuple[str, str]] = []
+    if cls is PlatformConfig:
+        data, errors = _platform_mapping(data, path.parent, where, (path.resolve(),))
+    elif isinstance(data.get("platform"), dict) and "platform" in getattr(cls, "model_fields", {}):
+        platform, errors = _platform_mapping(data["platform"], path.parent, where)
+        data = data | {"platform": platform}
+    try:
+        cfg = validate(cls, data, str(path))
+    except ConfigError as exc:
+        raise ConfigError(str(path), errors + exc.errors) from None
+    if errors:
+        raise ConfigError(str(path), errors)
+    platform = cfg if cls is PlatformConfig else getattr(cfg, "platform", None)
+    if isinstance(platform, PlatformConfig) and (problems := _platform_errors(platform, where)):
+        raise ConfigError(str(path), problems)
+    return cfg
 
 
 def load_platform(ref: str | os.PathLike = "alpha-ted6r") -> PlatformConfig:

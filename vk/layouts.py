@@ -6,9 +6,10 @@ Obstacles file: a JSON list of ``{"center": [x, y, z], "size": [lx, ly, lz]}``
 Layout file: a JSON list of ``{"name", "start", "goal", "obstacles"}`` (optionally
 ``"family"`` and ``"reachable"``) where
 ``start`` and ``goal`` are positions [x, y, z] (the vehicle starts at rest, level)
-and ``obstacles`` is a list as in an obstacles file.  Names are unique; the
-r-sphere at ``start`` must be clear of every obstacle, and ``goal`` must not lie
-inside one.
+and ``obstacles`` is a list as in an obstacles file.  A layout file holds at least
+one layout; names are unique; the r-sphere at ``start`` and at ``goal`` must be clear
+of every obstacle (a goal whose sphere touches one can never be reached).  Every
+problem of a file is reported at once.
 """
 
 from __future__ import annotations
@@ -102,26 +103,38 @@ def _validate_list(cls: type[Frozen], data: list, path: str | os.PathLike) -> li
 
 
 def load_layouts(path: str | os.PathLike, safety_radius: float = 0.0) -> list[Layout]:
-    """Read and validate a layout file.
+    """Read and validate a layout file; every problem is reported at once.
 
-    With ``safety_radius`` r > 0 the r-sphere at every start must also be clear of
-    every obstacle (an episode could not start collision-free otherwise).
+    With ``safety_radius`` r > 0 the r-sphere at every start and every goal must also be
+    clear of every obstacle (an episode could not start collision-free, or never succeed).
     """
-    layouts = _validate_list(Layout, _expect_list(_read_json(path), path, "layouts"), path)
-    errors = []
+    data = _expect_list(_read_json(path), path, "layouts")
+    if not data:
+        raise ConfigError(str(path), [("", "holds no layouts: give at least one")])
+    errors: list[tuple[str, str]] = []
     seen: dict[str, int] = {}
-    for i, lay in enumerate(layouts):
-        if lay.name in seen:
-            errors.append((f"[{i}].name", f"duplicate name {lay.name!r} (also [{seen[lay.name]}])"))
-        seen.setdefault(lay.name, i)
+    layouts = []
+    for i, entry in enumerate(data):
+        name = entry.get("name") if isinstance(entry, dict) else None
+        if isinstance(name, str):
+            if name in seen:
+                errors.append((f"[{i}].name", f"duplicate name {name!r} (also [{seen[name]}])"))
+            seen.setdefault(name, i)
+        try:
+            lay = validate(Layout, entry, str(path))
+        except ConfigError as exc:
+            errors += [(f"[{i}]" + (f".{p}" if p else ""), reason) for p, reason in exc.errors]
+            continue
+        layouts.append(lay)
         obs = lay.obstacle_set()
         if safety_radius > 0 and len(obs):
-            c = obs.clearance(lay.start, safety_radius)
-            j = int(c.argmin())
-            if c[j] < 0:
-                errors.append(
-                    (f"[{i}].start", f"the r-sphere (r = {safety_radius} m) at the start overlaps obstacles[{j}]")
-                )
+            for what, point in (("start", lay.start), ("goal", lay.goal)):
+                c = obs.clearance(point, safety_radius)
+                j = int(c.argmin())
+                if c[j] < 0:
+                    errors.append(
+                        (f"[{i}].{what}", f"the r-sphere (r = {safety_radius} m) at the {what} overlaps obstacles[{j}]")
+                    )
     if errors:
         raise ConfigError(str(path), errors)
     return layouts

@@ -14,8 +14,9 @@ import numpy as np
 
 from vk.config import PlatformConfig
 from vk.dynamics import RigidBodyModel
+from vk.equilibria import hover_feasible
 
-__all__ = ["allocation", "allocation_closed_form", "hexarotor_model"]
+__all__ = ["allocation", "allocation_closed_form", "hexarotor_model", "platform_problems"]
 
 
 def allocation(cfg: PlatformConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -74,3 +75,42 @@ def hexarotor_model(cfg: PlatformConfig | None = None) -> RigidBodyModel:
         gravity=cfg.gravity,
         attitude_max=cfg.attitude_max,
     )
+
+
+def platform_problems(cfg: PlatformConfig) -> list[tuple[str, str]]:
+    """Why a platform cannot fly the paper's scheme, as ``(field, reason)`` pairs (empty: it can).
+
+    * the safety sphere must contain the vehicle: r >= l + r_p (arm plus propeller);
+    * full actuation: rank [F; M] = 6 (the MPC commands all six wrench components);
+    * some attitude with |roll|, |pitch| <= attitude_max must be hover-feasible
+      (F u = m g R(eta)^T e3, M u = 0, 0 <= u <= u_max): VBOC's equilibria need one.
+    """
+    problems = []
+    reach = cfg.arm_length + cfg.propeller_radius
+    if cfg.safety_radius < reach - 1e-9:
+        problems.append(
+            (
+                "safety_radius",
+                f"{cfg.safety_radius} m is smaller than arm_length + propeller_radius = {reach:.6g} m: "
+                "the safety sphere must contain the whole vehicle",
+            )
+        )
+    model = hexarotor_model(cfg)
+    if not model.is_fully_actuated():
+        rank = int(np.linalg.matrix_rank(model.wrench_map))
+        problems.append(
+            ("tilt_deg", f"not fully actuated: rank [F; M] = {rank} < 6 with tilt_deg = {cfg.tilt_deg} (needs > 0)")
+        )
+        return problems
+    if not hover_feasible(model, (0.0, 0.0, 0.0)):
+        grid = np.linspace(-cfg.attitude_max, cfg.attitude_max, 9)
+        if not any(hover_feasible(model, (a, b, 0.0)) for a in grid for b in grid):
+            need = cfg.mass * cfg.gravity / (cfg.n_rotors * cfg.thrust_coefficient * np.cos(cfg.tilt))
+            problems.append(
+                (
+                    "u_max",
+                    f"no hover-feasible attitude: no input 0 <= u <= u_max = {cfg.u_max:g} Hz^2 holds the vehicle "
+                    f"at rest (level hover needs about {need:.0f} Hz^2 per rotor)",
+                )
+            )
+    return problems
