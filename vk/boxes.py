@@ -1,6 +1,6 @@
 """Axis-aligned boxes (AABB), obstacle sets and the face-distance vector b.
 
-Conventions (paper Sec. III, shared/reference/platform.md):
+Conventions (paper Sec. III, docs/platform.md):
 
 * A box is the closed set ``lo <= p <= hi``.  Two boxes *overlap* when their
   interiors intersect; boxes that only touch along a face do not overlap.

@@ -3,7 +3,7 @@
 Rotor i = 1..n sits at p_i = l a_i on arm a_i = [cos g_i, sin g_i, 0], g_i = (i-1) 2pi/n.
 Its thrust axis is tilted by alpha about the arm, alternating in sign,
 z_i = cos(alpha) e3 + s_i sin(alpha) (e3 x a_i), s_i = (-1)^(i-1), and the spin
-direction alternates too, so (reference: shared/reference/platform.md)
+direction alternates too, so (docs/platform.md)
 
     F_i = c_f z_i,        M_i = c_f (p_i x z_i) + s_i c_t z_i.
 """
@@ -37,7 +37,7 @@ def allocation(cfg: PlatformConfig) -> tuple[np.ndarray, np.ndarray]:
 
 
 def allocation_closed_form(cfg: PlatformConfig) -> tuple[np.ndarray, np.ndarray]:
-    """F, M for the six-rotor case, written out in closed form (platform.md)."""
+    """F, M for the six-rotor case, written out in closed form (docs/platform.md)."""
     if cfg.n_rotors != 6:
         raise ValueError(f"closed form exists for 6 rotors, platform has {cfg.n_rotors}")
     s, c = np.sin(cfg.tilt), np.cos(cfg.tilt)
