@@ -289,3 +289,16 @@ def test_errors_print_the_subcommand_usage(capsys, tmp_path):
     assert code == 2 and err.startswith("usage: vk kernel predict") and "--input" in err
     code, _, err = run(capsys, "vboc", "solve", "--eta", "0", "0")
     assert code == 2 and err.startswith("usage: vk vboc solve")
+
+
+@pytest.mark.parametrize(
+    "args",
+    [["scene"], ["simulate"], ["vboc", "slice", "--points", "3", "--no-jit"], ["evaluate", "--no-mlflow"]],
+    ids=" ".join,
+)
+def test_an_output_folder_that_is_a_file_is_refused_untouched(tmp_path, capsys, args):
+    taken = tmp_path / "taken"
+    taken.write_text("keep me")
+    code, out, err = run(capsys, *args, "--out", str(taken))
+    assert code == 1 and out == "" and "is a file" in err and no_traceback(err)
+    assert taken.read_text() == "keep me"

@@ -115,7 +115,7 @@ def test_another_config_never_overwrites_a_folder(first):
     stored = json.loads((folder / "config.json").read_text())
     (folder / "config.json").write_text(json.dumps(stored | {"seed": 99}))
     try:
-        with pytest.raises(ConfigError, match="another config"):
+        with pytest.raises(FileExistsError, match="another config"):  # exit 1, as every existing output
             generate(cfg, progress=lambda m: None)
     finally:
         (folder / "config.json").write_text(json.dumps(stored))

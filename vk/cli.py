@@ -826,6 +826,7 @@ def _parser() -> argparse.ArgumentParser:
     rp.add_argument("--episodes", required=True, metavar="DIR", help="the evaluation's output folder")
     rp.add_argument("--episode", required=True, metavar="ID", help="episode id (<layout>__<variant>)")
     rp.add_argument("--out", metavar="PNG", help="new PNG file (default: <folder>/episode-<id>.png)")
+    rp.set_defaults(out_is="file")
     json_option(rp)
 
     pl = command(sub, "pipeline", _cmd_pipeline, "dataset -> training sweep -> evaluation, end to end")
@@ -844,6 +845,7 @@ def _parser() -> argparse.ArgumentParser:
                     help="new Parquet file to write (--output is the old name)")  # fmt: skip
     model_options(kp)
     json_option(kp, always=True)
+    kp.set_defaults(out_is="file")
     ki = command(ksub, "info", _cmd_kernel_info, "architecture, training data (horizon M, dt) and test metrics")
     model_options(ki)
     json_option(ki)
@@ -919,8 +921,13 @@ def _fail(args: argparse.Namespace, exc: Exception, code: int) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    from pathlib import Path
+
     args = _parser().parse_args(argv)
     try:
+        out = getattr(args, "out", None)
+        if out and getattr(args, "out_is", "folder") == "folder" and Path(out).exists() and not Path(out).is_dir():
+            raise FileExistsError(f"--out {out}: is a file, not a folder (never overwritten); choose another path")
         return args.func(args)
     except (ConfigError, UsageError, ModelRefError, KernelFormatError) as exc:
         return _fail(args, exc, 2)

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import ray
 
-from vk.config import ConfigError, VbocDatasetConfig
+from vk.config import VbocDatasetConfig
 from vk.files import atomic_write_text
 from vk.service.datasets import (
     code_version,
@@ -53,7 +53,7 @@ def ensure_ray(address: str | None = None, num_cpus: int | None = None) -> None:
 
 @ray.remote(num_cpus=1)
 class ShardWorker:
-    """Holds one VBOC solver (built once, JIT-compiled) and solves shards with it."""
+    """Holds one VBOC solver (built once, its NLP compiled or loaded from the cache) and solves shards with it."""
 
     def __init__(self, config_json: str):
         from vk.vboc import VbocSolver
@@ -62,7 +62,11 @@ class ShardWorker:
         self.solver = VbocSolver(self.cfg.platform, self.cfg.ocp)
 
     def describe(self) -> dict:
-        return {"node": ray.get_runtime_context().get_node_id(), "build_seconds": self.solver.build_time}
+        return {
+            "node": ray.get_runtime_context().get_node_id(),
+            "build_seconds": self.solver.build_time,
+            "compile_error": self.solver.compile_error,  # set when ocp.jit fell back to the uncompiled NLP
+        }
 
     def solve(self, index: int, out_dir: str) -> dict:
         _fault_injection(index, Path(out_dir))
@@ -104,13 +108,15 @@ def generate(
 ) -> dict:
     """Generate (or resume) the dataset of ``cfg``; returns the manifest."""
     out = dataset_dir(cfg)
+    if not ray.is_initialized() and (address or os.environ.get("RAY_ADDRESS")):  # before anything is written
+        check_ray_address(address or os.environ["RAY_ADDRESS"], "--address" if address else "RAY_ADDRESS")
     out.mkdir(parents=True, exist_ok=True)
     cfg_json = cfg.model_dump_json()
     cfg_file = out / "config.json"
     stored = json.loads(cfg_file.read_text()) if cfg_file.exists() else None
     content = cfg.model_dump(mode="json", exclude={"root", "workers"})
     if stored is not None and {k: v for k, v in stored.items() if k not in ("root", "workers")} != content:
-        raise ConfigError(str(cfg_file), [("", "folder holds a dataset of another config; not overwriting")])
+        raise FileExistsError(f"{out} holds a dataset of another config ({cfg_file}); not overwriting")
     if stored is None:
         _write_json_atomic(cfg_file, json.loads(cfg_json))
 
@@ -151,9 +157,16 @@ def generate(
             max_retries=MAX_SHARD_RETRIES,
             progress=progress,
         )
-        solved_now = labelled_now = 0
+        solved_now = labelled_now = seen = 0
         try:
             for o in pool.run(todo):
+                for d in pool.described[seen:]:  # the workers' own warnings do not reach the driver
+                    if d.get("compile_error"):
+                        progress(
+                            f"warning: a worker could not compile the VBOC NLP, solves uncompiled (slower): "
+                            f"{d['compile_error']}"
+                        )
+                seen = len(pool.described)
                 if o.lost is not None:
                     raise RuntimeError(f"shard {o.item}: its worker died {MAX_SHARD_RETRIES + 1} times; last: {o.lost}")
                 entry = done[o.item] = o.result | {"node": o.node}
