@@ -102,6 +102,7 @@ def _summary(ep: pd.DataFrame) -> dict:
         "variants": variants,
         "by_family": by_family,
         "config": {"dt": 0.02, "horizon": 30},
+        "success_criterion": {"position": 0.3, "speed": 0.4},
         "model": "kernel-model@v3",
         "episodes_per_core_minute": 12.34,
         "wall_s": 98.7,
@@ -201,6 +202,18 @@ def test_report_md_content(evaluation):
         assert f"]({name})" in md
     assert f"Steps files missing (skipped): {MISSING}" in md and f"worst episode {MISSING}: no steps file" in md
     assert "r-sphere overlapped an obstacle" in md
+    # the success criterion the summary states, in words (in the HTML too)
+    assert "success = no collision and the final state within 0.3 m of the goal with twist norm <= 0.4" in md
+    assert "within 0.3 m of the goal with twist norm &lt;= 0.4" in evaluation["files"]["report.html"].read_text()
+
+
+def test_the_reading_guide_names_the_criterion_it_is_given():
+    from vk.service.eval_report import _how_to_read
+
+    via_config = {"config": {"success": {"position": 0.2, "speed": 0.5}}}  # an older summary: the config's
+    assert "within 0.2 m of the goal with twist norm <= 0.5" in _how_to_read(via_config)
+    assert "within 0.1 m" in _how_to_read({"success_criterion": {"position": 0.1, "speed": 1.0}})
+    assert "states no criterion" in _how_to_read({})
 
 
 def test_report_html_is_standalone_and_escaped(evaluation):

@@ -10,6 +10,7 @@ import pytest
 from vk.cli import main
 from vk.config import ConfigError, EvalConfig
 from vk.service.evaluate import evaluate
+from vk.service.models import ModelRefError
 
 pytestmark = pytest.mark.slow
 
@@ -121,3 +122,18 @@ def test_an_episode_is_deterministic_and_controllers_are_reused(tmp_path):
         assert first[key] == again[key], key
     cols = ["p_x", "p_y", "p_z", "v_x", "u_0", "mode", "status"]
     pd.testing.assert_frame_equal(steps1[cols], steps2[cols])
+
+
+def test_a_refused_evaluation_writes_nothing_so_the_corrected_run_is_accepted(tmp_path, ray_session):
+    out = tmp_path / "ev"
+    one = {"families": [{"family": "clutter", "count": 1}], "variants": [{"name": "kernel", "terminal": "kernel"}],
+           "duration": 0.2, "workers": 1}  # fmt: skip
+    with pytest.raises(ModelRefError, match="no MLflow store"):
+        evaluate(tiny(tmp_path, model="models:/no-such-model@champion", **one), out_dir=out, progress=lambda _: None)
+    assert not out.exists() and not (tmp_path / "mlflow.db").exists()
+    # the corrected run (another model: another config) is not refused by a config.json of the failed one
+    s = evaluate(tiny(tmp_path, **one), out_dir=out, progress=lambda _: None, tracking=False)
+    assert s["episodes"] == 1 and json.loads((out / "config.json").read_text())["model"] is None
+    # the success criterion is stated in summary.json and in the report
+    assert json.loads((out / "summary.json").read_text())["success_criterion"] == {"position": 0.2, "speed": 0.5}
+    assert "within 0.2 m of the goal with twist norm <= 0.5" in (out / "report.md").read_text()

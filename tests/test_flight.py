@@ -9,8 +9,8 @@ import pandas as pd
 import pytest
 
 from vk.cli import main
-from vk.config import load_mpc, load_plant, load_scenario
-from vk.service.flight import FLIGHT_FILES, run_flight
+from vk.config import SuccessConfig, load_mpc, load_plant, load_scenario
+from vk.service.flight import FLIGHT_FILES, format_flight, run_flight
 
 pytestmark = pytest.mark.slow
 
@@ -25,6 +25,9 @@ def paper_flight(tmp_path_factory):
 def test_paper_flight_reaches_the_target_without_collision(paper_flight):
     s = paper_flight[1]
     assert s["reached_target"]
+    # by the default criterion, stated in the summary; and far inside it, at rest
+    assert s["success_criterion"] == SuccessConfig().model_dump() == {"position": 0.2, "speed": 0.5}
+    assert "reached the target (success: within 0.2 m of the goal with twist norm <= 0.5" in format_flight(s)
     assert s["final_position_error_m"] <= 0.05 and s["final_speed"] <= 0.05
     assert s["collisions"] == 0 and s["min_clearance_m"] > 0
     assert not s["abort_triggered"]
@@ -48,6 +51,7 @@ def test_paper_flight_files(paper_flight):
         assert (df[f"p_{ax}"] <= df[f"box_hi_{ax}"] - r + 1e-6).all()
     on_disk = json.loads((out / "summary.json").read_text())
     assert on_disk["min_clearance_m"] == pytest.approx(df["clearance"].min())
+    assert on_disk["success_criterion"] == s["success_criterion"] and on_disk["reached_target"] is True
     assert (out / "snapshots.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
@@ -69,6 +73,16 @@ def test_simulate_cli_short_flight_and_bad_arguments(tmp_path, capsys):
     assert main(["simulate", "--scenario", str(scen), "--terminal", "equilibrium", "--out", str(out), "--json"]) == 0
     s = json.loads(capsys.readouterr().out)
     assert s["terminal"] == "equilibrium" and s["steps"] == 20 and s["collisions"] == 0
+    assert not s["reached_target"] and s["success_criterion"] == {"position": 0.2, "speed": 0.5}
+    # the scenario's success criterion decides: 0.4 s cannot reach the target, but it is within 1 m of it
+    loose = tmp_path / "loose.yaml"
+    loose.write_text(scen.read_text() + "success: {position: 1.0, speed: 5.0}\n")
+    assert main(["simulate", "--scenario", str(loose), "--terminal", "none", "--out", str(tmp_path / "l")]) == 0
+    printed = capsys.readouterr().out
+    assert "reached the target (success: within 1 m of the goal with twist norm <= 5" in printed
+    on_disk = json.loads((tmp_path / "l" / "summary.json").read_text())
+    assert on_disk["reached_target"] and on_disk["final_position_error_m"] > 0.2
+    assert on_disk["success_criterion"] == {"position": 1.0, "speed": 5.0}
     assert main(["simulate", "--scenario", str(scen), "--out", str(out)]) == 1  # never overwrites
     assert main(["simulate", "--mpc", "nope", "--out", str(tmp_path / "x")]) == 2
     assert "no mpc preset" in capsys.readouterr().err

@@ -1,6 +1,8 @@
 """The kernel as data: numpy evaluation, the CasADi twin against torch, storage without pickle."""
 
 import json
+import re
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -175,3 +177,62 @@ def test_the_numpy_backed_casadi_function_matches_torch(arch):
         value, jac = J(v / 2)
         assert float(value) == pytest.approx(p, rel=1e-9)
         np.testing.assert_allclose(np.asarray(jac).ravel(), 2 * g, rtol=1e-8, atol=1e-12)
+
+
+def absolute_paths(doc, *extra: str) -> list[str]:
+    """Every string (key or value) in a JSON document that holds an absolute path: one starting with / or ~,
+    an absolute path in a URI (sqlite:////..., file:///...) or in prose, /work/, the home folder, ``extra``."""
+    home = str(Path.home())
+    needles = ["/work/", *([home] if home not in ("", "/") else []), *extra]
+    found = []
+
+    def walk(v) -> None:
+        if isinstance(v, dict):
+            for k, x in v.items():
+                walk(k)
+                walk(x)
+        elif isinstance(v, list):
+            for x in v:
+                walk(x)
+        elif isinstance(v, str):
+            if (
+                v.startswith(("/", "~"))
+                or re.search(r"^[a-z][a-z0-9+.-]*:////|file:///|(?:^|[\s(=\"'])/\w", v)
+                or any(n in v for n in needles)
+            ):
+                found.append(v)
+
+    walk(doc)
+    return found
+
+
+def test_the_absolute_path_scan_finds_what_it_should():
+    assert absolute_paths({"a": "/data/x", "b": ["sqlite:////srv/m.db"], "c": {"d": "see /etc/x"}}) == [
+        "/data/x",
+        "sqlite:////srv/m.db",
+        "see /etc/x",
+    ]
+    assert absolute_paths({"e": "file:///srv/mlruns", "f": f"{Path.home()}x", "/g": 1, "h": "~/k"}) == [
+        "file:///srv/mlruns",
+        f"{Path.home()}x",
+        "/g",
+        "~/k",
+    ]
+    fine = {"path": "paper-1fd572141ada", "uri": "sqlite:///mlflow.db", "f": "experiments/train/paper.yaml"}
+    assert absolute_paths(fine | {"o": "phi: norm ||[v; omega]|| along d", "s": "http://127.0.0.1:5000"}) == []
+
+
+def test_the_shipped_kernel_names_no_absolute_path_and_its_commit():
+    from vk.service.models import SHIPPED, load_kernel
+
+    doc = json.loads((SHIPPED / "kernel.json").read_text())
+    assert absolute_paths(doc) == []
+    kernel = load_kernel()  # the weights' checksum verifies: re-stamping the metadata left them alone
+    assert kernel.meta["dataset"]["path"] == "paper-1fd572141ada"
+    assert kernel.meta["dataset"]["path"] == f"{doc['dataset']['name']}-{doc['dataset']['config_hash']}"
+    assert kernel.meta["mlflow"]["tracking_uri"] == "sqlite:///mlflow.db"
+    # the commit it was trained at, and honestly that the tree had local changes then
+    assert kernel.meta["code_version"] == "0.1.0+g5b212818cd81"
+    assert kernel.meta["code"]["commit"].startswith("5b212818cd81") and kernel.meta["code"]["dirty"] is True
+    restamped = kernel.meta["restamped"]
+    assert re.fullmatch(r"[0-9a-f]{40}", restamped["on_commit"]) and "without retraining" in restamped["note"]

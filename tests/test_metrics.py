@@ -7,7 +7,8 @@ import pandas as pd
 import pytest
 
 from vk.boxes import ObstacleSet
-from vk.metrics import OUTCOMES, aggregate, episode_metrics, outcome, wilson
+from vk.config import ScenarioConfig, SuccessConfig
+from vk.metrics import OUTCOMES, aggregate, at_goal, describe_success, episode_metrics, outcome, wilson
 from vk.simulation import path_clearance
 
 R = 0.557
@@ -77,7 +78,7 @@ def test_outcome_order_and_classes():
 def test_time_to_goal_is_the_first_step_within_the_thresholds():
     path = np.vstack([np.linspace([0, -3, 0], [1, -3, 0], 50), np.tile([1.0, -3.0, 0.0], (20, 1))])
     df, final = flight(path)
-    m = episode_metrics(df, final, [1.0, -3.0, 0.0], Q, 0.02, position=0.2, speed=0.5)
+    m = episode_metrics(df, final, [1.0, -3.0, 0.0], Q, 0.02, SuccessConfig(position=0.2, speed=0.5))
     v = np.gradient(path, 0.02, axis=0)
     first = next(
         k for k in range(len(path)) if np.linalg.norm(path[k] - [1, -3, 0]) <= 0.2 and np.linalg.norm(v[k]) <= 0.5
@@ -109,3 +110,49 @@ def test_aggregate_counts_and_intervals():
     assert s["variants"]["none"]["outcomes"]["collision"]["count"] == 5
     assert s["variants"]["none"]["solve_ms"]["max"] == 15.0
     assert sum(f["n"] for f in s["by_family"]["kernel"].values()) == 10
+
+
+def state(err: float, speed: float) -> np.ndarray:
+    """A final state ``err`` m beside the goal (1, -3, 0) along x, moving at ``speed`` along z and spinning."""
+    x = np.zeros(12)
+    x[:3] = [1.0 + err, -3.0, 0.0]
+    x[8], x[11] = 0.6 * speed, 0.8 * speed  # twist norm = speed
+    return x
+
+
+def test_one_success_definition_for_flights_and_evaluations():
+    from vk.service.flight import summarize
+
+    goal = [1.0, -3.0, 0.0]
+    df, _ = flight(np.linspace([0.0, -3.0, 0.0], [1.0, -3.0, 0.0], 20))  # far from the wall, nominal, feasible
+    df["counter"] = 0  # the flight summary also reads the supervisor's counter
+    target = np.zeros(12)
+    target[:3] = goal
+    strict = SuccessConfig(position=0.05, speed=0.05)
+    cases = [(0.0, 0.0), (0.1, 0.3), (0.1, 0.6), (0.3, 0.1), (0.04, 0.04), (0.19, 0.49), (0.06, 0.01)]
+    for crit in (SuccessConfig(), strict):
+        for err, speed in cases:
+            x = state(err, speed)
+            expected = err <= crit.position and speed <= crit.speed
+            assert at_goal(x, goal, crit) == expected, (crit, err, speed)
+            # the flight's "reached the target" and the evaluation's "success" are the same test
+            s = summarize(df, x, target, 1.0, crit)
+            assert s["reached_target"] == expected and s["success_criterion"] == crit.model_dump()
+            assert (outcome(df, x, goal, crit) == "success") == expected
+            assert episode_metrics(df, x, goal, Q, 0.02, crit)["success"] == expected
+    # the default is the evaluations' 0.2 m / 0.5: a flight 0.1 m off at 0.3 m/s reached it, not the strict one
+    assert SuccessConfig() == SuccessConfig(position=0.2, speed=0.5)
+    assert at_goal(state(0.1, 0.3), goal) and not at_goal(state(0.1, 0.3), goal, strict)
+    rows = np.stack([state(0.0, 0.0), state(0.3, 0.0), state(0.1, 0.3)])
+    np.testing.assert_array_equal(at_goal(rows, goal), [True, False, True])  # row-wise, as time to goal uses it
+    assert describe_success(strict) == "within 0.05 m of the goal with twist norm <= 0.05 (m/s, rad/s)"
+
+
+def test_a_scenario_carries_its_success_criterion():
+    base = {"name": "s", "target": [1.0, 0.0, 1.0, 0.0, 0.0, 0.0]}
+    assert ScenarioConfig.model_validate(base).success == SuccessConfig()
+    tight = ScenarioConfig.model_validate(base | {"success": {"position": 0.01, "speed": 0.02}})
+    assert tight.success == SuccessConfig(position=0.01, speed=0.02)
+    for bad in ({"position": 0.0}, {"speed": -1.0}, {"radius": 0.1}):
+        with pytest.raises(ValueError):
+            ScenarioConfig.model_validate(base | {"success": bad})

@@ -1,10 +1,13 @@
 """A training sweep on a local Ray with MLflow on SQLite: child runs, a failing trial, the registry, resume."""
 
 import json
+import re
+from pathlib import Path
 
 import numpy as np
 import pytest
 from mlflow.tracking import MlflowClient
+from test_kernel import absolute_paths
 
 from vk.cli import main
 from vk.config import TrainConfig
@@ -72,9 +75,9 @@ def test_the_runs_hold_params_metrics_and_artifacts(sweep):
         assert p["model.width"] == str(t.model.width) and p["optim.lr"] == str(t.optim.lr)
         assert p["model.activation"] == "gelu" and p["optim.epochs"] == "8"
         assert p["dataset.horizon"] == "8" and p["dataset.dt"] == "0.04"
-        assert len(p["dataset.manifest_sha256"]) == 64 and p["dataset.path"].endswith(
-            p["dataset.name"] + "-" + p["dataset.config_hash"]
-        )
+        assert len(p["dataset.manifest_sha256"]) == 64
+        assert p["dataset.path"] == p["dataset.name"] + "-" + p["dataset.config_hash"]  # relative: the folder's name
+        assert run.data.tags["vk.dataset.path"] == p["dataset.path"]
         assert p["code_version"].startswith("0.")
         if name == "boom":
             assert run.info.status == "FAILED"
@@ -127,6 +130,28 @@ def test_the_registered_model_loads_by_alias_and_predicts_as_before_logging(swee
         assert again[key] == pytest.approx(value, rel=1e-12, abs=1e-15), key
     assert champion.horizon == 8 and champion.dt == 0.04
     assert champion.meta["dataset"]["manifest_sha256"] == info.manifest_sha256
+
+
+def test_a_kernel_saved_by_training_names_no_absolute_path(sweep, small_dataset, tmp_path):
+    import mlflow
+
+    _, result, _, uri = sweep
+    champion = result.champion["run_id"]
+    local = mlflow.artifacts.download_artifacts(
+        artifact_uri=f"runs:/{champion}/kernel/kernel.json", dst_path=str(tmp_path), tracking_uri=uri
+    )
+    doc = json.loads(Path(local).read_text())
+    store = uri[len("sqlite:///") :]
+    assert absolute_paths(doc, str(small_dataset), str(Path(store).parent), "/tmp/") == []
+    dataset = doc["dataset"]
+    assert dataset["path"] == Path(small_dataset).name == f"{dataset['name']}-{dataset['config_hash']}"
+    assert doc["mlflow"] == {"run_id": champion, "tracking_uri": "sqlite:///mlflow.db"}  # the store's file name
+    # the code: the commit in full and, when the tree had local changes, which (relative) files
+    code = doc["code"]
+    assert code["commit"] is None or re.fullmatch(r"[0-9a-f]{40}", code["commit"])
+    assert doc["code_version"].endswith("-dirty") == bool(code["dirty"]) == bool(code["changed"])
+    if code["commit"]:
+        assert doc["code_version"].split("+g")[1].removesuffix("-dirty") == code["commit"][:12]
 
 
 def test_rerunning_the_sweep_resumes_it(sweep):

@@ -6,7 +6,8 @@ An episode's outcome, first match wins:
 * ``collision``: the r-sphere overlapped an obstacle at some plant substep (clearance < 0);
 * ``abort-failed``: the abort was triggered but did not end at rest (or its OCP failed);
 * ``abort-triggered``: the abort was triggered and the vehicle ended at rest;
-* ``success``: the final state is within ``position`` m and ``speed`` m/s of the goal at rest;
+* ``success``: the final state is at the goal by :func:`at_goal` (the one definition of success,
+  :class:`vk.config.SuccessConfig`: within ``position`` m of it, twist norm at most ``speed``);
 * ``infeasible-stop``: not at the goal and the last MPC solve was infeasible;
 * ``timeout``: the flight ended elsewhere, the controller still feasible.
 """
@@ -19,12 +20,23 @@ from collections.abc import Sequence
 import numpy as np
 import pandas as pd
 
+from vk.config import SuccessConfig
 from vk.simulation import STATE_COLUMNS
 
-__all__ = ["OUTCOMES", "REST_SPEED", "aggregate", "episode_metrics", "outcome", "wilson"]
+__all__ = [
+    "OUTCOMES",
+    "REST_SPEED",
+    "aggregate",
+    "at_goal",
+    "describe_success",
+    "episode_metrics",
+    "outcome",
+    "wilson",
+]
 
 OUTCOMES = ("success", "collision", "infeasible-stop", "abort-triggered", "abort-failed", "timeout", "error")
 REST_SPEED = 0.05  # m/s (twist norm): "at rest" after an abort
+DEFAULT_SUCCESS = SuccessConfig()
 _SOLVED = ("nominal", "backup", "no_plan", "unsupervised")
 
 
@@ -39,12 +51,30 @@ def wilson(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
     return max(0.0, centre - half), min(1.0, centre + half)
 
 
+def at_goal(states, goal: Sequence[float], success: SuccessConfig = DEFAULT_SUCCESS):
+    """Whether a state (12,) -- or each row of states (n, 12) -- counts as having reached ``goal``.
+
+    The one definition of success for flights (``reached_target``) and evaluations (outcome
+    ``success``, time to goal): position within ``success.position`` m of the goal position and
+    twist norm ``||[v; omega]||`` at most ``success.speed``.  A bool for one state, else an array.
+    """
+    X = np.asarray(states, dtype=float)
+    err = np.linalg.norm(X[..., :3] - np.asarray(goal, dtype=float)[:3], axis=-1)
+    speed = np.linalg.norm(X[..., 6:12], axis=-1)
+    ok = (err <= success.position) & (speed <= success.speed)
+    return bool(ok) if X.ndim == 1 else ok
+
+
+def describe_success(success: SuccessConfig) -> str:
+    """The criterion in words, for printed summaries and reports."""
+    return f"within {success.position:g} m of the goal with twist norm <= {success.speed:g} (m/s, rad/s)"
+
+
 def outcome(
     df: pd.DataFrame,
     final_state: np.ndarray,
     goal: Sequence[float],
-    position: float = 0.2,
-    speed: float = 0.5,
+    success: SuccessConfig = DEFAULT_SUCCESS,
     error: str | None = None,
 ) -> str:
     """The episode's outcome (see the module docstring) from its per-step table and final state."""
@@ -56,7 +86,7 @@ def outcome(
     if len(df) and df["mode"].isin(["abort", "hold"]).any():
         failed = "abort_status" in df and df["abort_status"].astype(str).str.startswith("error").any()
         return "abort-triggered" if final_speed <= REST_SPEED and not failed else "abort-failed"
-    if np.linalg.norm(final_state[:3] - np.asarray(goal, dtype=float)) <= position and final_speed <= speed:
+    if at_goal(final_state, goal, success):
         return "success"
     if len(df) and df["status"].iloc[-1] == "infeasible":
         return "infeasible-stop"
@@ -69,8 +99,7 @@ def episode_metrics(
     goal: Sequence[float],
     q: Sequence[float],
     ts: float,
-    position: float = 0.2,
-    speed: float = 0.5,
+    success: SuccessConfig = DEFAULT_SUCCESS,
     error: str | None = None,
 ) -> dict:
     """One row of the episodes table from the per-step table ``df`` and the final state."""
@@ -81,7 +110,7 @@ def episode_metrics(
     Xall = np.vstack([X, final_state[None]])
     err = np.linalg.norm(Xall[:, :3] - goal, axis=1)
     spd = np.linalg.norm(Xall[:, 6:12], axis=1)
-    near = np.flatnonzero((err <= position) & (spd <= speed))
+    near = np.flatnonzero(at_goal(Xall, goal, success))
     solve = df.loc[df["mode"].isin(_SOLVED), "solve_ms"].to_numpy() if len(df) else np.zeros(0)
     solve = solve[np.isfinite(solve)]
     streak = best = 0
@@ -89,7 +118,7 @@ def episode_metrics(
         streak = streak + 1 if s == "infeasible" else 0
         best = max(best, streak)
     aborted = bool(len(df) and df["mode"].isin(["abort", "hold"]).any())
-    result = outcome(df, final_state, goal, position, speed, error)
+    result = outcome(df, final_state, goal, success, error)
 
     def stat(f, default=float("nan")):
         return float(f(solve)) if solve.size else default

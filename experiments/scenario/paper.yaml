@@ -11,3 +11,5 @@ obstacles:                                # centre and full side lengths, m (Tab
 box:
   half_width: 2.0       # initial box p0 +- 2 m
   method: robust        # or: paper (Sec. IV-A as written)
+# success: {position: 0.2, speed: 0.5}   # the default (vk.config.SuccessConfig, as in evaluations): "reached the
+#                                        # target" = final error <= 0.2 m and twist norm <= 0.5 (m/s, rad/s)

@@ -22,8 +22,10 @@ import pandas as pd
 from matplotlib.figure import Figure
 
 from vk.boxes import Box
+from vk.config import SuccessConfig
 from vk.files import atomic_write_text
 from vk.layouts import Layout
+from vk.metrics import describe_success
 from vk.plotting import draw_scene  # also selects the Agg backend
 from vk.service.flight_plots import _checked, _off_nominal_spans, _sphere
 
@@ -53,7 +55,7 @@ _DPI = 110
 _MD = {"h1": "# ", "h2": "## ", "h3": "### "}
 _ERR = {"linewidth": 0.8}
 _HOW_TO_READ = (
-    "How to read: success = reached the goal and came to rest there without collision; collision = the "
+    "How to read: success = {success}; collision = the "
     "r-sphere overlapped an obstacle at any plant substep; infeasible-stop = the MPC stayed infeasible and the "
     "episode was stopped (no abort supervisor); abort-triggered = the supervisor switched to the safe abort and "
     "it brought the vehicle to rest collision-free; abort-failed = the abort was triggered but did not end at "
@@ -61,6 +63,16 @@ _HOW_TO_READ = (
     "raised (see reason). Min clearance = smallest signed distance between the r-sphere and any obstacle "
     "(< 0: overlap). Rates are shown with their 95 % confidence interval as computed by the evaluation."
 )
+
+
+def _how_to_read(summary: dict) -> str:
+    """The reading guide, with the success criterion the summary states (``success_criterion``)."""
+    crit = summary.get("success_criterion") or (summary.get("config") or {}).get("success")
+    if crit:
+        success = f"no collision and the final state {describe_success(SuccessConfig.model_validate(crit))}"
+    else:
+        success = "reached the goal without collision (the summary states no criterion)"
+    return _HOW_TO_READ.format(success=success)
 
 
 def _check(episodes: pd.DataFrame) -> pd.DataFrame:
@@ -354,7 +366,7 @@ def write_report(
     blocks: list[tuple] = [
         ("h1", "Evaluation report"),
         ("p", intro),
-        ("p", _HOW_TO_READ),
+        ("p", _how_to_read(summary)),
         *(("p", n) for n in notes),
         ("h2", "Outcomes per variant"),
     ]

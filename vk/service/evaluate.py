@@ -9,6 +9,13 @@ finished episodes.  An episode that raises (solver exception, NaN) is recorded a
 episodes go to the workers that are left (``vk.service.pool``; twice, then recorded as errors).
 Each episode row names the Ray node that flew it.  At the end: ``episodes.parquet``, ``summary.json``, ``report.md``,
 ``report.html`` and figures, and one MLflow run with the config, the model and the report.
+
+Every check that can fail on bad input runs before anything is written: the layouts, the
+tracking server, the variants' MPC presets and plants, the model reference (resolved and
+loaded) and, for an existing output folder, that it holds this config.  A refused
+evaluation leaves no output folder, so the corrected re-run is not refused as "another config".
+Success is :func:`vk.metrics.at_goal` with the config's ``success`` (stated in the summary as
+``success_criterion`` and in the report).
 """
 
 from __future__ import annotations
@@ -130,7 +137,7 @@ class EpisodeRunner:
             "plant": variant.plant,
             "reachable": layout.reachable,
             "seed": seed,
-            **episode_metrics(df, final, layout.goal, mpc_cfg.q, mpc_cfg.ts, s.position, s.speed, error),
+            **episode_metrics(df, final, layout.goal, mpc_cfg.q, mpc_cfg.ts, s, error),
             "wall_s": time.perf_counter() - t0,
         }
         df.insert(0, "episode_id", row["episode_id"])
@@ -250,19 +257,21 @@ def evaluate(
 
     from vk.service.generate import ensure_ray
 
+    # every check that can fail runs here, before anything is written (see the module docstring)
     layouts = build_layouts(cfg)  # bad layouts fail here, before any episode
     if tracking:  # an unreachable tracking server fails now, not after the episodes
         from vk.service.models import checked_tracking_uri
 
         checked_tracking_uri(cfg.mlflow.tracking_uri)
     load_mpc(cfg.mpc)
+    checker = EpisodeRunner(cfg)  # builds no controller; also the bookkeeper of episodes lost with their worker
     for v in cfg.variants:
         load_plant(v.plant)
-        load_mpc(v.mpc or cfg.mpc)
+        checker.mpc_config(v)  # the variant's MPC preset with its terminal and abort settings
+    kernel_files, kernel_info = _kernel_files(cfg)  # the model reference resolves and loads
     out = Path(out_dir) if out_dir else eval_dir(cfg, layouts)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "episodes").mkdir(exist_ok=True)
-    (out / "steps").mkdir(exist_ok=True)
+    if out.exists() and not out.is_dir():
+        raise FileExistsError(f"{out} is a file, not an evaluation folder (never overwritten); choose another --out")
     cfg_json = cfg.model_dump_json()
     stored = out / "config.json"
     content = cfg.model_dump(mode="json", exclude={"root", "workers", "inflight_per_worker", "mlflow"})
@@ -273,12 +282,15 @@ def evaluate(
     if stored.exists():
         old = {k: v for k, v in json.loads(stored.read_text()).items() if k in content}
         if old != content:
-            raise ConfigError(str(stored), [("", "folder holds an evaluation of another config; not overwriting")])
+            raise FileExistsError(f"{out} holds an evaluation of another config ({stored}); not overwriting")
         before = marker.read_text().strip() if marker.exists() else "unknown"
         if before != version:
             progress(f"[eval {cfg.name}] note: finished episodes were run by vk {before}, this is {version}; "
                      "use another --out to re-run them with this code")  # fmt: skip
-    else:
+    # the checks passed: from here on the evaluation writes
+    (out / "episodes").mkdir(parents=True, exist_ok=True)
+    (out / "steps").mkdir(exist_ok=True)
+    if not stored.exists():
         atomic_write_text(stored, cfg.model_dump_json(indent=2) + "\n")
         atomic_write_text(marker, version + "\n")
     write_layouts(out / "layouts.json", layouts, overwrite=True)
@@ -292,7 +304,6 @@ def evaluate(
         f"[eval {cfg.name}] {out}: {len(layouts)} layouts x {len(cfg.variants)} variants = {len(episodes)} episodes, "
         f"{len(episodes) - len(todo)} finished, {len(todo)} to run"
     )
-    kernel_files, kernel_info = _kernel_files(cfg)
     t0 = time.perf_counter()
     n_workers, run_nodes, worker_deaths = 0, [], 0
     if todo:
@@ -303,7 +314,6 @@ def evaluate(
         Worker = _ray_worker().options(**vk_env_options())
         kernel_ref = ray.put(kernel_files)
 
-        bookkeeper = EpisodeRunner(cfg)  # rows of episodes lost with their worker (builds no controller)
         pool = ActorPool(
             lambda: Worker.remote(cfg_json, kernel_ref),
             lambda actor, e: actor.run.remote(e[0].model_dump_json(), e[1].name, e[2]),
@@ -320,7 +330,7 @@ def evaluate(
                 eid = episode_id(lay, v.name)
                 if o.lost is not None:
                     reason = f"worker died {MAX_RETRIES + 1} times: {o.lost}"
-                    row, df = bookkeeper.row(lay, v, i, [], np.zeros(12), reason, time.perf_counter())
+                    row, df = checker.row(lay, v, i, [], np.zeros(12), reason, time.perf_counter())
                     steps = _parquet_bytes(df)
                 else:
                     row, steps = o.result
@@ -359,6 +369,7 @@ def evaluate(
         worker_deaths=worker_deaths,
         wall_s=wall,
         episodes_per_core_minute=(len(todo) / (wall * n_workers / 60)) if todo and wall > 0 else None,
+        success_criterion=cfg.success.model_dump(mode="json"),
         model=(kernel_info or {}).get("label") or "none (no kernel variant)",
         model_info=kernel_info,
         code_version=version,

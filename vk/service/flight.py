@@ -4,9 +4,13 @@
 
 * ``trajectory.parquet``: one row per control step (state before it, applied input, the box,
   the supervisor's mode / counter / transition, solver status, reason and time);
-* ``summary.json``: target reached, final error, clearance, collisions, infeasible steps, abort,
+* ``summary.json``: target reached (by the scenario's ``success`` criterion, stated as
+  ``success_criterion``), final error, clearance, collisions, infeasible steps, abort,
   solve-time statistics (ms), the configs and the kernel's provenance;
 * ``snapshots.png`` (Fig. 3), ``tracking.png`` (Fig. 4), ``solve_times.png``.
+
+Everything that can fail on bad input (the kernel reference, the controller, the plant) is
+built before the output folder is created: a flight that cannot start leaves no folder.
 """
 
 from __future__ import annotations
@@ -22,15 +26,14 @@ import pandas as pd
 
 from vk.abort import SafeAbort
 from vk.boxes import ObstacleSet
-from vk.config import MpcConfig, PlantConfig, ScenarioConfig
+from vk.config import MpcConfig, PlantConfig, ScenarioConfig, SuccessConfig
 from vk.files import atomic_write_text
+from vk.metrics import DEFAULT_SUCCESS, at_goal, describe_success
 from vk.mpc import MpcController
 from vk.simulation import STATE_COLUMNS, Plant, closed_loop
 
 __all__ = [
     "FLIGHT_FILES",
-    "REACHED_POSITION_M",
-    "REACHED_SPEED",
     "build_controller",
     "run_flight",
     "summarize",
@@ -38,8 +41,6 @@ __all__ = [
 ]
 
 FLIGHT_FILES = ("trajectory.parquet", "summary.json", "snapshots.png", "tracking.png", "solve_times.png")
-REACHED_POSITION_M = 0.05  # final position error for "reached the target"
-REACHED_SPEED = 0.05  # final twist norm for "at rest"
 
 
 def with_terminal(cfg: MpcConfig, terminal: str | None, model: str | None = None) -> MpcConfig:
@@ -105,13 +106,21 @@ def _stats(ms: np.ndarray) -> dict:
     }
 
 
-def summarize(df: pd.DataFrame, final_state: np.ndarray, target: np.ndarray, prepare_ms: float = float("nan")) -> dict:
-    """Outcome of a flight: target reached, clearance, infeasibility, abort, solve times (ms)."""
+def summarize(
+    df: pd.DataFrame,
+    final_state: np.ndarray,
+    target: np.ndarray,
+    prepare_ms: float = float("nan"),
+    success: SuccessConfig = DEFAULT_SUCCESS,
+) -> dict:
+    """Outcome of a flight: target reached (:func:`vk.metrics.at_goal` with ``success``, which is stated in the
+    summary as ``success_criterion``), clearance, infeasibility, abort, solve times (ms)."""
     err = float(np.linalg.norm(final_state[:3] - target[:3]))
     speed = float(np.linalg.norm(final_state[6:12]))
     solved = df[df["mode"].isin(["nominal", "backup", "no_plan", "unsupervised"])]
     return {
-        "reached_target": bool(err <= REACHED_POSITION_M and speed <= REACHED_SPEED),
+        "reached_target": at_goal(final_state, target, success),
+        "success_criterion": success.model_dump(mode="json"),
         "final_position_error_m": err,
         "final_speed": speed,
         "final_state": [float(v) for v in final_state],
@@ -157,11 +166,15 @@ def run_flight(
     force_infeasible=None,
     tracking_uri: str | None = None,
 ) -> dict:
-    """Fly the scenario with the MPC + safe abort; write trajectory, summary and figures to ``out_dir``."""
+    """Fly the scenario with the MPC + safe abort; write trajectory, summary and figures to ``out_dir``.
+
+    The kernel, the controller and the plant are built (and can fail) before ``out_dir`` is created.
+    """
     out = Path(out_dir)
     if (out / "summary.json").exists() or (out / "trajectory.parquet").exists():
         raise FileExistsError(f"{out} already holds a flight (summary.json); choose another --out")
-    out.mkdir(parents=True, exist_ok=True)
+    if out.exists() and not out.is_dir():
+        raise FileExistsError(f"{out} is a file, not a folder; choose another --out")
     t_build = time.perf_counter()
     supervisor, kernel = build_controller(scenario, cfg, tracking_uri)
     supervisor.mpc.force_infeasible = force_infeasible
@@ -170,6 +183,7 @@ def run_flight(
     x0 = np.zeros(12)
     x0[:3] = scenario.start
     plant = Plant(scenario.platform, plant_cfg, cfg.ts, x0)
+    out.mkdir(parents=True, exist_ok=True)  # only now: nothing above left a folder behind when it failed
     steps = round(scenario.duration / cfg.ts)
     prepare_ms = supervisor.prepare(plant.x.copy(), obstacles).solve_ms
     t0 = time.perf_counter()
@@ -191,7 +205,7 @@ def run_flight(
         "terminal": cfg.terminal.kind,
         "alpha": cfg.terminal.alpha,
         "plant": plant_cfg.name,
-        **summarize(df, plant.x, target, prepare_ms),
+        **summarize(df, plant.x, target, prepare_ms, scenario.success),
         "wall_s": wall,
         "build_s": build_s,
         "kernel": None if kernel is None else {"name": kernel.meta.get("name"), "metrics": kernel.meta.get("metrics")},
@@ -212,9 +226,11 @@ def run_flight(
 def format_flight(summary: dict) -> str:
     """A few lines for the terminal."""
     st = summary["solve_time_ms"]
+    criterion = describe_success(SuccessConfig.model_validate(summary["success_criterion"]))
     lines = [
         f"flight '{summary['scenario']}' (terminal {summary['terminal']}, plant {summary['plant']}): "
-        f"{'reached the target' if summary['reached_target'] else 'did NOT reach the target'}, final error "
+        f"{'reached the target' if summary['reached_target'] else 'did NOT reach the target'} "
+        f"(success: {criterion}), final error "
         f"{summary['final_position_error_m']:.4f} m, final speed {summary['final_speed']:.4f}",
         f"min clearance of the r-sphere {summary['min_clearance_m']:.4f} m, collisions {summary['collisions']}, "
         f"infeasible steps {summary['infeasible_steps']}, abort triggered {summary['abort_triggered']}",

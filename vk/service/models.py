@@ -7,7 +7,9 @@ A model reference is one of
 - ``runs:/<run_id>`` (the run's ``kernel`` artifact folder) or ``runs:/<run_id>/<path>``,
 - ``models:/<name>@<alias>`` or ``models:/<name>/<version>`` (e.g. ``models:/vk-kernel@champion``).
 
-Whatever the source, only JSON and safetensors are read: nothing is unpickled.
+Whatever the source, only JSON and safetensors are read: nothing is unpickled.  A lookup
+(``runs:/``, ``models:/``) only reads a tracking store: against a local store that does not
+exist (no ``mlflow.db`` yet) it fails without creating one.
 """
 
 from __future__ import annotations
@@ -15,10 +17,20 @@ from __future__ import annotations
 import os
 import tempfile
 from pathlib import Path
+from urllib.parse import urlsplit, urlunsplit
 
 from vk.kernel import Kernel
 
-__all__ = ["SHIPPED", "ModelRefError", "checked_tracking_uri", "experiment_id", "load_kernel", "resolve_tracking_uri"]
+__all__ = [
+    "SHIPPED",
+    "ModelRefError",
+    "checked_tracking_uri",
+    "experiment_id",
+    "load_kernel",
+    "local_store_path",
+    "recorded_tracking_uri",
+    "resolve_tracking_uri",
+]
 
 SHIPPED = Path(__file__).resolve().parents[1] / "kernels" / "alpha-ted6r"
 ARTIFACT = "kernel"  # the artifact folder of a training run that holds the kernel
@@ -59,6 +71,37 @@ def checked_tracking_uri(uri: str | None = None) -> str:
     return resolved
 
 
+def local_store_path(uri: str) -> Path | None:
+    """The file or folder of a local tracking store (``sqlite:///<file>``, ``file:<folder>``, a bare path); None
+    for a server (``http(s)://``, ``databricks``, a database server URL)."""
+    if uri.startswith("sqlite:"):
+        body = uri[len("sqlite:") :]
+        return Path(body[3:]) if body.startswith("///") else None  # sqlite:// (no file) is in-memory
+    if uri == "databricks" or uri.startswith("databricks"):  # MLflow's names of a Databricks workspace
+        return None
+    scheme = urlsplit(uri).scheme
+    if scheme == "file":
+        return Path(urlsplit(uri).path)
+    if not scheme or len(scheme) == 1:  # a bare path (a one-letter scheme is a Windows drive)
+        return Path(uri)
+    return None
+
+
+def recorded_tracking_uri(uri: str) -> str:
+    """The tracking URI as recorded in a kernel's metadata: never a path of the machine that trained it.
+
+    A local store is reduced to its file or folder name (``sqlite:////home/me/vk/mlflow.db`` ->
+    ``sqlite:///mlflow.db``: "the mlflow.db beside the run"); a server URI is kept without any
+    user name, password, query or fragment (``https://user:token@host/`` -> ``https://host/``).
+    """
+    local = local_store_path(uri)
+    if local is not None:
+        return f"sqlite:///{local.name}" if uri.startswith("sqlite:") else local.name
+    parts = urlsplit(uri)
+    host = parts.netloc.rpartition("@")[2]
+    return urlunsplit((parts.scheme, host, parts.path, "", ""))
+
+
 def load_kernel(ref: str | os.PathLike | None = None, tracking_uri: str | None = None) -> Kernel:
     """Load a kernel from any reference (see the module docstring)."""
     if ref is None or str(ref) == "shipped":
@@ -85,6 +128,12 @@ def _load_mlflow(ref: str, tracking_uri: str) -> Kernel:
     from vk.service.reach import check_tracking_uri
 
     check_tracking_uri(tracking_uri, f"looking up {ref}")
+    local = local_store_path(tracking_uri)
+    if local is not None and not local.exists():  # MLflow would create an empty store just to find nothing
+        raise ModelRefError(
+            f"model {ref!r}: there is no MLflow store at {tracking_uri} (nothing trained or registered there); "
+            "give the store with --tracking-uri or MLFLOW_TRACKING_URI"
+        )
     client = MlflowClient(tracking_uri=tracking_uri, registry_uri=tracking_uri)
     try:
         if ref.startswith("runs:/"):

@@ -4,7 +4,17 @@ A sweep (``vk train --config quick``) is one MLflow *parent* run tagged with the
 sweep's hash; every trial is a *child* run (tag ``mlflow.parentRunId``) that logs
 its full configuration as params, the dataset (name, path, config hash, manifest
 checksum, horizon, dt), the code version, per-epoch losses, validation and test
-metrics, plots and the kernel folder (``kernel/``: JSON + safetensors).  The driver
+metrics, plots and the kernel folder (``kernel/``: JSON + safetensors).
+
+What a kernel records (``kernel.json``) names no path of the machine that trained it, so
+a kernel can ship: the dataset by name, config hash and manifest checksum, its ``path``
+being the dataset folder's name under the dataset root (``<name>-<config hash>``, e.g.
+``paper-1fd572141ada`` under ``data/vboc``); the MLflow run by id, with the tracking URI
+of a local store reduced to its file name (``sqlite:///mlflow.db``) and a server's
+without credentials (:func:`vk.service.models.recorded_tracking_uri`); the code as
+``code_version`` (``<version>+g<commit>``, ``-dirty`` with uncommitted changes to tracked
+files) and ``code`` (the full commit, whether the tree was dirty, and which tracked files
+had local changes, relative to the repository).  The driver
 creates each child run before submitting its task, so a trial whose worker dies is
 still marked FAILED; a trial that raises is logged FAILED with its error and the
 sweep goes on.  Re-running the same sweep resumes its parent run and skips trials
@@ -22,12 +32,13 @@ import dataclasses
 import json
 import math
 import os
+import subprocess
 import sys
 import tempfile
 import time
 import traceback
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -36,7 +47,7 @@ import numpy as np
 from vk.config import ConfigError, TrainConfig, TrialConfig, load_vboc
 from vk.files import sha256_file
 from vk.service.datasets import dataset_dir, json_digest, load_dataset, read_manifest
-from vk.service.models import ARTIFACT, checked_tracking_uri, experiment_id
+from vk.service.models import ARTIFACT, checked_tracking_uri, experiment_id, recorded_tracking_uri
 from vk.vboc import INPUT_COLUMNS
 
 __all__ = ["DatasetInfo", "SweepResult", "load_training_data", "resolve_dataset", "run_sweep", "sweep_table"]
@@ -46,6 +57,11 @@ SPLITS = ("train", "val", "test")
 
 @dataclass(frozen=True)
 class DatasetInfo:
+    """A dataset's provenance as recorded (:meth:`record`), and where it is on this machine (``folder``).
+
+    ``path`` is relative: the dataset folder's name under the dataset root (``<name>-<config hash>``).
+    """
+
     path: str
     name: str
     config_hash: str
@@ -57,9 +73,14 @@ class DatasetInfo:
     safety_radius: float
     attitude_max_deg: float
     b_max: float
+    folder: str = field(default="", repr=False)  # the absolute folder here: used, never recorded
+
+    def record(self) -> dict[str, Any]:
+        """What a kernel's metadata and the MLflow params hold: no absolute path."""
+        return {k: v for k, v in self.__dict__.items() if k != "folder"}
 
     def params(self) -> dict[str, Any]:
-        return {f"dataset.{k}": v for k, v in self.__dict__.items()}
+        return {f"dataset.{k}": v for k, v in self.record().items()}
 
 
 def resolve_dataset(ref: str) -> Path:
@@ -98,7 +119,7 @@ def load_training_data(ref: str, split) -> tuple[dict[str, tuple[np.ndarray, np.
             raise ValueError(f"dataset {folder}: the {name} split is empty ({len(df)} labelled samples)")
     cfg = manifest["config"]
     info = DatasetInfo(
-        path=str(folder.resolve()),
+        path=folder.resolve().name,
         name=manifest["name"],
         config_hash=manifest["config_hash"],
         manifest_sha256=sha256_file(folder / "manifest.json"),
@@ -109,8 +130,30 @@ def load_training_data(ref: str, split) -> tuple[dict[str, tuple[np.ndarray, np.
         safety_radius=float(cfg["platform"]["safety_radius"]),
         attitude_max_deg=float(cfg["platform"]["attitude_max_deg"]),
         b_max=float(cfg["sampling"]["b_max"]),
+        folder=str(folder.resolve()),
     )
     return data, info
+
+
+def code_record() -> dict[str, Any]:
+    """The code a kernel was trained with: ``commit`` (40 hex digits, None outside a git checkout), ``dirty``
+    (uncommitted changes to tracked files, as ``code_version``'s ``-dirty``) and ``changed`` (those files,
+    relative to the repository; at most 50)."""
+    root = Path(__file__).resolve().parents[2]
+
+    def git(*args: str) -> str | None:
+        try:
+            res = subprocess.run(["git", *args], cwd=root, capture_output=True, text=True, timeout=5)
+        except (OSError, subprocess.SubprocessError):
+            return None
+        return res.stdout if res.returncode == 0 else None
+
+    commit = git("rev-parse", "HEAD")
+    status = git("status", "--porcelain", "--untracked-files=no") if commit else None
+    if commit is None or status is None:
+        return {"commit": None, "dirty": None, "changed": []}
+    changed = [line[3:].split(" -> ")[-1] for line in status.splitlines() if line.strip()]
+    return {"commit": commit.strip(), "dirty": bool(changed), "changed": changed[:50]}
 
 
 def _flatten(prefix: str, data: Any) -> dict[str, Any]:
@@ -209,7 +252,7 @@ def run_trial(
         meta = {
             "name": trial.name,
             "trial": trial.model_dump(mode="json"),
-            "dataset": info.__dict__,
+            "dataset": info.record(),
             "split": cfg.split.model_dump(mode="json"),
             "metrics": scores,
             "training": {
@@ -221,7 +264,8 @@ def run_trial(
                 "torch": torch.__version__,
             },
             "code_version": code_version(),
-            "mlflow": {"run_id": run_id, "tracking_uri": tracking_uri},
+            "code": code_record(),
+            "mlflow": {"run_id": run_id, "tracking_uri": recorded_tracking_uri(tracking_uri)},
             "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         }
         kernel = dataclasses.replace(exported, meta=meta)
@@ -300,7 +344,10 @@ def run_sweep(
     uri = checked_tracking_uri(tracking_uri or cfg.mlflow.tracking_uri)  # before any work
     data, info = load_training_data(cfg.dataset, cfg.split)
     sizes = {k: len(v[1]) for k, v in data.items()}
-    log(f"dataset {info.name} ({info.path}): {info.labelled} labels, split {sizes}, M = {info.horizon}, dt = {info.dt}")
+    log(
+        f"dataset {info.name} ({info.folder}): {info.labelled} labels, split {sizes}, "
+        f"M = {info.horizon}, dt = {info.dt}"
+    )
     client = MlflowClient(tracking_uri=uri)
     exp_id = experiment_id(client, cfg.mlflow.experiment, uri)
     shash = sweep_hash(cfg, info)
@@ -537,13 +584,13 @@ def _slice_for(info: DatasetInfo, points: int):
     """The paper's Fig. 2 OCP points for the dataset's OCP, cached in the dataset folder."""
     import pandas as pd
 
-    cache = Path(info.path) / f"slice-{points}.parquet"
+    cache = Path(info.folder) / f"slice-{points}.parquet"
     if cache.is_file():
         return pd.read_parquet(cache)
     from vk.config import VbocDatasetConfig
     from vk.service.slice import slice_frame
 
-    cfg = VbocDatasetConfig.model_validate(read_manifest(info.path)["config"])
+    cfg = VbocDatasetConfig.model_validate(read_manifest(info.folder)["config"])
     df = slice_frame(cfg, points, jit=False)
     tmp = cache.with_name(f".slice.{os.getpid()}.tmp")
     df.to_parquet(tmp, index=False)
