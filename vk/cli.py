@@ -493,6 +493,11 @@ def _eval_table(summary: dict) -> str:
             f"{name:<14} {v['n']:>4}  {rate(o, 'success'):>22}  {rate(o, 'collision'):>22}  {aborts:>6} "
             f"{o['timeout']['count']:>7} {o['error']['count']:>5}"
         )
+    if summary.get("success_criterion"):
+        from vk.config import SuccessConfig
+        from vk.metrics import describe_success
+
+        lines.append(f"success: {describe_success(SuccessConfig.model_validate(summary['success_criterion']))}")
     out = summary["out_dir"]
     lines.append(f"report: {out}/report.md, {out}/report.html; episodes: {out}/episodes.parquet")
     if summary.get("episodes_per_core_minute"):
@@ -658,7 +663,7 @@ def _cmd_kernel_info(args: argparse.Namespace) -> int:
     if d:
         print(
             f"trained on dataset {d.get('name')} ({d.get('config_hash')}, {d.get('labelled')} labels) "
-            f"at {d.get('path')}\n"
+            f"in folder {d.get('path')} under the dataset root (data/vboc by default)\n"
             f"  labelled with OCP horizon M = {d.get('horizon')}, dt = {d.get('dt')} s; platform {d.get('platform')}"
         )
     test = info.get("metrics", {}).get("test")
