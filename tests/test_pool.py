@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import time
 from pathlib import Path
 
 import pytest
@@ -27,6 +28,29 @@ def Doubler(ray_session):
             return 2 * x, os.getpid()
 
     return Doubler
+
+
+@pytest.fixture(scope="module")
+def Builder(ray_session):
+    """A worker that takes ``build_s`` to start (its solver build) and reports ``reported`` as its build time."""
+    ray = ray_session
+
+    @ray.remote(num_cpus=0)
+    class Builder:
+        def __init__(self, build_s: float, reported: float):
+            time.sleep(build_s)
+            self.reported = reported
+
+        def describe(self) -> dict:
+            return {"node": ray.get_runtime_context().get_node_id(), "build_seconds": self.reported}
+
+        def work(self, x: int, die_once: str | None, die_always: bool) -> tuple[int, int]:
+            if die_once and not Path(die_once).exists():
+                Path(die_once).touch()
+                os._exit(1)
+            return 2 * x, os.getpid()
+
+    return Builder
 
 
 def call(die: dict, tmp: Path):
@@ -65,7 +89,7 @@ def test_work_goes_on_when_the_replacement_cannot_start(Doubler, tmp_path):
         # the third actor asks for a resource no node has: it never starts
         return (Doubler if len(made) <= 2 else Doubler.options(resources={"no-such-node": 1})).remote()
 
-    pool = ActorPool(make, call({4: "once"}, tmp_path), 2, progress=lambda _: None, wait_report_s=1)
+    pool = ActorPool(make, call({4: "once"}, tmp_path), 2, progress=lambda _: None)
     try:
         out = list(pool.run(list(range(8))))
     finally:
@@ -111,3 +135,40 @@ def test_workers_that_cannot_start_fail_the_run_with_their_error(ray_session, tm
     with pytest.raises(RuntimeError, match=r"no worker could start .*solver build failed"):
         list(pool.run([1, 2, 3]))
     pool.close()
+
+
+def waits(messages: list[str]) -> list[str]:
+    return [m for m in messages if "wait for a worker" in m]
+
+
+@pytest.mark.parametrize("warn_s", [30.0, 0.2])
+def test_waiting_for_workers_that_build_warns_only_after_the_timeout(Builder, tmp_path, warn_s):
+    messages = []
+    pool = ActorPool(
+        lambda: Builder.remote(1.5, 1.5), call({}, tmp_path), 2, progress=messages.append, no_worker_warn_s=warn_s
+    )
+    try:
+        out = list(pool.run(list(range(4))))
+    finally:
+        pool.close()
+    assert sorted(o.result[0] for o in out) == [0, 2, 4, 6]
+    if warn_s > 10:  # a normal build: silent
+        assert waits(messages) == []
+    else:  # 1.5 s with none up is past a 0.2 s timeout
+        assert waits(messages) and all("none has been up for" in m for m in waits(messages))
+
+
+def test_the_wait_for_a_replacement_allows_for_the_build_time_workers_reported(Builder, tmp_path):
+    """After a worker that reported a 5 s build dies, its replacement gets 15 s before a warning."""
+    messages = []
+    pool = ActorPool(
+        lambda: Builder.remote(1.0, 5.0), call({0: "once"}, tmp_path), 1, progress=messages.append, no_worker_warn_s=0.2
+    )
+    try:
+        out = list(pool.run([0, 1]))
+    finally:
+        pool.close()
+    assert sorted(o.item for o in out) == [0, 1] and pool.deaths == 1
+    died = next(i for i, m in enumerate(messages) if "a worker died" in m)
+    assert waits(messages[:died])  # the first wait (nothing reported yet) is past 0.2 s
+    assert waits(messages[died:]) == []  # the replacement's ~1 s build is within 3 x 5 s

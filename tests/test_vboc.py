@@ -1,3 +1,7 @@
+import ctypes
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -5,6 +9,7 @@ from vk.config import PlatformConfig, VbocOcpConfig, VbocSamplingConfig
 from vk.vboc import (
     VbocProblem,
     VbocSolver,
+    compile_library,
     horizon_check,
     pad_solution,
     replay,
@@ -100,8 +105,99 @@ def test_problem_validation():
         VbocProblem(np.zeros(2), np.eye(6)[0], np.array([-1, 1, -1, 1, -1, 1.0]))
 
 
-def test_jit_build_leaves_no_files_in_the_working_directory(tmp_path, monkeypatch):
-    monkeypatch.chdir(tmp_path)
-    jit = VbocSolver(PLATFORM, OCP.model_copy(update={"horizon": 4, "jit": True}))
-    assert jit.solve(problems(1)[0]).success
-    assert list(tmp_path.iterdir()) == []
+JIT = OCP.model_copy(update={"horizon": 4, "dt": 0.1, "substeps": 1, "jit": True})  # the smallest NLP to compile
+
+
+def test_the_compiled_nlp_is_cached_and_agrees_with_the_uncompiled_one(tmp_path, monkeypatch):
+    monkeypatch.setenv("VK_CACHE", str(tmp_path / "cache"))
+    (tmp_path / "cwd").mkdir()
+    monkeypatch.chdir(tmp_path / "cwd")
+    first = VbocSolver(PLATFORM, JIT)
+    assert first.library is not None and not first.cache_hit and first.compile_error is None
+    assert first.library.parent == tmp_path / "cache" / "casadi"
+    nlp = first._nlp
+    assert all(nlp.get_function(f).class_name() == "External" for f in nlp.get_function())  # every derivative in C
+    vm = VbocSolver(PLATFORM, JIT.model_copy(update={"jit": False}))
+    assert vm.library is None
+    compiled = [first.solve(pr, key=(k,)) for k, pr in enumerate(problems(4))]
+    for k, (pr, a) in enumerate(zip(problems(4), compiled, strict=True)):
+        b = vm.solve(pr, key=(k,))
+        assert a.success and b.success, (a.status, b.status)
+        assert a.gamma == pytest.approx(b.gamma, rel=1e-6)
+
+    # a second build (another worker on this machine) loads the library without compiling
+    mtime = first.library.stat().st_mtime_ns
+
+    def no_compile(*args, **kwargs):
+        raise AssertionError(f"compiled again: {args}")
+
+    monkeypatch.setattr("vk.vboc.subprocess.run", no_compile)
+    second = VbocSolver(PLATFORM, JIT)
+    assert second.cache_hit and second.library == first.library
+    assert first.library.stat().st_mtime_ns == mtime
+    assert [p.name for p in (tmp_path / "cache" / "casadi").iterdir()] == [first.library.name]  # no temp left
+    assert second.solve(problems(1)[0], key=(0,)).gamma == pytest.approx(compiled[0].gamma, rel=1e-9)
+    assert list((tmp_path / "cwd").iterdir()) == []  # nothing written to the working directory
+
+
+def test_a_compile_failure_falls_back_to_the_uncompiled_solver_with_a_warning(tmp_path, monkeypatch):
+    monkeypatch.setenv("VK_CACHE", str(tmp_path))
+    monkeypatch.setenv("CC", str(tmp_path / "no-such-compiler"))
+    with pytest.warns(UserWarning, match="could not compile the VBOC NLP .*no-such-compiler.*uncompiled solver"):
+        solver = VbocSolver(PLATFORM, JIT)
+    assert solver.library is None and "no-such-compiler" in solver.compile_error
+    assert solver.solve(problems(1)[0]).success
+    assert not list((tmp_path / "casadi").glob("*.so"))
+
+
+def test_a_cached_library_that_does_not_load_is_compiled_again(tmp_path, monkeypatch):
+    """A bad file under the cache's name: compiled once more; still bad, so the warned fallback."""
+    monkeypatch.setenv("VK_CACHE", str(tmp_path))
+    compiles = []
+
+    def bad_compiler(cmd, **kwargs):  # "compiles" a file that is no library
+        compiles.append(cmd)
+        Path(cmd[cmd.index("-o") + 1]).write_bytes(b"not a shared library")
+
+    monkeypatch.setattr("vk.vboc.subprocess.run", bad_compiler)
+    with pytest.warns(UserWarning, match="could not compile the VBOC NLP"):
+        VbocSolver(PLATFORM, JIT)
+    assert len(compiles) == 1
+    with pytest.warns(UserWarning, match="could not compile the VBOC NLP"):
+        solver = VbocSolver(PLATFORM, JIT)
+    assert len(compiles) == 2  # the cached file did not load: compiled again, once
+    assert solver.library is None and "vboc_nlp-" in solver.compile_error
+    assert solver.solve(problems(1)[0]).success
+
+
+def test_concurrent_compiles_of_one_source_leave_one_whole_library(tmp_path):
+    src = "int vk_answer(void) { return 42; }\n"
+    with ThreadPoolExecutor(4) as pool:
+        out = list(pool.map(lambda _: compile_library(src, "answer", tmp_path), range(4)))
+    assert len({so for so, _ in out}) == 1
+    assert [p.name for p in tmp_path.iterdir()] == [out[0][0].name]  # no temp files or folders left
+    assert ctypes.CDLL(str(out[0][0])).vk_answer() == 42
+    assert compile_library(src, "answer", tmp_path) == (out[0][0], True)
+
+
+def test_dataset_generation_reports_a_worker_that_solves_uncompiled(ray_session, tmp_path, monkeypatch):
+    """A worker's own warning stays in its log: the driver says it (here the cache cannot be created)."""
+    from vk.config import VbocDatasetConfig
+    from vk.service.generate import generate
+
+    (tmp_path / "a-file").write_text("")
+    monkeypatch.setenv("VK_CACHE", str(tmp_path / "a-file"))  # handed to the workers (VK_*)
+    cfg = VbocDatasetConfig.model_validate(
+        {
+            "name": "fallback",
+            "problems": 2,
+            "shard_size": 2,
+            "root": str(tmp_path / "datasets"),
+            "workers": 1,
+            "ocp": JIT.model_dump(),
+        }
+    )
+    messages = []
+    manifest = generate(cfg, progress=messages.append)
+    assert manifest["complete"]
+    assert [m for m in messages if "could not compile the VBOC NLP" in m and "a-file" in m]

@@ -1,4 +1,7 @@
-"""Writing files so that a reader never sees half of one: a temp file in the same folder, then a rename."""
+"""Writing files so that a reader never sees half of one: a temp file in the same folder, then a rename.
+
+Also where vk keeps its user cache (compiled solvers).
+"""
 
 from __future__ import annotations
 
@@ -6,7 +9,13 @@ import hashlib
 import os
 from pathlib import Path
 
-__all__ = ["atomic_write_text", "json_default", "sha256_file"]
+__all__ = ["atomic_write_text", "cache_dir", "json_default", "sha256_file"]
+
+
+def cache_dir() -> Path:
+    """Where compiled CasADi functions are cached: ``$VK_CACHE/casadi``, default ``~/.cache/vk/casadi``."""
+    root = os.environ.get("VK_CACHE") or os.path.join(os.path.expanduser("~"), ".cache", "vk")
+    return Path(root) / "casadi"
 
 
 def sha256_file(path: str | os.PathLike) -> str:

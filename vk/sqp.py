@@ -37,14 +37,10 @@ import numpy as np
 from vk.boxes import Box
 from vk.config import SolverConfig
 from vk.dynamics import NX, rk4
+from vk.files import cache_dir
 from vk.ocp import NU, OcpProblem
 
 __all__ = ["SqpResult", "SqpSolver", "compile_function"]
-
-
-def _cache_dir() -> Path:
-    root = os.environ.get("VK_CACHE") or os.path.join(os.path.expanduser("~"), ".cache", "vk")
-    return Path(root) / "casadi"
 
 
 def compile_function(f: ca.Function, cache: Path | None = None) -> ca.Function:
@@ -58,7 +54,7 @@ def compile_function(f: ca.Function, cache: Path | None = None) -> ca.Function:
     cc = os.environ.get("CC", "gcc")
     flags = ["-O2", "-fPIC", "-shared"]
     digest = hashlib.sha256((src + cc + " ".join(flags)).encode()).hexdigest()[:16]
-    cache = cache or _cache_dir()
+    cache = cache or cache_dir()
     so = cache / f"{f.name()}-{digest}.so"
     if not so.exists():
         try:

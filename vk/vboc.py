@@ -14,17 +14,22 @@ Writing nu_0 = gamma d with gamma >= 0 is the paper's (I - d d') nu_0 = 0,
 d' nu_0 >= 0 with d' nu_0 maximised, written without the redundant equality.
 
 The NLP is built once, with (eta0, d, b) as parameters, and reused.  Inputs are
-scaled to u / u_max in [0, 1] inside the solver.
+scaled to u / u_max in [0, 1] inside the solver.  With ``ocp.jit`` the NLP's functions
+(the oracle and every derivative IPOPT calls) are generated as C, compiled once into the
+user cache (``vk.files.cache_dir``, keyed by the source, compiler and flags) and loaded
+from there: only the first build on a machine pays the compile.
 """
 
 from __future__ import annotations
 
-import atexit
-import contextlib
-import shutil
+import hashlib
+import os
+import subprocess
 import tempfile
 import time
+import warnings
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -32,13 +37,16 @@ import numpy as np
 from vk.config import PlatformConfig, VbocOcpConfig, VbocSamplingConfig
 from vk.dynamics import NX, discretize, rk4
 from vk.equilibria import hover_input, max_hover_tilt
+from vk.files import cache_dir
 from vk.platforms.hexarotor import hexarotor_model
 
 __all__ = [
     "VbocProblem",
     "VbocResult",
     "VbocSolver",
+    "compile_library",
     "horizon_check",
+    "nlp_source",
     "pad_solution",
     "replay",
     "roll_pitch_range",
@@ -111,15 +119,39 @@ class VbocResult:
     U: np.ndarray = field(repr=False)
 
 
-_JIT_DIR: list[str] = []
+# The flags CasADi's JIT used here before the cache (the README's build and solve times).
+CC_FLAGS = ["-O1", "-fPIC", "-shared"]
 
 
-def _jit_dir() -> str:
-    """A per-process temp folder for CasADi's JIT files, removed at exit."""
-    if not _JIT_DIR:
-        _JIT_DIR.append(tempfile.mkdtemp(prefix="vk-jit-"))
-        atexit.register(shutil.rmtree, _JIT_DIR[0], True)
-    return _JIT_DIR[0]
+def nlp_source(nlp: ca.Function) -> str:
+    """C source of an nlpsol's oracle and every function it calls (what ``generate_dependencies`` writes)."""
+    cg = ca.CodeGenerator("vboc_nlp.c")
+    cg.add(nlp.oracle())
+    for name in nlp.get_function():
+        cg.add(nlp.get_function(name))
+    return cg.dump()
+
+
+def compile_library(src: str, name: str, cache: Path | None = None, force: bool = False) -> tuple[Path, bool]:
+    """``src`` compiled to ``<cache>/<name>-<hash>.so`` (hash of source, compiler and flags); (path, cache hit).
+
+    The library is written to a temp file in the cache and renamed into place, so that two
+    processes compiling at once never leave a partial file.  Raises OSError or CalledProcessError.
+    """
+    cc = os.environ.get("CC", "gcc")
+    digest = hashlib.sha256((src + cc + " ".join(CC_FLAGS)).encode()).hexdigest()[:16]
+    cache = cache or cache_dir()
+    so = cache / f"{name}-{digest}.so"
+    if so.exists() and not force:
+        return so, True
+    cache.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=cache, prefix=f".{name}-") as tmp:
+        c_file = Path(tmp) / f"{name}.c"
+        c_file.write_text(src)
+        out = Path(tmp) / f"{name}.so"
+        subprocess.run([cc, *CC_FLAGS, "-o", str(out), str(c_file)], check=True, capture_output=True)
+        os.replace(out, so)  # atomic
+    return so, False
 
 
 class VbocSolver:
@@ -149,12 +181,13 @@ class VbocSolver:
             "ipopt.max_iter": ocp.max_iter,
             "ipopt.mu_strategy": ocp.mu_strategy,
         }
-        if ocp.jit:
-            opts |= {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O1"], "verbose": False}}
         t0 = time.perf_counter()
-        # CasADi's JIT writes its C source to the working directory: build in a per-process temp folder.
-        with contextlib.chdir(_jit_dir()) if ocp.jit else contextlib.nullcontext():
-            self._nlp = ca.nlpsol("vboc", "ipopt", {"x": w, "p": P, "f": -gamma, "g": g}, opts)
+        self._nlp = ca.nlpsol("vboc", "ipopt", {"x": w, "p": P, "f": -gamma, "g": g}, opts)
+        self.library: Path | None = None  # the compiled NLP in use (None: CasADi's VM)
+        self.cache_hit = False  # the library came from the cache (no compile in this build)
+        self.compile_error: str | None = None  # why ``ocp.jit`` fell back to the VM
+        if ocp.jit:
+            self._load_compiled(opts)
         self.build_time = time.perf_counter() - t0
         self._nw = 1 + NX * M + NU * M
 
@@ -167,6 +200,35 @@ class VbocSolver:
         ui = 1 + NX * M + np.arange(NU * M)
         lbw[ui], ubw[ui] = 0.0, 1.0
         self._lbw, self._ubw = lbw, ubw
+
+    def _load_compiled(self, opts: dict) -> None:
+        """Swap in the NLP compiled from its generated C (from the cache, else compiled now).
+
+        A cached library that does not load is compiled again once; when compiling or loading
+        fails, the uncompiled solver stays, with a warning (same NLP, slower solves).
+        """
+        src = nlp_source(self._nlp)
+        for force in (False, True):
+            try:
+                so, hit = compile_library(src, "vboc_nlp", force=force)
+            except (OSError, subprocess.CalledProcessError) as exc:
+                stderr = getattr(exc, "stderr", None)
+                self.compile_error = stderr.decode(errors="replace").strip()[:300] if stderr else str(exc)
+                break
+            try:
+                self._nlp = ca.nlpsol("vboc", "ipopt", str(so), opts)
+            except RuntimeError as exc:
+                self.compile_error = f"{so}: {str(exc).strip().splitlines()[-1]}"
+                if hit:
+                    continue
+                break
+            self.library, self.cache_hit, self.compile_error = so, hit, None
+            return
+        warnings.warn(
+            f"could not compile the VBOC NLP ({self.compile_error}); using the uncompiled solver "
+            "(CasADi's VM: same solutions, several times slower per solve)",
+            stacklevel=3,
+        )
 
     def _x_index(self) -> np.ndarray:
         """Indices of x_1..x_M in w, shape (M, 12)."""

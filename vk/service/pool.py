@@ -5,6 +5,9 @@ does it get work, ``per_actor`` items at a time.  When an actor dies, the items 
 to the front of the queue and whichever actor is up takes them, so the job goes on with the
 nodes that are left; a replacement actor is started at once and joins when the cluster has
 room for it.  An item whose actor died more than ``max_retries`` times comes back as lost.
+Workers building their solvers is normal; only when no worker has been up for
+``no_worker_warn_s`` (and three times the longest build a worker reported) does the pool warn
+that the cluster may have no room for one.
 
 Used by dataset generation (one shard per item) and evaluation (one episode per item).
 """
@@ -12,6 +15,7 @@ Used by dataset generation (one shard per item) and evaluation (one episode per 
 from __future__ import annotations
 
 import os
+import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any
@@ -74,14 +78,21 @@ class ActorPool:
         max_retries: int = 2,
         key: Callable[[Any], Any] = lambda item: item,
         progress: Callable[[str], None] = print,
-        wait_report_s: float = 30.0,
+        no_worker_warn_s: float = 120.0,
     ):
+        """``no_worker_warn_s``: seconds with items waiting and no worker up before a warning (and
+        between repeats); at least three times the longest ``build_seconds`` a worker's
+        ``describe()`` reported, so that a replacement's normal build never warns."""
         self.make, self.call, self.key, self.progress = make, call, key, progress
-        self.per_actor, self.max_retries, self.wait_report_s = per_actor, max_retries, wait_report_s
+        self.per_actor, self.max_retries, self.no_worker_warn_s = per_actor, max_retries, no_worker_warn_s
         self.slots = [_Slot(make()) for _ in range(n_actors)]
         self.described: list[dict] = []  # describe() of every actor that came up, replacements included
         self.deaths = 0
         self.start_failures = 0  # actors that died before describe() answered (e.g. their __init__ raised)
+
+    def _warn_after(self) -> float:
+        builds = [d["build_seconds"] for d in self.described if isinstance(d.get("build_seconds"), (int, float))]
+        return max([self.no_worker_warn_s, *(3 * b for b in builds)])
 
     @property
     def nodes(self) -> list[str]:
@@ -116,14 +127,23 @@ class ActorPool:
             self.slots[i] = _Slot(self.make())
             probes[self.slots[i].actor.describe.remote()] = (i, self.slots[i])
 
+        idle_since, reports = time.monotonic(), 0  # since when items wait with no worker up (None: one is up)
         while queue or tasks:
-            ready, _ = ray.wait([*tasks, *probes], num_returns=1, timeout=self.wait_report_s)
+            now = time.monotonic()
+            if tasks:  # a worker is up (one that is up with nothing to do means the queue is empty)
+                idle_since, timeout = None, None
+            else:
+                if idle_since is None:
+                    idle_since, reports = now, 0
+                timeout = max(0.0, idle_since + (reports + 1) * self._warn_after() - now)
+            ready, _ = ray.wait([*tasks, *probes], num_returns=1, timeout=timeout)
             if not ready:
-                if not tasks:
-                    self.progress(
-                        f"{len(queue)} item(s) wait for a worker: none is up "
-                        "(does the cluster have a free CPU for one? see `ray status`)"
-                    )
+                reports += 1
+                self.progress(
+                    f"{len(queue)} item(s) wait for a worker: none has been up for "
+                    f"{time.monotonic() - idle_since:.0f} s (does the cluster have a free CPU for one? "
+                    "see `ray status`)"
+                )
                 continue
             ref = ready[0]
             if ref in probes:
