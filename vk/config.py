@@ -203,6 +203,8 @@ class VbocOcpConfig(Frozen):
     20 ms RK4 substeps, so every OCP trajectory is exactly one the MPC's 20 ms
     prediction model can follow (each input held for two samples), and
     M = 25 (1.0 s to come to rest), where gamma has converged with the horizon.
+    ``jit``: generate the NLP's functions as C, compile them once into the user cache
+    (``VK_CACHE``, default ``~/.cache/vk``; keyed by the source) and load them from there.
     """
 
     horizon: Annotated[int, Field(strict=True, ge=2, le=500)] = 25
