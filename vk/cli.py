@@ -867,8 +867,8 @@ def _parser() -> argparse.ArgumentParser:
         c.add_argument("--horizon", type=_integer(2), metavar="M", help="OCP steps M (default: the config's)")
         c.add_argument("--dt", type=_positive, metavar="S", help="OCP step, s (default: the config's)")
         c.add_argument("--substeps", type=_count, metavar="K", help="RK4 substeps per step (default: the config's)")
-        c.add_argument("--no-jit", action="store_true", help="do not compile the NLP: no ~25 s compile when the user cache (VK_CACHE) is cold, "
-                       "but solves ~4x slower")  # fmt: skip
+        text = "do not compile the NLP: no ~25 s compile when the user cache (VK_CACHE) is cold, but ~4x slower solves"
+        c.add_argument("--no-jit", action="store_true", help=text)
         json_option(c)
 
     vs = command(vsub, "solve", _cmd_vboc_solve, "solve one problem (eta, d, b) and print gamma")
