@@ -5,6 +5,7 @@ order, Ray flags, shared volumes, pins), the Dockerfiles are linted with hadolin
 and preset that docker/ documents is run (``--help``) or looked up.
 """
 
+import json
 import re
 import shlex
 import subprocess
@@ -25,6 +26,11 @@ README = DOCKER / "README.md"
 DOCKERFILES = sorted(p for p in DOCKER.iterdir() if p.name == "Dockerfile" or p.name.endswith(".Dockerfile"))
 RAY_SERVICES = ("ray-head", "ray-worker")
 ORDER = ["postgres", "mlflow", "ray-head", "ray-worker"]
+RAYJOBS = {  # docker/kuberay/ file -> the job it runs
+    "rayjob-generate.yaml": "jobs/generate.py",
+    "rayjob-train.yaml": "jobs/train.py",
+    "rayjob-evaluate.yaml": "jobs/evaluate.py",
+}
 GIB = 1024**3
 
 
@@ -300,6 +306,25 @@ def test_mlflow_server_uses_postgres_and_proxied_artifacts():
     assert "psycopg2-binary==2.9.13" in mlflow_dockerfile
 
 
+@pytest.mark.xfail(
+    reason="docker/compose.yaml's bare postgresql:// means psycopg 3 under SQLAlchemy 2.1, while "
+    "docker/mlflow.Dockerfile installs psycopg2: the URI needs postgresql+psycopg2:// (issue 13)",
+    strict=False,
+)
+def test_mlflow_store_uri_names_a_driver_the_mlflow_image_installs():
+    """SQLAlchemy picks the PostgreSQL driver from the URI's scheme; the one it picks must be installed."""
+    from sqlalchemy.engine import make_url
+
+    script = " ".join(services()["mlflow"]["command"])
+    scheme = re.search(r"\b(postgresql[\w+]*)://", script).group(1)
+    driver = make_url(f"{scheme}://u:p@h/db").get_dialect().driver  # psycopg2, psycopg, pg8000, ...
+    installed = {"psycopg2-binary": "psycopg2", "psycopg2": "psycopg2", "psycopg": "psycopg", "pg8000": "pg8000"}
+    packages = re.findall(
+        r"\b(psycopg2-binary|psycopg2|psycopg|pg8000)(?:\[[\w,]+\])?==", (DOCKER / "mlflow.Dockerfile").read_text()
+    )
+    assert driver in {installed[p] for p in packages}, f"{scheme}:// needs {driver}; the image has {packages}"
+
+
 def test_no_literal_secret_in_any_file():
     texts = {p.name: p.read_text() for p in [COMPOSE_FILE, *KUBERAY.glob("*.yaml"), *DOCKERFILES]}
     secretish = re.compile(r"token|password|passwd|secret", re.I)
@@ -476,15 +501,62 @@ def test_readme_jobs_write_and_read_the_shared_volumes():
     assert "docker compose -f docker/compose.yaml up -d --build --scale ray-worker=2" in text
 
 
-def test_kuberay_rayjob_matches_the_image_and_mounts_a_defined_pvc():
-    docs = kube_docs()
-    jobs = [d for d in docs if d["kind"] == "RayJob"]
-    assert len(jobs) == 1
-    job = jobs[0]
+def rayjobs() -> dict[str, dict]:
+    """file name -> the RayJob in it, of every docker/kuberay/rayjob-*.yaml (each holds exactly one)."""
+    out = {}
+    for path in sorted(KUBERAY.glob("rayjob-*.yaml")):
+        docs = [d for d in yaml.safe_load_all(path.read_text()) if d is not None]
+        assert [d["kind"] for d in docs] == ["RayJob"], f"{path.name}: {[d['kind'] for d in docs]}"
+        out[path.name] = docs[0]
+    return out
+
+
+def pod_templates(job: dict) -> list[dict]:
+    cluster = job["spec"]["rayClusterSpec"]
+    return [cluster["headGroupSpec"]["template"], *(g["template"] for g in cluster["workerGroupSpecs"])]
+
+
+def pvc_mounts(job: dict) -> dict[str, str]:
+    """mount path -> claim name of every PVC mounted in the job's pods (the same on head and workers)."""
+    seen = {}
+    for pod in pod_templates(job):
+        volumes = {v["name"]: v for v in pod["spec"]["volumes"]}
+        for container in pod["spec"]["containers"]:
+            mounts = {
+                m["mountPath"]: volumes[m["name"]]["persistentVolumeClaim"]["claimName"]
+                for m in container["volumeMounts"]
+                if "persistentVolumeClaim" in volumes[m["name"]]
+            }
+            assert seen in ({}, mounts), f"{job['metadata']['name']}: pods mount different claims"
+            seen = mounts
+    return seen
+
+
+def entry_args(job: dict) -> tuple[str, dict[str, str | None]]:
+    """(script, options) of a RayJob's ``python jobs/X.py ...`` entrypoint."""
+    tokens = shlex.split(job["spec"]["entrypoint"])
+    assert tokens[0] == "python" and re.fullmatch(r"jobs/[\w-]+\.py", tokens[1]), job["spec"]["entrypoint"]
+    return tokens[1], flags(job["spec"]["entrypoint"])
+
+
+def test_kuberay_has_one_rayjob_per_job():
+    jobs = rayjobs()
+    assert {name: entry_args(job)[0] for name, job in jobs.items()} == RAYJOBS
+    names = [job["metadata"]["name"] for job in jobs.values()]
+    assert len(set(names)) == len(names), f"RayJob names collide: {names}"
+    for name, job in jobs.items():
+        assert job["metadata"]["name"] in README.read_text(), f"docker/README.md does not name {name}'s RayJob"
+        assert f"docker/kuberay/{name}" in README.read_text(), f"docker/README.md does not show {name}"
+
+
+@pytest.mark.parametrize("name", sorted(RAYJOBS))
+def test_kuberay_rayjob_matches_the_image_and_mounts_a_defined_pvc(name):
+    job = rayjobs()[name]
     assert job["apiVersion"] == "ray.io/v1"
     spec = job["spec"]
-    entry = spec["entrypoint"]
-    assert entry.startswith("python jobs/generate.py --config experiments/vboc/paper.yaml")
+    script, opts = entry_args(job)
+    assert (ROOT / script).is_file(), f"{name}: {script} does not exist"
+    assert (ROOT / opts["--config"]).is_file(), f"{name}: {opts['--config']} does not exist"
     assert spec["shutdownAfterJobFinishes"] is True and int(spec["ttlSecondsAfterFinished"]) > 0
     cluster = spec["rayClusterSpec"]
     assert cluster["rayVersion"] == pin_version("ray")
@@ -494,9 +566,9 @@ def test_kuberay_rayjob_matches_the_image_and_mounts_a_defined_pvc():
     groups = cluster["workerGroupSpecs"]
     assert groups and all(g["minReplicas"] <= g["replicas"] <= g["maxReplicas"] for g in groups)
 
-    pvcs = {d["metadata"]["name"]: d for d in docs if d["kind"] == "PersistentVolumeClaim"}
+    pvcs = {d["metadata"]["name"]: d for d in kube_docs() if d["kind"] == "PersistentVolumeClaim"}
     uid = re.search(r"useradd [^&]*--uid (\d+)", (DOCKER / "Dockerfile").read_text()).group(1)
-    for pod in [head["template"], *(g["template"] for g in groups)]:
+    for pod in pod_templates(job):
         pod_spec = pod["spec"]
         assert str(pod_spec["securityContext"]["runAsUser"]) == uid
         volumes = {v["name"]: v for v in pod_spec["volumes"]}
@@ -505,6 +577,7 @@ def test_kuberay_rayjob_matches_the_image_and_mounts_a_defined_pvc():
             assert container.get("workingDir", "/app") == "/app"
             env = {e["name"]: e.get("value") for e in container.get("env", [])}
             assert env["MLFLOW_TRACKING_URI"].startswith("http")
+            assert not {"RAY_AUTH_TOKEN", "RAY_AUTH_MODE"} & set(env), f"{name}: authOptions sets the token"
             res = container["resources"]
             assert res["requests"]["cpu"] and res["limits"]["memory"]
             mounts = {m["mountPath"]: volumes[m["name"]] for m in container["volumeMounts"]}
@@ -512,4 +585,29 @@ def test_kuberay_rayjob_matches_the_image_and_mounts_a_defined_pvc():
             assert claim in pvcs, f"claim {claim} is not defined in docker/kuberay/"
             assert "ReadWriteMany" in pvcs[claim]["spec"]["accessModes"]
             assert mounts["/dev/shm"]["emptyDir"]["medium"] == "Memory"
-    assert flags(entry)["--root"].startswith("/app/data/")
+    # every folder the job shares (a per-job copy of the working dir is not shared) is on the PVC
+    for opt in ("--root", "--dataset", "--out"):
+        if opt in opts:
+            assert any(opts[opt].startswith(m + "/") for m in pvc_mounts(job)), f"{name}: {opt} {opts[opt]}"
+
+
+def test_kuberay_jobs_chain_through_the_volume_and_the_registry():
+    """generate writes the dataset train reads; train registers the model evaluate fetches; one PVC, one MLflow
+    server, one image for all three."""
+    from vk.config import load_train, load_vboc
+    from vk.service.datasets import dataset_dir
+
+    jobs = rayjobs()
+    gen, train, ev = (entry_args(jobs[f"rayjob-{n}.yaml"])[1] for n in ("generate", "train", "evaluate"))
+    cfg = load_vboc(str(ROOT / gen["--config"]))
+    assert train["--dataset"] == str(dataset_dir(cfg.model_validate(cfg.model_dump() | {"root": gen["--root"]})))
+    mlflow = load_train(str(ROOT / train["--config"])).mlflow
+    assert ev["--model"] == f"models:/{mlflow.registered_model}@{mlflow.alias}"
+    assert len({json.dumps(pvc_mounts(job), sort_keys=True) for job in jobs.values()}) == 1
+    uris, images = set(), set()
+    for job in jobs.values():
+        for pod in pod_templates(job):
+            for container in pod["spec"]["containers"]:
+                uris |= {e["value"] for e in container["env"] if e["name"] == "MLFLOW_TRACKING_URI"}
+                images.add(container["image"])
+    assert len(uris) == 1 and len(images) == 1, (uris, images)
