@@ -66,7 +66,7 @@ services:
       MLFLOW_SERVER_ENABLE_JOB_EXECUTION: "false"
     secrets:
       - postgres_password
-    # The backend store is postgresql://mlflow:<password>@postgres:5432/mlflow, the password read from the
+    # The backend store is postgresql+psycopg2://mlflow:<password>@postgres:5432/mlflow, the password read from the
     # secret file at start (URL-quoted). It goes in MLFLOW_BACKEND_STORE_URI, the environment variable of
     # --backend-store-uri, so that it never shows in a process list. --artifacts-destination: MLflow's
     # proxied artifacts (mlflow-artifacts:/), so every Ray node reads and writes them over HTTP through
@@ -77,7 +77,7 @@ services:
       - |
         set -e
         pw=$$(python -c "import urllib.parse; print(urllib.parse.quote(open('/run/secrets/postgres_password').read().rstrip('\n'), safe=''))")
-        export MLFLOW_BACKEND_STORE_URI="postgresql://mlflow:$${pw}@postgres:5432/mlflow"
+        export MLFLOW_BACKEND_STORE_URI="postgresql+psycopg2://mlflow:$${pw}@postgres:5432/mlflow"
         unset pw
         exec mlflow server --host 0.0.0.0 --port 5000 \
           --artifacts-destination /mlflow/artifacts \

@@ -292,7 +292,7 @@ def test_ray_services_have_shm_token_auth_mlflow_and_shared_volumes():
 def test_mlflow_server_uses_postgres_and_proxied_artifacts():
     mlflow = services()["mlflow"]
     script = " ".join(mlflow["command"])
-    assert "postgresql://mlflow:" in script and "@postgres:5432/mlflow" in script
+    assert "postgresql+psycopg2://mlflow:" in script and "@postgres:5432/mlflow" in script
     assert "MLFLOW_BACKEND_STORE_URI" in script  # --backend-store-uri's environment variable
     f = flags(script.replace("\\\n", " ").split("exec ", 1)[1])
     assert f["--artifacts-destination"] == "/mlflow/artifacts"
@@ -306,11 +306,6 @@ def test_mlflow_server_uses_postgres_and_proxied_artifacts():
     assert "psycopg2-binary==2.9.13" in mlflow_dockerfile
 
 
-@pytest.mark.xfail(
-    reason="docker/compose.yaml's bare postgresql:// means psycopg 3 under SQLAlchemy 2.1, while "
-    "docker/mlflow.Dockerfile installs psycopg2: the URI needs postgresql+psycopg2:// (issue 13)",
-    strict=False,
-)
 def test_mlflow_store_uri_names_a_driver_the_mlflow_image_installs():
     """SQLAlchemy picks the PostgreSQL driver from the URI's scheme; the one it picks must be installed."""
     from sqlalchemy.engine import make_url
