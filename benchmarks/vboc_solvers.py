@@ -18,7 +18,7 @@ import casadi as ca
 import numpy as np
 
 from vk.config import load_vboc
-from vk.vboc import VbocSolver, roll_pitch_range, sample_problem
+from vk.viability.vboc import VbocSolver, roll_pitch_range, sample_problem
 
 
 class SqpSolver(VbocSolver):

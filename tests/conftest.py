@@ -4,7 +4,7 @@ import pytest
 from hypothesis import HealthCheck, settings
 
 from vk.config import PlatformConfig
-from vk.platforms.hexarotor import hexarotor_model
+from vk.model.hexarotor import hexarotor_model
 
 os.environ.setdefault("MPLBACKEND", "Agg")
 os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")

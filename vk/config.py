@@ -93,7 +93,7 @@ class PlatformConfig(Frozen):
     A platform *file* (or a ``platform:`` mapping in another config) gives every field, or
     names the platform it changes with ``extends: <preset or file>`` and gives only what
     differs; ``extends`` is kept for display and is not part of any config hash.  Loading
-    also checks the physics (:func:`vk.platforms.hexarotor.platform_problems`).
+    also checks the physics (:func:`vk.model.hexarotor.platform_problems`).
     """
 
     name: str = "alpha-ted6r"
@@ -156,7 +156,7 @@ class BoxConfig(Frozen):
 
 
 class SuccessConfig(Frozen):
-    """The one definition of success, for flights and evaluations (:func:`vk.metrics.at_goal` applies it).
+    """The one definition of success, for flights and evaluations (:func:`vk.simulation.metrics.at_goal` applies it).
 
     A flight or episode succeeds when its final state is within ``position`` m of the goal
     position and its twist norm ``||[v; omega]||`` is at most ``speed`` (m/s and rad/s mixed).
@@ -267,7 +267,7 @@ class KernelArchConfig(Frozen):
     ``output: exp`` predicts log gamma (errors are relative); ``softplus`` predicts gamma.
     ``features: raw`` feeds the 15 inputs to the network (the paper); ``physics`` appends 12
     smooth functions of them (distance to the wall ahead, stopping-speed bounds; see
-    :mod:`vk.kernel`), computed inside the model.  Input normalisation (dataset mean and
+    :mod:`vk.viability.kernel`), computed inside the model.  Input normalisation (dataset mean and
     std) is part of the model and is not configured here.
     """
 
@@ -539,7 +539,7 @@ Name = Annotated[str, Field(pattern=r"^[A-Za-z0-9_.-]+$")]
 
 
 class LayoutFamilySpec(Frozen):
-    """``count`` layouts of a generator family (``vk.layout_gen``), with its keyword ``params``."""
+    """``count`` layouts of a generator family (``vk.geometry.generators``), with its keyword ``params``."""
 
     family: Literal["paper-like", "clutter", "gap", "ceiling"]
     count: Annotated[int, Field(strict=True, ge=0, le=100000)]
@@ -721,7 +721,7 @@ def _platform_mapping(data: dict, base: Path, where: str, seen: tuple[Path, ...]
 
 
 def _platform_errors(cfg: PlatformConfig, where: str) -> list[tuple[str, str]]:
-    from vk.platforms.hexarotor import platform_problems  # local: the platform model imports this module
+    from vk.model.hexarotor import platform_problems  # local: the platform model imports this module
 
     prefix = f"{where}." if where else ""
     return [(f"{prefix}{field}", reason) for field, reason in platform_problems(cfg)]
@@ -730,7 +730,7 @@ def _platform_errors(cfg: PlatformConfig, where: str) -> list[tuple[str, str]]:
 def _resolve_files(data: Any, base: Path) -> Any:
     """Inline an obstacles file named by path inside a scenario mapping."""
     if isinstance(data, dict) and isinstance(data.get("obstacles"), str):
-        from vk.layouts import read_obstacles_json  # local: layouts imports this module
+        from vk.geometry.layouts import read_obstacles_json  # local: layouts imports this module
 
         data = dict(data)
         data["obstacles"] = read_obstacles_json(base / data["obstacles"])

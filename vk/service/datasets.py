@@ -24,7 +24,7 @@ import pyarrow.parquet as pq
 import vk
 from vk.config import VbocDatasetConfig
 from vk.files import sha256_file
-from vk.vboc import INPUT_COLUMNS, VbocSolver, roll_pitch_range, sample_problem
+from vk.viability.vboc import INPUT_COLUMNS, VbocSolver, roll_pitch_range, sample_problem
 
 __all__ = [
     "INPUT_COLUMNS",
@@ -223,7 +223,7 @@ def plot_dataset(folder: str | os.PathLike) -> Path:
     """``report.png`` in a dataset folder: gamma, solve time and iterations histograms, success by status."""
     import matplotlib.pyplot as plt
 
-    from vk import plotting  # noqa: F401  (selects the Agg backend)
+    from vk.service import plotting  # noqa: F401  (selects the Agg backend)
 
     folder = Path(folder)
     manifest = read_manifest(folder)

@@ -21,13 +21,13 @@ import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
 
-from vk.boxes import Box
 from vk.config import SuccessConfig
 from vk.files import atomic_write_text
-from vk.layouts import Layout
-from vk.metrics import describe_success
-from vk.plotting import draw_scene  # also selects the Agg backend
+from vk.geometry.boxes import Box
+from vk.geometry.layouts import Layout
 from vk.service.flight_plots import _checked, _off_nominal_spans, _sphere
+from vk.service.plotting import draw_scene  # also selects the Agg backend
+from vk.simulation.metrics import describe_success
 
 __all__ = [
     "OUTCOMES",

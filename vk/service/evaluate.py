@@ -14,7 +14,7 @@ Every check that can fail on bad input runs before anything is written: the layo
 tracking server, the variants' MPC presets and plants, the model reference (resolved and
 loaded) and, for an existing output folder, that it holds this config.  A refused
 evaluation leaves no output folder, so the corrected re-run is not refused as "another config".
-Success is :func:`vk.metrics.at_goal` with the config's ``success`` (stated in the summary as
+Success is :func:`vk.simulation.metrics.at_goal` with the config's ``success`` (stated in the summary as
 ``success_criterion`` and in the report).
 """
 
@@ -34,8 +34,8 @@ import pandas as pd
 
 from vk.config import ConfigError, EvalConfig, load_mpc, load_plant
 from vk.files import atomic_write_text, json_default
-from vk.layouts import Layout, load_layouts, write_layouts
-from vk.metrics import aggregate, episode_metrics
+from vk.geometry.layouts import Layout, load_layouts, write_layouts
+from vk.simulation.metrics import aggregate, episode_metrics
 
 __all__ = ["EpisodeRunner", "build_layouts", "episode_id", "eval_dir", "evaluate"]
 
@@ -49,7 +49,7 @@ def episode_id(layout: Layout, variant_name: str) -> str:
 
 def build_layouts(cfg: EvalConfig) -> list[Layout]:
     """The config's layouts (generated families, then the layout file), validated; names unique."""
-    from vk.layout_gen import generate_family_set
+    from vk.geometry.generators import generate_family_set
 
     r = cfg.platform.safety_radius
     layouts: list[Layout] = []
@@ -104,8 +104,8 @@ class EpisodeRunner:
         return self._mpc_cfgs[variant.name]
 
     def _controller(self, variant):
-        from vk.abort import SafeAbort
-        from vk.mpc import MpcController
+        from vk.control.abort import SafeAbort
+        from vk.control.mpc import MpcController
 
         if variant.name not in self._controllers:
             mpc_cfg = self.mpc_config(variant)
@@ -115,7 +115,7 @@ class EpisodeRunner:
         return self._controllers[variant.name]
 
     def _plant(self, name: str, ts: float):
-        from vk.simulation import Plant
+        from vk.simulation.plant import Plant
 
         if (name, ts) not in self._plants:
             self._plants[name, ts] = Plant(self.cfg.platform, load_plant(name), ts, np.zeros(12))
@@ -145,7 +145,7 @@ class EpisodeRunner:
 
     def run(self, layout: Layout, variant, seed: int) -> tuple[dict, pd.DataFrame]:
         """One episode: (episodes-table row, per-step table)."""
-        from vk.simulation import closed_loop
+        from vk.simulation.loop import closed_loop
 
         t0 = time.perf_counter()
         goal = np.array(layout.goal, dtype=float)
@@ -182,7 +182,7 @@ def _ray_worker():
     @ray.remote(num_cpus=1)
     class EpisodeWorker:
         def __init__(self, cfg_json: str, kernel_files: dict[str, bytes] | None):
-            from vk.kernel import Kernel
+            from vk.viability.kernel import Kernel
 
             cfg = EvalConfig.model_validate_json(cfg_json)
             kernel = None

@@ -24,13 +24,13 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from vk.abort import SafeAbort
-from vk.boxes import ObstacleSet
 from vk.config import MpcConfig, PlantConfig, ScenarioConfig, SuccessConfig
+from vk.control.abort import SafeAbort
+from vk.control.mpc import MpcController
 from vk.files import atomic_write_text
-from vk.metrics import DEFAULT_SUCCESS, at_goal, describe_success
-from vk.mpc import MpcController
+from vk.geometry.boxes import ObstacleSet
 from vk.simulation import STATE_COLUMNS, Plant, closed_loop
+from vk.simulation.metrics import DEFAULT_SUCCESS, at_goal, describe_success
 
 __all__ = [
     "FLIGHT_FILES",
@@ -113,8 +113,8 @@ def summarize(
     prepare_ms: float = float("nan"),
     success: SuccessConfig = DEFAULT_SUCCESS,
 ) -> dict:
-    """Outcome of a flight: target reached (:func:`vk.metrics.at_goal` with ``success``, which is stated in the
-    summary as ``success_criterion``), clearance, infeasibility, abort, solve times (ms)."""
+    """Outcome of a flight: target reached (:func:`vk.simulation.metrics.at_goal` with ``success``, which is
+    stated in the summary as ``success_criterion``), clearance, infeasibility, abort, solve times (ms)."""
     err = float(np.linalg.norm(final_state[:3] - target[:3]))
     speed = float(np.linalg.norm(final_state[6:12]))
     solved = df[df["mode"].isin(["nominal", "backup", "no_plan", "unsupervised"])]

@@ -22,8 +22,8 @@ import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
 
-from vk.boxes import Box, ObstacleSet
-from vk.plotting import draw_scene  # also selects the Agg backend
+from vk.geometry.boxes import Box, ObstacleSet
+from vk.service.plotting import draw_scene  # also selects the Agg backend
 
 __all__ = ["FLIGHT_COLUMNS", "plot_snapshots", "plot_solve_times", "plot_tracking", "write_flight_figures"]
 

@@ -56,7 +56,7 @@ class ShardWorker:
     """Holds one VBOC solver (built once, its NLP compiled or loaded from the cache) and solves shards with it."""
 
     def __init__(self, config_json: str):
-        from vk.vboc import VbocSolver
+        from vk.viability.vboc import VbocSolver
 
         self.cfg = VbocDatasetConfig.model_validate_json(config_json)
         self.solver = VbocSolver(self.cfg.platform, self.cfg.ocp)

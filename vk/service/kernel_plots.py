@@ -6,9 +6,9 @@ from pathlib import Path
 
 import numpy as np
 
-from vk.kernel import Kernel
 from vk.service.slice import plot_slice
-from vk.vboc import slice_problems
+from vk.viability.kernel import Kernel
+from vk.viability.vboc import slice_problems
 
 __all__ = ["slice_background", "write_plots"]
 
@@ -31,7 +31,7 @@ def write_plots(out: Path, kernel: Kernel, X: np.ndarray, gamma: np.ndarray, his
     """Write the PNGs into ``out``; returns their paths."""
     import matplotlib.pyplot as plt
 
-    from vk import plotting  # noqa: F401  (selects the Agg backend)
+    from vk.service import plotting  # noqa: F401  (selects the Agg backend)
 
     phi = kernel(X)
     files = []

@@ -19,7 +19,7 @@ import tempfile
 from pathlib import Path
 from urllib.parse import urlsplit, urlunsplit
 
-from vk.kernel import Kernel
+from vk.viability.kernel import Kernel
 
 __all__ = [
     "SHIPPED",

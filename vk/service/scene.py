@@ -14,11 +14,11 @@ from pathlib import Path
 
 import numpy as np
 
-from vk.boxes import ObstacleSet
 from vk.config import ScenarioConfig
-from vk.equilibria import hover_input, max_hover_tilt
-from vk.platforms.hexarotor import hexarotor_model
-from vk.shrinking import greedy_box
+from vk.geometry.boxes import ObstacleSet
+from vk.geometry.shrinking import greedy_box
+from vk.model.equilibria import hover_input, max_hover_tilt
+from vk.model.hexarotor import hexarotor_model
 
 __all__ = ["default_out_dir", "run_scene"]
 
@@ -48,7 +48,7 @@ def _box_record(g, r: float) -> dict:
 
 def run_scene(scenario: ScenarioConfig, out_dir: str | Path) -> dict:
     """Compute and draw the scenario's geometry into ``out_dir`` (must not hold a previous run)."""
-    from vk.plotting import draw_scene  # matplotlib only when drawing
+    from vk.service.plotting import draw_scene  # matplotlib only when drawing
 
     out = Path(out_dir)
     if (out / "summary.json").exists():

@@ -15,7 +15,7 @@ import pandas as pd
 
 from vk.config import VbocDatasetConfig
 from vk.service.datasets import INPUT_COLUMNS
-from vk.vboc import VbocSolver, slice_problems
+from vk.viability.vboc import VbocSolver, slice_problems
 
 __all__ = ["plot_slice", "run_slice", "slice_frame"]
 
@@ -56,7 +56,7 @@ def plot_slice(df: pd.DataFrame, b_max: float, r: float, background=None):
     """Fig. 2: OCP points (black) on the (y0, v_y) plane; ``background(y, v) -> viable`` shades a model's set."""
     import matplotlib.pyplot as plt
 
-    from vk import plotting  # noqa: F401  (selects the Agg backend)
+    from vk.service import plotting  # noqa: F401  (selects the Agg backend)
 
     fig, ax = plt.subplots(figsize=(7, 4.5))
     up = df[df["direction"] > 0].sort_values("y0")

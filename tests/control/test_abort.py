@@ -1,0 +1,138 @@
+"""The safe-abort supervisor follows the paper's counter rules exactly (Sec. IV-B)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vk.config import PlantConfig, load_mpc, load_scenario
+from vk.control.abort import Mode, SafeAbort
+from vk.control.mpc import MpcController
+from vk.geometry.boxes import ObstacleSet
+from vk.service.models import load_kernel
+from vk.simulation import Plant, closed_loop
+
+
+@pytest.fixture(scope="module")
+def setup():
+    scenario = load_scenario("paper")
+    cfg = load_mpc("paper")
+    mpc = MpcController(cfg, scenario.platform, np.array(scenario.target), scenario.box, load_kernel("shipped"))
+    return scenario, cfg, mpc, ObstacleSet.from_specs(scenario.obstacles)
+
+
+def fly(setup, infeasible, steps):
+    scenario, cfg, mpc, obstacles = setup
+    sup = SafeAbort(mpc, cfg.abort)
+    mpc.force_infeasible = infeasible
+    plant = Plant(scenario.platform, PlantConfig(), cfg.ts, np.zeros(12))
+    plans = []
+
+    def keep(k, rec):
+        plans.append(sup.plan)
+
+    recs = closed_loop(sup, plant, obstacles, steps, keep, scenario.platform.safety_radius)
+    mpc.force_infeasible = None
+    return sup, plant, recs, plans
+
+
+def test_short_infeasibility_plays_the_stored_plan_then_resets(setup):
+    N = setup[2].horizon
+    bad = set(range(10, 25))  # 15 < N infeasible solves
+    _, _, recs, plans = fly(setup, lambda k: k in bad, 40)
+    for k, rec in enumerate(recs):
+        if k in bad:
+            c = k - 9
+            assert rec["mode"] == "backup" and rec["counter"] == c
+            # the input applied is the stored plan's c-th input: the plan of the last feasible step (9)
+            np.testing.assert_allclose(rec["u"], plans[9].U[c])
+        else:
+            assert rec["mode"] == "nominal" and rec["counter"] == 0
+    assert recs[10]["transition"] == "nominal->backup" and recs[25]["transition"] == "backup->nominal"
+    # the abort plan is requested at the first infeasible step and logged once, when it is ready
+    assert recs[10]["abort_status"] in ("pending", "Solve_Succeeded")
+    logged = [k for k, r in enumerate(recs) if np.isfinite(r["abort_ms"])]
+    assert len(logged) == 1 and 10 <= logged[0] < 25
+    assert all(r["clearance"] > 0 for r in recs)
+    assert N > len(bad)
+
+
+def test_n_infeasible_steps_trigger_the_abort_which_ends_at_rest(setup):
+    scenario, cfg, mpc, _ = setup
+    N, M = mpc.horizon, cfg.abort.horizon
+    start = 20
+    sup, plant, recs, plans = fly(setup, lambda k: k >= start, start + N + M + 15)
+    modes = [r["mode"] for r in recs]
+    assert modes[:start] == ["nominal"] * start
+    assert modes[start : start + N - 1] == ["backup"] * (N - 1)
+    assert [r["counter"] for r in recs[start : start + N - 1]] == list(range(1, N))
+    assert modes[start + N - 1] == "abort" and recs[start + N - 1]["counter"] == N
+    assert modes[start + N - 1 : start + N - 1 + M] == ["abort"] * M
+    assert set(modes[start + N - 1 + M :]) == {"hold"}
+    assert sup.abort_plan.success
+    # the abort plan starts where the stored plan ended and stays in that plan's box
+    np.testing.assert_allclose(sup.abort_plan.X[0], plans[start - 1].X[-1])
+    e = sup.abort_plan.box.eroded(scenario.platform.safety_radius)
+    assert np.all(sup.abort_plan.X[:, :3] >= e.lo - 1e-6) and np.all(sup.abort_plan.X[:, :3] <= e.hi + 1e-6)
+    # ends at rest without collision
+    assert np.linalg.norm(plant.x[6:12]) < 0.02
+    assert min(r["clearance"] for r in recs) > 0
+    assert sup.mode is Mode.HOLD
+
+
+def test_infeasible_before_any_plan_is_reported(setup):
+    recs = fly(setup, lambda k: k < 2, 4)[2]
+    assert [r["mode"] for r in recs] == ["no_plan", "no_plan", "nominal", "nominal"]
+    assert all(r["status"] == "infeasible" for r in recs[:2])
+
+
+def test_supervisor_off_is_the_plain_mpc(setup):
+    scenario, cfg, mpc, obstacles = setup
+    off = SafeAbort(mpc, cfg.abort.model_copy(update={"enabled": False}))
+    mpc.force_infeasible = lambda k: k == 1
+    try:
+        plant = Plant(scenario.platform, PlantConfig(), cfg.ts, np.zeros(12))
+        recs = closed_loop(off, plant, obstacles, 3, None, scenario.platform.safety_radius)
+    finally:
+        mpc.force_infeasible = None
+    assert [r["mode"] for r in recs] == ["nominal", "unsupervised", "nominal"]
+
+
+def test_background_abort_solve_gives_the_same_plan_as_inline(setup):
+    scenario, cfg, mpc, obstacles = setup
+    N = mpc.horizon
+    plans = []
+    for background in (True, False):
+        sup = SafeAbort(mpc, cfg.abort.model_copy(update={"background": background}))
+        mpc.force_infeasible = lambda k: k >= 5
+        try:
+            plant = Plant(scenario.platform, PlantConfig(), cfg.ts, np.zeros(12))
+            recs = closed_loop(sup, plant, obstacles, 5 + N + 2, None, scenario.platform.safety_radius)
+        finally:
+            mpc.force_infeasible = None
+            sup.close()
+        assert recs[-1]["mode"] == "abort"
+        plans.append(sup.abort_plan)
+    np.testing.assert_array_equal(plans[0].X, plans[1].X)
+    np.testing.assert_array_equal(plans[0].U, plans[1].U)
+
+
+def test_feedback_backup_tracks_the_stored_plan_under_mismatch(setup):
+    """A heavier, weaker vehicle drifts off a replayed plan; LQR feedback keeps it on the plan."""
+    scenario, cfg, mpc, obstacles = setup
+    errors = {}
+    for backup in ("open_loop", "feedback"):
+        sup = SafeAbort(mpc, cfg.abort.model_copy(update={"backup": backup}))
+        mpc.force_infeasible = lambda k: k >= 10
+        try:
+            plant = Plant(scenario.platform, PlantConfig(mass_scale=1.1, thrust_scale=0.95), cfg.ts, np.zeros(12))
+            recs = closed_loop(sup, plant, obstacles, 40, None, scenario.platform.safety_radius)
+        finally:
+            mpc.force_infeasible = None
+            sup.close()
+        assert [r["mode"] for r in recs[10:]] == ["backup"] * 30
+        plan = sup.plan  # the plan of step 9, played from step 10 on
+        errors[backup] = np.linalg.norm(plant.x[:3] - plan.X[31, :3])  # after step 39 the state should be X[31]
+        assert all(np.all(r["u"] >= 0) and np.all(r["u"] <= mpc.u_max) for r in recs)
+    assert errors["feedback"] < 0.3 * errors["open_loop"]
+    assert errors["open_loop"] > 0.05  # the mismatch is real

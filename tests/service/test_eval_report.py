@@ -1,0 +1,263 @@
+"""Evaluation report: figures, report.md and report.html on a synthetic evaluation (2 variants x 2 families x 6)."""
+
+from __future__ import annotations
+
+import html
+import math
+
+import matplotlib.pyplot as plt
+import numpy as np
+import pandas as pd
+import pytest
+
+from vk.config import ObstacleSpec
+from vk.geometry.layouts import Layout
+from vk.service.eval_report import (
+    OUTCOMES,
+    plot_episode,
+    plot_solve_times,
+    plot_time_to_goal,
+    worst_episodes,
+    write_report,
+)
+
+R = 0.557
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+VARIANTS = ("kernel+abort", "none <no abort>")
+FAMILIES = ("clutter", "gap")
+#: outcomes of the 6 layouts per family, per variant (cycled)
+PLAN = {
+    VARIANTS[0]: ["success", "success", "success", "abort-triggered", "success", "timeout"],
+    VARIANTS[1]: ["success", "collision", "infeasible-stop", "success", "collision", "success"],
+}
+MISSING = "none-gap-3"  # the second-worst of the second variant (a collision): its steps file is not written
+
+
+def _layouts() -> dict[str, Layout]:
+    out = {}
+    for fam in FAMILIES:
+        for i in range(6):
+            name = f"{fam}-{i}"
+            obstacles = (ObstacleSpec(center=(1.0, 0.6 + 0.1 * i, 2.5), size=(0.8, 0.8, 0.8)),)
+            out[name] = Layout(name=name, start=(0, 0, 0), goal=(2, 0, 5), obstacles=obstacles, family=fam)
+    return out
+
+
+def _episodes() -> pd.DataFrame:
+    rows = []
+    for v, tag in zip(VARIANTS, ("kernel", "none"), strict=True):
+        for fam in FAMILIES:
+            for i in range(6):
+                outcome = PLAN[v][i] if fam == "clutter" else PLAN[v][(i + 1) % 6]
+                eid = f"{tag}-{fam}-{i}"
+                clearance = -0.05 - 0.01 * i if outcome == "collision" else 0.1 + 0.05 * i + (fam == "gap") * 0.02
+                # a collision that passed the goal first keeps a finite time: it must not count as reached
+                t_goal = 3.0 + 0.2 * i if outcome == "success" or (outcome == "collision" and i == 1) else math.nan
+                rows.append(
+                    {
+                        "episode_id": eid,
+                        "layout": f"{fam}-{i}",
+                        "family": fam,
+                        "variant": v,
+                        "terminal": tag,
+                        "abort": tag == "kernel",
+                        "plant": "nominal",
+                        "reachable": None,
+                        "outcome": outcome,
+                        "reason": "hit box <3> & stopped" if outcome == "collision" else "",
+                        "min_clearance_m": clearance,
+                        "time_to_goal_s": t_goal,
+                        "final_position_error_m": 0.01 if outcome == "success" else 1.5,
+                        "steps": 150,
+                    }
+                )
+    return pd.DataFrame(rows)
+
+
+def _entry(count: int, n: int) -> dict:
+    """Count, rate and a Wilson 95 % interval (any interval would do: the report shows it as given)."""
+    p, z = count / n, 1.96
+    centre, half = (p + z * z / (2 * n)) / (1 + z * z / n), z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+    half /= 1 + z * z / n
+    return {"count": count, "rate": p, "ci95": [max(centre - half, 0.0), min(centre + half, 1.0)]}
+
+
+def _outcomes(df: pd.DataFrame) -> dict:
+    return {o: _entry(int((df["outcome"] == o).sum()), len(df)) for o in OUTCOMES}
+
+
+def _summary(ep: pd.DataFrame) -> dict:
+    variants, by_family = {}, {}
+    for v, d in ep.groupby("variant", sort=False):
+        c = d["min_clearance_m"]
+        variants[v] = {
+            "n": len(d),
+            "outcomes": _outcomes(d),
+            "min_clearance_m": {"min": c.min(), "p5": c.quantile(0.05), "median": c.median()},
+            "solve_ms": {"median": 4.25, "p99": 17.5, "max": 31.0},
+            "time_to_goal_s_median": d["time_to_goal_s"].median(),
+        }
+        by_family[v] = {f: {"n": len(g), "outcomes": _outcomes(g)} for f, g in d.groupby("family")}
+    return {
+        "variants": variants,
+        "by_family": by_family,
+        "config": {"dt": 0.02, "horizon": 30},
+        "success_criterion": {"position": 0.3, "speed": 0.4},
+        "model": "kernel-model@v3",
+        "episodes_per_core_minute": 12.34,
+        "wall_s": 98.7,
+    }
+
+
+def _steps(layout: Layout, seed: int, n: int = 120) -> pd.DataFrame:
+    """A straight flight start -> goal passing near the obstacle; the last 20 steps in abort mode."""
+    rng = np.random.default_rng(seed)
+    s = np.linspace(0, 1, n)[:, None]
+    P = np.asarray(layout.start) + s * (np.asarray(layout.goal) - np.asarray(layout.start))
+    V = np.gradient(P, 0.02, axis=0)
+    df = pd.DataFrame({"t": 0.02 * np.arange(n), "step": np.arange(n)})
+    for i, a in enumerate("xyz"):
+        df[f"p_{a}"], df[f"v_{a}"] = P[:, i], V[:, i]
+        df[f"box_lo_{a}"], df[f"box_hi_{a}"] = P[:, i] - 0.8, P[:, i] + 0.8
+    df["mode"] = ["nominal"] * (n - 20) + ["abort"] * 20
+    df["solve_ms"] = rng.lognormal(np.log(4.0), 0.5, n)
+    df.loc[0, "solve_ms"] = np.nan  # an untimed step
+    return df
+
+
+@pytest.fixture(scope="module")
+def evaluation(tmp_path_factory):
+    root = tmp_path_factory.mktemp("eval")
+    steps_dir = root / "steps"
+    steps_dir.mkdir()
+    ep, layouts = _episodes(), _layouts()
+    for k, row in enumerate(ep.itertuples()):
+        if row.episode_id != MISSING:
+            _steps(layouts[row.layout], k).to_parquet(steps_dir / f"{row.episode_id}.parquet")
+    summary = _summary(ep)
+    files = write_report(root / "report", ep, summary, layouts, steps_dir, r=R)
+    return {"ep": ep, "summary": summary, "layouts": layouts, "steps": steps_dir, "files": files}
+
+
+def test_worst_episodes_puts_collisions_first():
+    ep = _episodes()
+    worst = worst_episodes(ep, k=3)
+    assert list(worst["variant"].unique()) == list(VARIANTS) and len(worst) == 6
+    none = worst[worst["variant"] == VARIANTS[1]]
+    assert list(none["episode_id"]) == ["none-clutter-4", MISSING, "none-clutter-1"]  # deepest overlap first
+    kernel = worst[worst["variant"] == VARIANTS[0]]
+    assert list(kernel["episode_id"]) == ["kernel-clutter-0", "kernel-gap-0", "kernel-clutter-1"]
+    # a collision between control steps can leave a positive recorded clearance: it still ranks first
+    ep.loc[ep["episode_id"] == "none-clutter-1", "min_clearance_m"] = 0.5
+    none = worst_episodes(ep, k=4).query("variant == @VARIANTS[1]")
+    assert list(none["outcome"]) == ["collision"] * 4 and none["episode_id"].iloc[-1] == "none-clutter-1"
+
+
+def test_time_to_goal_cdf_tops_out_at_success_share():
+    ep = _episodes()
+    fig = plot_time_to_goal(ep)
+    try:
+        lines = fig.axes[0].get_lines()
+        assert len(lines) == len(VARIANTS)
+        for v, line in zip(VARIANTS, lines, strict=True):
+            d = ep[ep["variant"] == v]
+            y = np.asarray(line.get_ydata(), float)
+            assert y[-1] == pytest.approx((d["outcome"] == "success").mean())
+            assert np.all(np.diff(y) >= 0) and y[0] == 0
+        assert not math.isclose(
+            lines[1].get_ydata()[-1], np.isfinite(ep["time_to_goal_s"][ep["variant"] == VARIANTS[1]]).mean()
+        )
+    finally:
+        plt.close(fig)
+
+
+def test_report_files_are_pngs_and_reports(evaluation):
+    files = evaluation["files"]
+    for name in ("outcomes.png", "clearance.png", "time_to_goal.png", "solve_times.png", "report.md", "report.html"):
+        assert name in files and files[name].is_file(), name
+    pngs = [n for n in files if n.endswith(".png")]
+    assert len([n for n in pngs if n.startswith("worst-")]) == 5  # 6 worst, one without steps file
+    for n in pngs:
+        data = files[n].read_bytes()
+        assert data[:8] == PNG_MAGIC and len(data) > 10_000, n
+    assert not list(files["report.md"].parent.glob(".*.tmp"))  # no temp files left behind
+
+
+def test_report_md_content(evaluation):
+    md = evaluation["files"]["report.md"].read_text()
+    summary, ep = evaluation["summary"], evaluation["ep"]
+    for v, s in summary["variants"].items():
+        assert v in md
+        for o in ("success", "collision"):
+            e = s["outcomes"][o]
+            assert f"{100 * e['rate']:.1f} % [{100 * e['ci95'][0]:.1f}, {100 * e['ci95'][1]:.1f}]" in md, (v, o)
+    gap = summary["by_family"][VARIANTS[1]]["gap"]["outcomes"]["collision"]
+    assert f"{100 * gap['rate']:.1f} % [{100 * gap['ci95'][0]:.1f}" in md
+    assert "kernel-model@v3" in md and "12.34" in md and "clutter 6" in md and f"Episodes: {len(ep)}" in md
+    for eid in worst_episodes(ep)["episode_id"]:
+        assert eid in md
+        linked = f"(worst-{eid}.png)" in md
+        assert linked == (eid != MISSING), eid
+    for name in ("outcomes.png", "clearance.png", "time_to_goal.png", "solve_times.png"):
+        assert f"]({name})" in md
+    assert f"Steps files missing (skipped): {MISSING}" in md and f"worst episode {MISSING}: no steps file" in md
+    assert "r-sphere overlapped an obstacle" in md
+    # the success criterion the summary states, in words (in the HTML too)
+    assert "success = no collision and the final state within 0.3 m of the goal with twist norm <= 0.4" in md
+    assert "within 0.3 m of the goal with twist norm &lt;= 0.4" in evaluation["files"]["report.html"].read_text()
+
+
+def test_the_reading_guide_names_the_criterion_it_is_given():
+    from vk.service.eval_report import _how_to_read
+
+    via_config = {"config": {"success": {"position": 0.2, "speed": 0.5}}}  # an older summary: the config's
+    assert "within 0.2 m of the goal with twist norm <= 0.5" in _how_to_read(via_config)
+    assert "within 0.1 m" in _how_to_read({"success_criterion": {"position": 0.1, "speed": 1.0}})
+    assert "states no criterion" in _how_to_read({})
+
+
+def test_report_html_is_standalone_and_escaped(evaluation):
+    files = evaluation["files"]
+    page = files["report.html"].read_text()
+    assert page.count('<img src="data:image/png;base64,') == len([n for n in files if n.endswith(".png")])
+    assert "<no abort>" not in page and html.escape("none <no abort>") in page
+    assert "hit box <3>" not in page and html.escape("hit box <3> & stopped") in page
+    assert 'src="outcomes.png"' not in page and "](" not in page
+
+
+def test_solve_times_cdf_reads_steps_files(evaluation, tmp_path):
+    ep = evaluation["ep"]
+    fig = plot_solve_times(evaluation["steps"], ep)
+    try:
+        ax = fig.axes[0]
+        assert ax.get_xscale() == "log" and "1 steps file(s) missing" in ax.get_title()
+        curves = [ln for ln in ax.get_lines() if ln.get_label().startswith(VARIANTS)]
+        assert [ln.get_label() for ln in curves] == [
+            f"{VARIANTS[0]} ({12 * 119} steps)",
+            f"{VARIANTS[1]} ({11 * 119} steps)",
+        ]
+        assert any(np.allclose(ln.get_xdata(), 20.0) for ln in ax.get_lines())  # the sampling period
+    finally:
+        plt.close(fig)
+
+
+def test_plot_episode_colours_modes(evaluation, tmp_path):
+    layout = evaluation["layouts"]["gap-2"]
+    fig = plot_episode(_steps(layout, 0), layout, R, tmp_path / "e.png", title="x")
+    try:
+        labels = [ln.get_label() for ln in fig.axes[0].get_lines()]
+        assert "nominal" in labels and "abort" in labels
+        assert (tmp_path / "e.png").read_bytes()[:8] == PNG_MAGIC
+    finally:
+        plt.close(fig)
+    with pytest.raises(ValueError, match="mode"):
+        plot_episode(_steps(layout, 0).drop(columns="mode"), layout, R)
+
+
+def test_validation(tmp_path):
+    ep = _episodes()
+    with pytest.raises(ValueError, match="min_clearance_m, time_to_goal_s"):
+        write_report(tmp_path, ep.drop(columns=["min_clearance_m", "time_to_goal_s"]), _summary(ep), {}, tmp_path)
+    with pytest.raises(ValueError, match="no episodes"):
+        write_report(tmp_path, ep.iloc[:0], _summary(ep), {}, tmp_path)
+    assert not list(tmp_path.iterdir())  # nothing written before the check

@@ -1,0 +1,212 @@
+"""The kernel as data: numpy evaluation, the CasADi twin against torch, storage without pickle."""
+
+import json
+import re
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+import pytest
+import torch
+from helpers import absolute_paths
+
+from vk.config import KernelArchConfig
+from vk.viability.kernel import Kernel, KernelFormatError, feature_params
+from vk.viability.training import KernelNet
+
+ARCHS = [
+    KernelArchConfig(width=48, depth=2, activation="gelu", output="exp"),
+    KernelArchConfig(width=32, depth=3, activation="silu", output="softplus"),
+    KernelArchConfig(width=16, depth=1, activation="tanh", output="exp"),
+    KernelArchConfig(width=24, depth=2, activation="softplus", output="softplus"),
+    KernelArchConfig(width=24, depth=2, activation="relu", output="exp"),
+    KernelArchConfig(width=40, depth=2, activation="gelu", output="exp", features="physics"),
+    KernelArchConfig(width=20, depth=1, activation="silu", output="softplus", features="physics"),
+]
+PHYSICS = feature_params("physics", r=0.557, dt=0.04, horizon=25, att_max=np.radians(60))
+
+
+def random_net(arch: KernelArchConfig, seed: int = 0) -> KernelNet:
+    rng = np.random.default_rng(seed)
+    torch.manual_seed(seed)
+    features = PHYSICS if arch.features == "physics" else None
+    nf = 27 if features else 15
+    net = KernelNet(arch, rng.normal(size=nf) * 0.1, rng.uniform(0.3, 2.0, nf), 1.2, 0.7, features)
+    return net.double().eval()
+
+
+def inputs(n: int, seed: int = 1) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    d = rng.normal(size=(n, 6))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    b = np.column_stack([rng.uniform(-2, -0.56, n) if i % 2 == 0 else rng.uniform(0.56, 2, n) for i in range(6)])
+    return np.column_stack([rng.uniform(-0.3, 0.3, (n, 2)), rng.uniform(-np.pi, np.pi, n), d, b])
+
+
+def torch_value_and_grad(net: KernelNet, X: np.ndarray):
+    x = torch.tensor(X, dtype=torch.float64, requires_grad=True)
+    y = net(x)
+    y.sum().backward()
+    return y.detach().numpy(), x.grad.numpy()
+
+
+@pytest.mark.parametrize("arch", ARCHS, ids=lambda a: f"{a.depth}x{a.width}-{a.activation}-{a.output}")
+def test_numpy_matches_torch_values_and_gradients(arch):
+    net = random_net(arch)
+    kernel = net.to_kernel()
+    X = inputs(64)
+    phi_t, grad_t = torch_value_and_grad(net, X)
+    phi, grad = kernel.value_and_grad(X)
+    np.testing.assert_allclose(phi, phi_t, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(kernel(X), phi_t, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(grad, grad_t, rtol=1e-9, atol=1e-12)
+    assert kernel(X[0]) == pytest.approx(phi_t[0], rel=1e-12)
+
+
+@pytest.mark.parametrize("arch", ARCHS, ids=lambda a: f"{a.depth}x{a.width}-{a.activation}-{a.output}")
+@pytest.mark.parametrize("explicit", [True, False], ids=["hand-jacobian", "casadi-ad"])
+def test_casadi_twin_matches_torch_to_1e6_with_gradients(arch, explicit):
+    net = random_net(arch, seed=3)
+    kernel = net.to_kernel()
+    X = inputs(40, seed=4)
+    phi_t, grad_t = torch_value_and_grad(net, X)
+    f = kernel.casadi(explicit_jacobian=explicit)
+    x = ca.MX.sym("x", 15)
+    jac = ca.Function("J", [x], [ca.jacobian(f(x), x)])
+    phi_c = np.array([float(f(v)) for v in X])
+    grad_c = np.array([np.asarray(jac(v)).ravel() for v in X])
+    np.testing.assert_allclose(phi_c, phi_t, rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(grad_c, grad_t, rtol=1e-6, atol=1e-9)
+    # inside a symbolic graph too (as the MPC uses it): a function of a function of x
+    y = ca.MX.sym("y", 15)
+    g = ca.Function("g", [y], [ca.gradient(f(2 * y) ** 2, y)])
+    v = X[0] / 2
+    expected = 2 * phi_t[0] * 2 * grad_t[0]
+    np.testing.assert_allclose(np.asarray(g(v)).ravel(), expected, rtol=1e-6, atol=1e-9)
+
+
+def test_the_hand_jacobian_is_what_casadi_differentiates():
+    """Corrupting the hand-written Jacobian changes CasADi's derivative: it is really used."""
+    net = random_net(ARCHS[0])
+    kernel = net.to_kernel()
+    f = kernel.casadi(explicit_jacobian=True)
+    x = ca.MX.sym("x", 15)
+    fake = ca.Function("jac_phi", [x, ca.MX.sym("o")], [ca.DM.ones(1, 15) * 7.0])
+    f_fake = ca.Function("phi", [x], [f(x)], {"custom_jacobian": fake, "jac_penalty": 0})
+    y = ca.MX.sym("y", 15)
+    v = inputs(1)[0] / 2
+    for fn, expected in ((f, None), (f_fake, 7.0)):
+        J = ca.Function("J", [y], [ca.jacobian(fn(2 * y), y)])  # a composition, as in the MPC's constraint
+        if expected is None:  # the true hand Jacobian agrees with numpy
+            np.testing.assert_allclose(np.asarray(J(v)).ravel(), 2 * kernel.value_and_grad(2 * v)[1], rtol=1e-9)
+        else:
+            np.testing.assert_allclose(np.asarray(J(v)).ravel(), 2 * expected)
+
+
+def test_save_load_roundtrip_is_exact_and_pickle_free(tmp_path):
+    net = random_net(ARCHS[1]).float()
+    meta = {"dataset": {"horizon": 25, "dt": 0.04, "name": "x"}, "metrics": {"test": {"rmse": 0.1}}}
+    kernel = net.to_kernel(meta)
+    folder = kernel.save(tmp_path / "k")
+    assert sorted(p.name for p in folder.iterdir()) == ["kernel.json", "weights.safetensors"]
+    back = Kernel.load(folder)
+    X = inputs(30)
+    np.testing.assert_array_equal(back(X), kernel(X))  # float32 weights: the round trip is exact
+    assert back.horizon == 25 and back.dt == 0.04 and back.arch == kernel.arch
+    assert back.meta["metrics"]["test"]["rmse"] == 0.1
+    doc = json.loads((folder / "kernel.json").read_text())
+    assert doc["format"] == "vk-kernel/1" and doc["inputs"][0] == "eta_0" and len(doc["inputs"]) == 15
+    torch_back = KernelNet.from_kernel(back).double()
+    np.testing.assert_allclose(torch_back.predict(X), kernel(X), rtol=1e-12)
+    with pytest.raises(FileExistsError, match="never overwritten"):
+        kernel.save(folder)
+
+
+def test_corrupt_or_foreign_kernel_folders_are_rejected(tmp_path):
+    kernel = random_net(ARCHS[2]).to_kernel()
+    folder = kernel.save(tmp_path / "k")
+    with pytest.raises(KernelFormatError, match=r"no kernel\.json"):
+        Kernel.load(tmp_path)
+    weights = folder / "weights.safetensors"
+    data = bytearray(weights.read_bytes())
+    data[-3] ^= 0xFF
+    weights.write_bytes(bytes(data))
+    with pytest.raises(KernelFormatError, match="checksum mismatch"):
+        Kernel.load(folder)
+    doc = json.loads((folder / "kernel.json").read_text())
+    (folder / "kernel.json").write_text(json.dumps(doc | {"format": "pickle"}))
+    with pytest.raises(KernelFormatError, match="format must be"):
+        Kernel.load(folder)
+    (folder / "kernel.json").write_text(json.dumps(doc | {"architecture": {"width": -1, "depth": 2}}))
+    with pytest.raises(Exception, match="width"):
+        Kernel.load(folder)
+
+
+def test_physics_features_are_smooth_and_finite_outside_the_sampled_range():
+    kernel = random_net(ARCHS[5]).to_kernel()
+    X = inputs(200, seed=9)
+    X[:50, 9:15] *= 0.2  # boxes smaller than the safety radius: the position is outside the eroded box
+    X[50:100, 3:9] = 0.0  # zero direction
+    X[100:150, 0:2] = 1.3  # beyond the attitude bound
+    phi, grad = kernel.value_and_grad(X)
+    assert np.all(np.isfinite(phi)) and np.all(np.isfinite(grad))
+    # the gradient is the derivative: central differences along a random direction
+    rng = np.random.default_rng(0)
+    for x in X[::20]:
+        u = rng.normal(size=15)
+        h = 1e-6
+        fd = (kernel(x + h * u) - kernel(x - h * u)) / (2 * h)
+        assert fd == pytest.approx(kernel.value_and_grad(x)[1] @ u, rel=1e-4, abs=1e-7)
+
+
+def test_wrong_input_width_is_a_clear_error():
+    kernel = random_net(ARCHS[2]).to_kernel()
+    with pytest.raises(ValueError, match="15 columns"):
+        kernel(np.zeros((3, 14)))
+
+
+@pytest.mark.parametrize("arch", [ARCHS[0], ARCHS[5]], ids=["raw", "physics"])
+def test_the_numpy_backed_casadi_function_matches_torch(arch):
+    net = random_net(arch, seed=5)
+    kernel = net.to_kernel()
+    X = inputs(10, seed=6)
+    phi_t, grad_t = torch_value_and_grad(net, X)
+    f = kernel.casadi_callback()
+    y = ca.MX.sym("y", 15)
+    J = ca.Function("J", [y], [f(2 * y), ca.jacobian(f(2 * y), y)])
+    for v, p, g in zip(X, phi_t, grad_t, strict=True):
+        value, jac = J(v / 2)
+        assert float(value) == pytest.approx(p, rel=1e-9)
+        np.testing.assert_allclose(np.asarray(jac).ravel(), 2 * g, rtol=1e-8, atol=1e-12)
+
+
+def test_the_absolute_path_scan_finds_what_it_should():
+    assert absolute_paths({"a": "/data/x", "b": ["sqlite:////srv/m.db"], "c": {"d": "see /etc/x"}}) == [
+        "/data/x",
+        "sqlite:////srv/m.db",
+        "see /etc/x",
+    ]
+    assert absolute_paths({"e": "file:///srv/mlruns", "f": f"{Path.home()}x", "/g": 1, "h": "~/k"}) == [
+        "file:///srv/mlruns",
+        f"{Path.home()}x",
+        "/g",
+        "~/k",
+    ]
+    fine = {"path": "paper-1fd572141ada", "uri": "sqlite:///mlflow.db", "f": "experiments/train/paper.yaml"}
+    assert absolute_paths(fine | {"o": "phi: norm ||[v; omega]|| along d", "s": "http://127.0.0.1:5000"}) == []
+
+
+def test_the_shipped_kernel_names_no_absolute_path_and_its_commit():
+    from vk.service.models import SHIPPED, load_kernel
+
+    doc = json.loads((SHIPPED / "kernel.json").read_text())
+    assert absolute_paths(doc) == []
+    kernel = load_kernel()  # the weights' checksum verifies: re-stamping the metadata left them alone
+    assert kernel.meta["dataset"]["path"] == "paper-1fd572141ada"
+    assert kernel.meta["dataset"]["path"] == f"{doc['dataset']['name']}-{doc['dataset']['config_hash']}"
+    assert kernel.meta["mlflow"]["tracking_uri"] == "sqlite:///mlflow.db"
+    # the commit it was trained at, and honestly that the tree had local changes then
+    assert kernel.meta["code_version"] == "0.1.0+g5b212818cd81"
+    assert kernel.meta["code"]["commit"].startswith("5b212818cd81") and kernel.meta["code"]["dirty"] is True
+    restamped = kernel.meta["restamped"]
+    assert re.fullmatch(r"[0-9a-f]{40}", restamped["on_commit"]) and "without retraining" in restamped["note"]

@@ -1,0 +1,287 @@
+"""The safe-abort procedure (paper Sec. IV-B): a supervisor around the MPC.
+
+Modes and transitions, one control step at a time (N = MPC horizon):
+
+* ``nominal``: the MPC solve was feasible; its plan is stored, the counter c = 0, u = plan.U[0].
+* ``backup``: the solve was infeasible.  c <- c + 1 and, while c < N, the stored plan is
+  played on: u = plan.U[c].  An infeasible solve in this mode is retried once from the rest
+  of the stored plan, which the vehicle is following (the MPC's own last iterate may have
+  drifted from it); the step's solve time counts both.  A feasible solve before c reaches N resets c to 0 (``nominal``).
+  At the first infeasible step (c = 1) the abort plan is requested, N - 1 steps before it can
+  be needed, from the stored plan's terminal state x*_N, which the kernel constraint made
+  viable; it is solved on a background thread (IPOPT releases the GIL), so no control
+  period carries its ~100 ms, and logged (``abort_ms``) at the step it is ready.
+* ``abort``: c reached N, so the vehicle is at (about) x*_N: the abort plan is played, input by
+  input, for M steps.  It solves the abort OCP: from x*_N, stay in the stored plan's box, end
+  at rest (x_M = x_{M-1}).  The MPC is not solved again.
+* ``hold``: the abort plan has ended; its last input (an equilibrium input, since
+  x_M = x_{M-1}) is held.
+* ``no_plan``: infeasible before any feasible solve: there is nothing safe to play, and the
+  MPC's own first input is applied (reported, never hidden).
+
+With ``abort.enabled: false`` the supervisor is bypassed (the plain MPC of the baselines).
+With ``abort.backup: feedback`` (our extension; the paper replays open loop) the stored and
+abort plans are tracked: u = U_k + u_max K_k (X_k - x), with time-varying LQR gains along
+the plan's linearisation (the MPC's Q and R), computed once when the plan is first played.
+"""
+
+from __future__ import annotations
+
+import time
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
+from enum import StrEnum
+
+import casadi as ca
+import numpy as np
+
+from vk.config import AbortConfig
+from vk.control.mpc import MpcController, Plan
+from vk.control.ocp import NU, OcpProblem, stage_function
+from vk.geometry.boxes import Box, ObstacleSet
+from vk.model.dynamics import NX
+from vk.model.equilibria import hover_input
+
+__all__ = ["AbortOcp", "AbortPlan", "Mode", "SafeAbort"]
+
+
+class Mode(StrEnum):
+    NOMINAL = "nominal"
+    BACKUP = "backup"
+    ABORT = "abort"
+    HOLD = "hold"
+    NO_PLAN = "no_plan"
+
+
+@dataclass
+class AbortPlan:
+    """A solve of the abort OCP: states (M+1, 12), inputs (M, 6, Hz^2), the box it keeps to."""
+
+    X: np.ndarray
+    U: np.ndarray
+    box: Box
+    success: bool
+    status: str
+    solve_ms: float
+
+
+class AbortOcp:
+    """min sum ||x_k - x_s||_Q^2 + ||u_k - u_h||_R^2  s.t. dynamics, box, attitude, inputs, x_M = x_{M-1}.
+
+    x_s is rest at the start position with level attitude and the start yaw, u_h the level
+    hover input; the box is the greedy box eroded by r.  IPOPT (exact), built once.
+    """
+
+    def __init__(self, problem: OcpProblem, cfg: AbortConfig):
+        self.problem, self.cfg = problem, cfg
+        M = self.M = cfg.horizon
+        F = stage_function(problem.model, problem.ts, problem.substeps)
+        X, U = ca.SX.sym("X", NX, M + 1), ca.SX.sym("U", NU, M)
+        ref = ca.SX.sym("ref", NX)
+        self._uh = hover_input(problem.model) / problem.model.u_max
+        Q, R = ca.DM(problem.q), ca.DM(problem.r)
+        f = 0
+        for k in range(M + 1):
+            e = X[:, k] - ref
+            f += ca.dot(Q * e, e)
+            if k < M:
+                du = U[:, k] - self._uh
+                f += ca.dot(R * du, du)
+        gaps = F.map(M, "serial")(X[:, :M], U) - X[:, 1:]
+        g = ca.vertcat(ca.vec(gaps), X[:, M] - X[:, M - 1])
+        w = ca.veccat(X, U)
+        opts = {
+            "ipopt.print_level": 0,
+            "print_time": False,
+            "ipopt.sb": "yes",
+            "ipopt.tol": cfg.tol,
+            "ipopt.max_iter": cfg.max_iter,
+        }
+        self._nlp = ca.nlpsol("abort", "ipopt", {"x": w, "p": ref, "f": f, "g": g}, opts)
+        self._ng = g.numel()
+
+    def solve(self, x0: np.ndarray, box: Box) -> AbortPlan:
+        pb, M = self.problem, self.M
+        nX = NX * (M + 1)
+        lb, ub = np.full(nX + NU * M, -np.inf), np.full(nX + NU * M, np.inf)
+        Xi = np.arange(nX).reshape(M + 1, NX)
+        e = box.eroded(pb.radius)
+        lb[Xi[1:, 0:3]], ub[Xi[1:, 0:3]] = e.lo, e.hi
+        lb[Xi[1:, 3:5]], ub[Xi[1:, 3:5]] = -pb.attitude_max, pb.attitude_max
+        lb[Xi[0]], ub[Xi[0]] = x0, x0
+        lb[nX:], ub[nX:] = 0.0, 1.0
+        ref = np.zeros(NX)
+        ref[0:3], ref[5] = x0[0:3], x0[5]
+        guess = np.concatenate([np.tile(np.concatenate([x0[:6], np.zeros(6)]), M + 1), np.tile(self._uh, M)])
+        guess[:NX] = x0
+        t0 = time.perf_counter()
+        sol = self._nlp(x0=guess, p=ref, lbx=lb, ubx=ub, lbg=np.zeros(self._ng), ubg=np.zeros(self._ng))
+        ms = (time.perf_counter() - t0) * 1e3
+        st = self._nlp.stats()
+        w = np.asarray(sol["x"]).ravel()
+        X = w[:nX].reshape(M + 1, NX)
+        U = np.clip(w[nX:].reshape(M, NU), 0.0, 1.0) * pb.model.u_max
+        return AbortPlan(X, U, box, bool(st["success"]), str(st["return_status"]), ms)
+
+
+class SafeAbort:
+    """The supervisor: ``step(state, obstacles) -> (u, info)`` with the MPC inside (see module docstring)."""
+
+    def __init__(self, controller: MpcController, cfg: AbortConfig):
+        self.mpc, self.cfg = controller, cfg
+        self.N = controller.horizon
+        self.abort_ocp = AbortOcp(controller.problem, cfg) if cfg.enabled else None
+        # IPOPT releases the GIL: the abort OCP is solved beside the loop, not inside a control period
+        self._pool = ThreadPoolExecutor(1, thread_name_prefix="vk-abort") if cfg.enabled and cfg.background else None
+        self.reset()
+
+    def reset(self) -> None:
+        self.mode = Mode.NOMINAL
+        self.counter = 0
+        self.plan: Plan | None = None
+        self._forget_abort()
+        self.mpc.reset()
+
+    def _forget_abort(self) -> None:
+        """Drop the abort plan (a solve still running on the thread is discarded) and the tracking gains."""
+        self.abort_plan: AbortPlan | None = None
+        self._abort_future: Future | None = None
+        self._abort_logged = False
+        self._abort_index = 0
+        self._plan_gains: np.ndarray | None = None
+        self._abort_gains: np.ndarray | None = None
+
+    def close(self) -> None:
+        """Stop the background solver thread (an abort OCP being solved is left to finish)."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=False)
+
+    def _request_abort_plan(self) -> None:
+        """Start solving the abort OCP from the stored plan's terminal state, within its box."""
+        x, box = self.plan.X[-1].copy(), self.plan.box
+        if self._pool is None:
+            done: Future = Future()
+            done.set_result(self.abort_ocp.solve(x, box))
+            self._abort_future = done
+        else:
+            self._abort_future = self._pool.submit(self.abort_ocp.solve, x, box)
+
+    def _abort_plan_record(self, info: dict, wait: bool) -> None:
+        """Collect the abort plan when it is ready (or, with ``wait``, now) and log its solve once."""
+        if self.abort_plan is None and self._abort_future is not None and (wait or self._abort_future.done()):
+            try:
+                self.abort_plan = self._abort_future.result()
+            except Exception as exc:  # a failed abort solve is an outcome to log, not a crash of the loop
+                x, M = self.plan.X[-1], self.cfg.horizon
+                uh = hover_input(self.mpc.problem.model)
+                self.abort_plan = AbortPlan(
+                    np.tile(x, (M + 1, 1)), np.tile(uh, (M, 1)), self.plan.box, False, f"error: {exc}", float("nan")
+                )
+        if self.abort_plan is not None and not self._abort_logged:
+            info["abort_ms"] = self.abort_plan.solve_ms
+            self._abort_logged = True
+
+    def prepare(self, state: np.ndarray, obstacles: ObstacleSet) -> Plan:
+        """The MPC's cold start before the loop; a feasible result is the first stored plan."""
+        self.reset()
+        plan = self.mpc.prepare(state, obstacles)
+        if plan.feasible:
+            self.plan = plan
+        return plan
+
+    def _tracking_gains(self, X: np.ndarray, U: np.ndarray) -> np.ndarray:
+        """Time-varying LQR gains K_k (k, 6, 12) along (X, U [Hz^2]): u = U_k + u_max K_k (X_k - x)."""
+        pb = self.mpc.problem
+        A, B = self.mpc.solver.linearize(X, U / pb.model.u_max)
+        Q, R = np.diag(pb.q), np.diag(pb.r)
+        P = np.diag(pb.p)
+        K = np.empty((len(U), B.shape[2], A.shape[1]))
+        for k in range(len(U) - 1, -1, -1):
+            BtP = B[k].T @ P
+            K[k] = np.linalg.solve(R + BtP @ B[k], BtP @ A[k])
+            P = Q + A[k].T @ P @ (A[k] - B[k] @ K[k])
+            P = 0.5 * (P + P.T)
+        return K
+
+    def _tracked(self, U: np.ndarray, X: np.ndarray, K: np.ndarray | None, j: int, state: np.ndarray) -> np.ndarray:
+        """Input j of a plan: U_j, plus u_max K_j (X_j - x) with feedback gains K."""
+        u = U[j] if K is None else U[j] + self.mpc.u_max * (K[j] @ (X[j] - state))
+        return np.clip(u, 0.0, self.mpc.u_max)
+
+    def _abort_input(self, state: np.ndarray) -> np.ndarray:
+        j = self._abort_index
+        self._abort_index += 1
+        feedback = self.cfg.backup == "feedback"
+        if feedback and self._abort_gains is None:
+            self._abort_gains = self._tracking_gains(self.abort_plan.X, self.abort_plan.U)
+        K = self._abort_gains if feedback else None
+        if j < len(self.abort_plan.U):
+            return self._tracked(self.abort_plan.U, self.abort_plan.X, K, j, state)
+        self.mode = Mode.HOLD
+        # hold: the last input toward the final (rest) state, with the last stage's gain
+        U, X = self.abort_plan.U, self.abort_plan.X
+        return self._tracked(U[-1:], X[-1:], None if K is None else K[-1:], 0, state)
+
+    def step(self, state: np.ndarray, obstacles: ObstacleSet) -> tuple[np.ndarray, dict]:
+        before = self.mode
+        info: dict = {}
+        if self.abort_ocp is None:  # supervisor off: the plain MPC
+            u, info = self.mpc.step(state, obstacles)
+            info.update(mode="nominal" if info["status"] == "feasible" else "unsupervised", counter=0)
+            info.update(transition="", abort_ms=float("nan"), abort_status="")
+            return u, info
+        if self.mode in (Mode.ABORT, Mode.HOLD):
+            t0 = time.perf_counter()
+            u = self._abort_input(state)
+            info = {
+                "status": "abort" if self.mode is Mode.ABORT else "hold",
+                "reason": "",
+                "solve_ms": (time.perf_counter() - t0) * 1e3,
+                "iterations": 0,
+                "box": self.abort_plan.box,
+                "predicted": self.abort_plan.X,
+                "terminal_margin": float("nan"),
+                "timings": {},
+            }
+        else:
+            plan = self.mpc.solve(state, obstacles)
+            if not plan.feasible and self.mode is Mode.BACKUP:
+                # the vehicle follows the stored plan, not the MPC's last iterate: retry from the plan's rest
+                w_own = self.mpc._w
+                alt = self.mpc.solve(state, obstacles, self.mpc.guess_from(self.plan, self.counter + 1), retry=True)
+                alt.solve_ms += plan.solve_ms
+                if alt.feasible:
+                    plan = alt
+                else:
+                    self.mpc._w = w_own
+                    plan.solve_ms = alt.solve_ms
+            info = plan.info()
+            if plan.feasible:
+                self.plan, self.counter, self.mode = plan, 0, Mode.NOMINAL
+                self._forget_abort()
+                u = plan.U[0]
+            elif self.plan is None:
+                self.mode = Mode.NO_PLAN
+                u = plan.U[0] if np.all(np.isfinite(plan.U[0])) else hover_input(self.mpc.problem.model)
+            else:
+                self.counter += 1
+                if self._abort_future is None:
+                    self._request_abort_plan()
+                self._abort_plan_record(info, wait=self.counter >= self.N)
+                if self.counter < self.N:
+                    self.mode = Mode.BACKUP
+                    if self.cfg.backup == "feedback" and self._plan_gains is None:
+                        self._plan_gains = self._tracking_gains(self.plan.X, self.plan.U)
+                    u = self._tracked(self.plan.U, self.plan.X, self._plan_gains, self.counter, state)
+                    info["box"], info["predicted"] = self.plan.box, self.plan.X[self.counter :]
+                else:
+                    self.mode, self._abort_index = Mode.ABORT, 0
+                    u = self._abort_input(state)
+                    info["box"], info["predicted"] = self.abort_plan.box, self.abort_plan.X
+        info["mode"] = str(self.mode)
+        info["counter"] = self.counter
+        info["transition"] = f"{before}->{self.mode}" if self.mode is not before else ""
+        info.setdefault("abort_ms", float("nan"))
+        pending = self._abort_future is not None and self.abort_plan is None
+        info["abort_status"] = "pending" if pending else ("" if self.abort_plan is None else self.abort_plan.status)
+        return np.asarray(u, dtype=float), info

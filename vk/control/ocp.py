@@ -1,0 +1,236 @@
+"""The MPC's optimal control problem (paper eq. 9) as data, and its reference IPOPT solve.
+
+    min   sum_{k<N} ||x_k - x_r||_Q^2 + ||u_k - u_r||_R^2 + ||x_N - x_r||_P^2
+    s.t.  x_0 = current state,  x_{k+1} = F(x_k, u_k)        (RK4 over Ts)
+          0 <= u_k <= 1                                       (u / u_max)
+          |phi_k|, |theta_k| <= attitude bound                k = 1..N
+          lo + r <= p_k <= hi - r                             k = 1..N (greedy box B*, eroded)
+          x_N in X_N                                          (vk.control.terminal)
+
+Decision variables are ordered w = [x_0, u_0, x_1, u_1, ..., x_{N-1}, u_{N-1}, x_N], the
+order HPIPM expects.  :class:`OcpProblem` holds the weights, references and bounds;
+:class:`IpoptReference` solves the full NLP (exact Hessian) for tests and as the benchmark's
+baseline.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from vk.config import MpcConfig, PlatformConfig
+from vk.control.terminal import KernelTerminal
+from vk.geometry.boxes import Box
+from vk.model.dynamics import NX, RigidBodyModel, rk4
+from vk.model.equilibria import hover_input
+from vk.model.hexarotor import hexarotor_model
+
+__all__ = ["NU", "IpoptReference", "OcpProblem", "OcpSolution", "stage_function"]
+
+NU = 6
+
+
+def stage_function(model: RigidBodyModel, ts: float, substeps: int = 1) -> ca.Function:
+    """F(x, u) -> x_next: RK4 over ``ts`` with the input normalised by u_max (SX)."""
+    x, u = ca.SX.sym("x", NX), ca.SX.sym("u", model.nu)
+    return ca.Function("F", [x, u], [rk4(model.f_casadi, x, u * model.u_max, ts, substeps)], ["x", "u"], ["x_next"])
+
+
+@dataclass(frozen=True, eq=False)
+class OcpProblem:
+    """One MPC problem: model, horizon, weights, reference and terminal set (built from config)."""
+
+    model: RigidBodyModel
+    horizon: int
+    ts: float
+    substeps: int
+    q: np.ndarray  # (12,)
+    r: np.ndarray  # (6,)
+    p: np.ndarray  # (12,)
+    x_ref: np.ndarray  # (12,)
+    u_ref: np.ndarray  # (6,), normalised
+    radius: float
+    attitude_max: float
+    margin: float  # extra erosion of the box in the solver (m)
+    terminal: str  # kernel | equilibrium | none
+    kernel: KernelTerminal | None = None
+    rest_band: float = 1e-3  # |nu_N| per component for "equilibrium" (an interior point needs a band)
+
+    @classmethod
+    def build(
+        cls,
+        cfg: MpcConfig,
+        platform: PlatformConfig,
+        target: np.ndarray,
+        kernel: KernelTerminal | None = None,
+    ) -> OcpProblem:
+        """``target``: the pose [p, eta] (6,) or a full state (12,)."""
+        if cfg.terminal.kind == "kernel" and kernel is None:
+            raise ValueError("terminal.kind 'kernel' needs a kernel")
+        model = hexarotor_model(platform)
+        x_ref = np.zeros(NX)
+        target = np.asarray(target, dtype=float)
+        if target.shape not in ((6,), (NX,)):
+            raise ValueError(f"target must be a pose (6) or a state (12), got shape {target.shape}")
+        x_ref[: target.size] = target
+        u_ref = hover_input(model) / model.u_max if cfg.input_reference == "hover" else np.zeros(model.nu)
+        q = np.array(cfg.q, dtype=float)
+        return cls(
+            model=model,
+            horizon=cfg.horizon,
+            ts=cfg.ts,
+            substeps=cfg.substeps,
+            q=q,
+            r=np.full(model.nu, cfg.r),
+            p=q.copy() if cfg.p is None else np.array(cfg.p, dtype=float),
+            x_ref=x_ref,
+            u_ref=u_ref,
+            radius=platform.safety_radius,
+            attitude_max=platform.attitude_max,
+            margin=cfg.box_margin,
+            terminal=cfg.terminal.kind,
+            kernel=kernel if cfg.terminal.kind == "kernel" else None,
+        )
+
+    def with_target(self, target: np.ndarray) -> OcpProblem:
+        """The same problem with another reference: a pose (6) or a full state (12)."""
+        target = np.asarray(target, dtype=float)
+        if target.shape not in ((6,), (NX,)):
+            raise ValueError(f"target must be a pose (6) or a state (12), got shape {target.shape}")
+        x_ref = np.zeros(NX)
+        x_ref[: target.size] = target
+        return dataclasses.replace(self, x_ref=x_ref)
+
+    # --- layout of w ----------------------------------------------------------------------
+
+    @property
+    def nw(self) -> int:
+        return self.horizon * (NX + NU) + NX
+
+    def x_index(self) -> np.ndarray:
+        """Indices of x_0..x_N in w, shape (N+1, 12)."""
+        k = np.arange(self.horizon + 1)[:, None] * (NX + NU)
+        return k + np.arange(NX)
+
+    def u_index(self) -> np.ndarray:
+        """Indices of u_0..u_{N-1} in w, shape (N, 6)."""
+        k = np.arange(self.horizon)[:, None] * (NX + NU)
+        return k + NX + np.arange(NU)
+
+    def pack(self, X: np.ndarray, U: np.ndarray) -> np.ndarray:
+        w = np.empty(self.nw)
+        w[self.x_index()] = X
+        w[self.u_index()] = U
+        return w
+
+    def unpack(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return w[self.x_index()], w[self.u_index()]
+
+    # --- cost and bounds --------------------------------------------------------------------
+
+    def cost_diagonal(self) -> tuple[np.ndarray, np.ndarray]:
+        """(H diagonal, g) of 1/2 w'Hw + g'w, equal to the cost up to a constant (factor 2 absorbed)."""
+        H = self.pack(np.vstack([np.tile(self.q, (self.horizon, 1)), self.p]), np.tile(self.r, (self.horizon, 1)))
+        ref = self.pack(np.tile(self.x_ref, (self.horizon + 1, 1)), np.tile(self.u_ref, (self.horizon, 1)))
+        return H, -H * ref
+
+    def bounds(self, x0: np.ndarray, box: Box, inf: float = np.inf) -> tuple[np.ndarray, np.ndarray]:
+        """lbw, ubw: x_0 fixed, inputs in [0, 1], attitude, position in the box eroded by r + margin on x_1..x_N.
+
+        A face whose margin band already holds the vehicle is relaxed to the vehicle's position
+        (never past the box eroded by r).
+        """
+        lb, ub = np.full(self.nw, -inf), np.full(self.nw, inf)
+        xi, ui = self.x_index(), self.u_index()
+        lb[ui], ub[ui] = 0.0, 1.0
+        lb[xi[1:, 3:5]], ub[xi[1:, 3:5]] = -self.attitude_max, self.attitude_max
+        # positions in the box eroded by r + margin; where the vehicle already is inside the margin
+        # band (pushed there by a disturbance), the bound on that face relaxes to where it is, never
+        # beyond the box eroded by r: the QP stays feasible and the MPC keeps closed-loop control
+        inner, outer = box.eroded(self.radius + self.margin), box.eroded(self.radius)
+        p0 = np.asarray(x0, dtype=float)[:3]
+        lo = np.minimum(inner.lo, np.maximum(p0, outer.lo))
+        hi = np.maximum(inner.hi, np.minimum(p0, outer.hi))
+        lb[xi[1:, 0:3]], ub[xi[1:, 0:3]] = lo, hi
+        if self.terminal == "equilibrium":
+            lb[xi[-1, 6:12]], ub[xi[-1, 6:12]] = -self.rest_band, self.rest_band
+        lb[xi[0]], ub[xi[0]] = x0, x0
+        return lb, ub
+
+    def hover_guess(self, x0: np.ndarray) -> np.ndarray:
+        """w at rest at x0's pose with the level hover input (the cold start)."""
+        X = np.tile(x0, (self.horizon + 1, 1))
+        X[1:, 6:] = 0.0
+        uh = hover_input(self.model) / self.model.u_max
+        return self.pack(X, np.tile(uh, (self.horizon, 1)))
+
+    def cost(self, w: np.ndarray) -> float:
+        """The OCP's cost of w."""
+        H, _ = self.cost_diagonal()
+        ref = self.pack(np.tile(self.x_ref, (self.horizon + 1, 1)), np.tile(self.u_ref, (self.horizon, 1)))
+        return float(np.sum(H * (w - ref) ** 2))
+
+
+@dataclass
+class OcpSolution:
+    """A solve of the OCP: states (N+1, 12), normalised inputs (N, 6), status and time."""
+
+    X: np.ndarray
+    U: np.ndarray
+    success: bool
+    status: str
+    iterations: int
+    solve_ms: float
+
+
+class IpoptReference:
+    """The full NLP of an :class:`OcpProblem` solved by IPOPT (exact Hessian), built once.
+
+    Parameters per solve: the current state and the greedy box.  Multiple shooting with the
+    same RK4 stage as the real-time solver; the kernel constraint uses the kernel's CasADi
+    graph (second derivatives by CasADi's AD).
+    """
+
+    def __init__(self, problem: OcpProblem, tol: float = 1e-8, max_iter: int = 500):
+        self.problem = pb = problem
+        N = pb.horizon
+        F = stage_function(pb.model, pb.ts, pb.substeps)
+        w = ca.MX.sym("w", pb.nw)
+        lo, hi = ca.MX.sym("lo", 3), ca.MX.sym("hi", 3)
+        xi, ui = pb.x_index(), pb.u_index()
+        Xs = ca.horzcat(*[w[xi[k, 0] : xi[k, 0] + NX] for k in range(N + 1)])
+        Us = ca.horzcat(*[w[ui[k, 0] : ui[k, 0] + NU] for k in range(N)])
+        gaps = F.map(N, "serial")(Xs[:, :N], Us) - Xs[:, 1:]
+        g = [ca.vec(gaps)]
+        self._ng_dyn = NX * N
+        if pb.terminal == "kernel":
+            g.append(pb.kernel.casadi(Xs[:, N], lo, hi))
+        H, lin = pb.cost_diagonal()
+        f = 0.5 * ca.dot(ca.DM(H) * w, w) + ca.dot(ca.DM(lin), w)
+        opts = {
+            "ipopt.print_level": 0,
+            "print_time": False,
+            "ipopt.sb": "yes",
+            "ipopt.tol": tol,
+            "ipopt.max_iter": max_iter,
+        }
+        self._nlp = ca.nlpsol("mpc_ref", "ipopt", {"x": w, "p": ca.vertcat(lo, hi), "f": f, "g": ca.vertcat(*g)}, opts)
+        self._ng = self._ng_dyn + (1 if pb.terminal == "kernel" else 0)
+
+    def solve(self, x0: np.ndarray, box: Box, w0: np.ndarray | None = None) -> OcpSolution:
+        pb = self.problem
+        lbw, ubw = pb.bounds(x0, box)
+        lbg, ubg = np.zeros(self._ng), np.zeros(self._ng)
+        if self._ng > self._ng_dyn:
+            ubg[-1] = np.inf
+        w0 = pb.hover_guess(x0) if w0 is None else w0
+        t0 = time.perf_counter()
+        sol = self._nlp(x0=w0, p=np.concatenate([box.lo, box.hi]), lbx=lbw, ubx=ubw, lbg=lbg, ubg=ubg)
+        ms = (time.perf_counter() - t0) * 1e3
+        st = self._nlp.stats()
+        X, U = pb.unpack(np.asarray(sol["x"]).ravel())
+        return OcpSolution(X, U, bool(st["success"]), str(st["return_status"]), int(st["iter_count"]), ms)

@@ -1,0 +1,332 @@
+"""Gauss-Newton SQP over compiled CasADi functions and HPIPM: the MPC's real-time solver.
+
+Each iteration linearises the OCP of :mod:`vk.control.ocp` at the current guess (x_bar, u_bar):
+
+    x_{k+1} = A_k x_k + B_k u_k + c_k,     c_k = F(x_bar_k, u_bar_k) - A_k x_bar_k - B_k u_bar_k
+    G x_N >= G x_bar_N - h(x_bar_N)        (kernel terminal constraint, h and G from numpy)
+
+and solves the resulting QP (cost exact: it is quadratic) for the step w - w_bar with HPIPM
+through CasADi's ``hpipm`` conic plugin (in the step, HPIPM's start at zero is near the
+solution: ~12 interior-point iterations instead of ~18 for the same QP in w); the step is
+shortened by a backtracking line search on an l1 merit function.  With one iteration per
+control step, warm-started by shifting the previous plan, this is a real-time iteration.
+
+What makes it fast (each choice measured in ``vk bench mpc``): one stage's RK4 step and its
+Jacobians generated as C and compiled once, mapped over the horizon; the kernel's value and
+gradient in numpy; the QP matrices assembled in numpy by a fixed permutation; every CasADi
+call through ``Function.buffer()`` on preallocated arrays (no numpy <-> DM conversions).
+A QP whose returned point is not finite or violates the QP's own constraints (an infeasible
+QP, or an interior-point run stopped at its iteration cap far from feasibility) is reported
+as failed, never returned as a solution.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import subprocess
+import tempfile
+import time
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from vk.config import SolverConfig
+from vk.control.ocp import NU, OcpProblem
+from vk.files import cache_dir
+from vk.geometry.boxes import Box
+from vk.model.dynamics import NX, rk4
+
+__all__ = ["SqpResult", "SqpSolver", "compile_function"]
+
+
+def compile_function(f: ca.Function, cache: Path | None = None) -> ca.Function:
+    """``f`` generated as C, compiled with the system C compiler and loaded (cached by source hash).
+
+    Falls back to ``f`` itself (CasADi's virtual machine) with a warning when compiling fails.
+    """
+    cg = ca.CodeGenerator(f"{f.name()}.c", {"with_header": False})
+    cg.add(f)
+    src = cg.dump()
+    cc = os.environ.get("CC", "gcc")
+    flags = ["-O2", "-fPIC", "-shared"]
+    digest = hashlib.sha256((src + cc + " ".join(flags)).encode()).hexdigest()[:16]
+    cache = cache or cache_dir()
+    so = cache / f"{f.name()}-{digest}.so"
+    if not so.exists():
+        try:
+            cache.mkdir(parents=True, exist_ok=True)
+            with tempfile.TemporaryDirectory(dir=cache) as tmp:
+                c_file = Path(tmp) / f"{f.name()}.c"
+                c_file.write_text(src)
+                out = Path(tmp) / "f.so"
+                subprocess.run([cc, *flags, "-o", str(out), str(c_file)], check=True, capture_output=True)
+                os.replace(out, so)  # atomic: a concurrent build of the same source is harmless
+        except (OSError, subprocess.CalledProcessError) as exc:
+            detail = exc.stderr.decode(errors="replace")[:300] if hasattr(exc, "stderr") and exc.stderr else exc
+            warnings.warn(f"could not compile {f.name()} ({detail}); using CasADi's VM (slower)", stacklevel=2)
+            return f
+    return ca.external(f.name(), str(so))
+
+
+class _Buffered:
+    """A CasADi Function called through ``buffer()`` on fixed numpy arrays."""
+
+    def __init__(self, f: ca.Function):
+        self.f = f
+        self.args = [np.zeros(f.nnz_in(i)) for i in range(f.n_in())]
+        self.res = [np.zeros(f.nnz_out(i)) for i in range(f.n_out())]
+        self._buf, self._trigger = f.buffer()
+        for i, a in enumerate(self.args):
+            self._buf.set_arg(i, memoryview(a))
+        for i, r in enumerate(self.res):
+            self._buf.set_res(i, memoryview(r))
+
+    def __call__(self) -> None:
+        self._trigger()
+
+
+@dataclass
+class SqpResult:
+    """Outcome of :meth:`SqpSolver.solve`: the last QP's solution as w, and where time went (ms)."""
+
+    w: np.ndarray
+    success: bool
+    status: str
+    iterations: int
+    step: float  # max |w_new - w_old| of the last iteration
+    timings: dict[str, float] = field(default_factory=dict)
+
+
+class SqpSolver:
+    """Real-time iteration / capped SQP for one :class:`OcpProblem`, built once and reused."""
+
+    def __init__(self, problem: OcpProblem, cfg: SolverConfig | None = None, terminal_upper: float = 100.0):
+        self.problem = pb = problem
+        self.cfg = cfg = cfg or SolverConfig()
+        self.terminal_upper = terminal_upper
+        N = pb.horizon
+        t0 = time.perf_counter()
+        x, u = ca.SX.sym("x", NX), ca.SX.sym("u", NU)
+        xn = rk4(pb.model.f_casadi, x, u * pb.model.u_max, pb.ts, pb.substeps)
+        lin = ca.Function("vk_stage_lin", [x, u], [xn, ca.densify(ca.jacobian(xn, x)), ca.densify(ca.jacobian(xn, u))])
+        step = ca.Function("vk_stage", [x, u], [xn])
+        if cfg.compile:
+            lin, step = compile_function(lin), compile_function(step)
+        self._lin_stage = lin
+        self._lin = _Buffered(lin.map(N, "serial"))
+        self._roll = _Buffered(step.mapaccum("vk_rollout", N))
+        self._shoot = _Buffered(step.map(N, "serial"))
+        self.has_kernel_row = pb.terminal == "kernel"
+        self._build_qp()
+        self.build_seconds = time.perf_counter() - t0
+
+    # --- the QP's structure -------------------------------------------------------------------
+
+    def _build_qp(self) -> None:
+        pb, N = self.problem, self.problem.horizon
+        nw, ns = pb.nw, NX + NU
+        rows, cols, src = [], [], []
+        nA, nB = NX * NX * N, NX * NU * N
+        for k in range(N):
+            i, j = np.meshgrid(np.arange(NX), np.arange(NX), indexing="ij")
+            rows.append((NX * k + i).ravel())
+            cols.append((ns * k + j).ravel())
+            src.append((i + NX * (NX * k + j)).ravel())
+            i, j = np.meshgrid(np.arange(NX), np.arange(NU), indexing="ij")
+            rows.append((NX * k + i).ravel())
+            cols.append((ns * k + NX + j).ravel())
+            src.append((nA + i + NX * (NU * k + j)).ravel())
+            rows.append(NX * k + np.arange(NX))
+            cols.append(ns * (k + 1) + np.arange(NX))
+            src.append(nA + nB + NX * k + np.arange(NX))
+        n_rows = NX * N
+        if self.has_kernel_row:
+            rows.append(np.full(NX, n_rows))
+            cols.append(ns * N + np.arange(NX))
+            src.append(nA + nB + NX * N + np.arange(NX))
+            n_rows += 1
+        rows, cols, src = np.concatenate(rows), np.concatenate(cols), np.concatenate(src)
+        order = np.lexsort((rows, cols))  # CCS: by column, then row
+        rows, cols = rows[order], cols[order]
+        self._perm = src[order]
+        colptr = np.searchsorted(cols, np.arange(nw + 1))
+        self._a_sp = a_sp = ca.Sparsity(n_rows, nw, colptr.tolist(), rows.tolist())
+        h_sp = ca.Sparsity.diag(nw)
+        self._source = np.zeros(nA + nB + NX * N + (NX if self.has_kernel_row else 0))
+        self._source[nA + nB : nA + nB + NX * N] = -1.0
+        self._n_rows = n_rows
+        opts = {
+            "N": N,
+            "nx": [NX] * (N + 1),
+            "nu": [NU] * N + [0],
+            "ng": [0] * N + [1 if self.has_kernel_row else 0],
+            "hpipm": {"mode": self.cfg.hpipm_mode, "iter_max": self.cfg.qp_max_iter},
+            "error_on_fail": False,
+        }
+        qp = ca.conic("vk_qp", "hpipm", {"h": h_sp, "a": a_sp}, opts)
+        # HPIPM is called inside a small MX function (calling buffer() on the conic itself does not
+        # refresh its outputs); every input is a symbol and every output is used: a constant input
+        # or an unused output (a null pointer) makes the plugin crash.
+        syms = [ca.MX.sym(qp.name_in(i), qp.sparsity_in(i).nnz()) for i in range(10)]
+        args = [ca.MX(qp.sparsity_in(i), syms[i]) if i in (0, 2) else syms[i] for i in range(10)]
+        out = qp.call([*args, ca.MX(0, 1), ca.MX(0, 1)])
+        self._qp = _Buffered(ca.Function("vk_qp_call", syms, out))
+        H, g = pb.cost_diagonal()
+        self._qp.args[0][:] = H
+        self._qp.args[1][:] = g
+        self._H, self._g = H, g  # the QP's gradient is g + H w_bar (it is solved for the step)
+        self._xi, self._ui = pb.x_index(), pb.u_index()
+        self.reset()
+        # HPIPM's plugin returns multipliers for the terminal row only, not for the dynamics: their
+        # penalty is a fixed multiple (the cost-to-go gradients are O(1e3) with the paper's weights)
+        self.gap_weight = 1e2
+
+    def reset(self) -> None:
+        """Start a new problem sequence: the l1 merit penalty (only ever increased while solving) back to 1."""
+        self.mu = 1.0
+
+    def linearize(self, X: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """A_k, B_k (k, 12, 12), (k, 12, 6) of the stage along states X (k+1 or k, 12), normalised inputs U (k, 6)."""
+        A, B = [], []
+        for x, u in zip(X[: len(U)], U, strict=True):
+            _, a, b = self._lin_stage(x, u)
+            A.append(np.asarray(a))
+            B.append(np.asarray(b))
+        return np.array(A), np.array(B)
+
+    def set_problem(self, problem: OcpProblem) -> None:
+        """Adopt a problem that differs only in its reference (same structure, new cost gradient)."""
+        if problem.nw != self.problem.nw or problem.terminal != self.problem.terminal:
+            raise ValueError("set_problem: the new problem must have the same horizon and terminal kind")
+        self.problem = problem
+        self._H, self._g = problem.cost_diagonal()
+        self._qp.args[0][:] = self._H
+
+    def _violation_of(self, w: np.ndarray, gap: np.ndarray, h: float, lbw: np.ndarray, ubw: np.ndarray) -> float:
+        """Weighted l1 violation of w from its dynamics gaps, terminal value h and the bounds."""
+        v = self.gap_weight * np.abs(gap).sum() + max(0.0, -h)
+        return float(v + np.maximum(lbw - w, 0).sum() + np.maximum(w - ubw, 0).sum())
+
+    def _violation(self, w: np.ndarray, lbw: np.ndarray, ubw: np.ndarray, box: Box) -> float:
+        """:meth:`_violation_of` w, its gaps from one shooting pass and h from the kernel."""
+        N = self.problem.horizon
+        X, U = w[self._xi], w[self._ui]
+        sh = self._shoot
+        sh.args[0][:] = X[:N].ravel()
+        sh.args[1][:] = U.ravel()
+        sh()
+        h = self.problem.kernel.value(X[N], box.lo, box.hi) if self.has_kernel_row else 0.0
+        return self._violation_of(w, sh.res[0] - X[1:].ravel(), h, lbw, ubw)
+
+    def _cost(self, w: np.ndarray) -> float:
+        return float(0.5 * w @ (self._H * w) + self._g @ w)
+
+    # --- solving ------------------------------------------------------------------------------
+
+    def rollout(self, x0: np.ndarray, U: np.ndarray) -> np.ndarray:
+        """States x_0..x_N (N+1, 12) of the prediction model from x0 under normalised inputs U (N, 6)."""
+        r = self._roll
+        r.args[0][:] = x0
+        r.args[1][:] = U.ravel()  # (N, 6) row-major == 6 x N column-major
+        r()
+        return np.vstack([x0, r.res[0].reshape(-1, NX)])
+
+    def solve(self, x0: np.ndarray, box: Box, w: np.ndarray, iterations: int | None = None) -> SqpResult:
+        """Up to ``iterations`` SQP steps from the guess ``w`` (its x_0 is replaced by ``x0``)."""
+        pb, N, cfg = self.problem, self.problem.horizon, self.cfg
+        iterations = cfg.iterations if iterations is None else iterations
+        w = w.copy()
+        w[self._xi[0]] = x0
+        lbw, ubw = pb.bounds(x0, box)
+        qa = self._qp.args
+        lo, hi = box.lo, box.hi
+        times = {"linearize": 0.0, "kernel": 0.0, "qp": 0.0}
+        step, status, done = np.inf, "ok", 0
+        nA, nB = NX * NX * N, NX * NU * N
+        src, lin = self._source, self._lin
+        for _ in range(iterations):
+            t0 = time.perf_counter()
+            X, U = w[self._xi], w[self._ui]
+            lin.args[0][:] = X[:N].ravel()
+            lin.args[1][:] = U.ravel()
+            lin()
+            # QP in the step dw = w - w_bar: A_k dx_k + B_k du_k - dx_{k+1} = x_bar_{k+1} - F(x_bar_k, u_bar_k)
+            gap = X[1:].ravel() - lin.res[0]
+            src[:nA], src[nA : nA + nB] = lin.res[1], lin.res[2]
+            qa[3][: NX * N] = gap
+            qa[4][: NX * N] = gap
+            t1 = time.perf_counter()
+            h = 0.0
+            if self.has_kernel_row:
+                h, G = pb.kernel.value_and_grad(X[N], lo, hi)
+                src[nA + nB + NX * N :] = G
+                qa[3][-1] = -h
+                qa[4][-1] = self.terminal_upper - h
+            t2 = time.perf_counter()
+            qa[1][:] = self._g + self._H * w
+            qa[2][:] = src[self._perm]
+            qa[5][:] = lbw - w
+            qa[6][:] = ubw - w
+            self._qp()
+            status = self._qp_status(lin.res[1].reshape(N, NX, NX), lin.res[2].reshape(N, NU, NX), gap, qa)
+            t3 = time.perf_counter()
+            times["linearize"] += (t1 - t0) * 1e3
+            times["kernel"] += (t2 - t1) * 1e3
+            times["qp"] += (t3 - t2) * 1e3
+            done += 1
+            if status != "ok":
+                break
+            dw = self._qp.res[0]
+            v0 = self._violation_of(w, gap, h, lbw, ubw)
+            w, step = self._line_search(w, dw.copy(), v0, lbw, ubw, box)
+            times["line_search"] = times.get("line_search", 0.0) + (time.perf_counter() - t3) * 1e3
+            if step < cfg.step_tol:
+                break
+        return SqpResult(w, status == "ok", status, done, step, times)
+
+    def _qp_status(self, A: np.ndarray, B: np.ndarray, gap: np.ndarray, qa: list[np.ndarray]) -> str:
+        """ "ok", or why HPIPM's point is not a solution of the QP: non-finite, or off its constraints.
+
+        The plugin's own status is only reachable through an exception that first prints the
+        whole QP (milliseconds); an infeasible QP has no feasible point, so checking the
+        returned point against the QP's constraints (dynamics, terminal row, bounds; 1e-6)
+        detects it, as it detects an interior-point run stopped far from feasibility.
+        """
+        N = self.problem.horizon
+        dw = self._qp.res[0]
+        if not np.all(np.isfinite(dw)):
+            return "qp_failed: HPIPM returned a non-finite point"
+        dX, dU = dw[self._xi], dw[self._ui]
+        res = np.einsum("kji,kj->ki", A, dX[:N]) + np.einsum("kji,kj->ki", B, dU) - dX[1:] - gap.reshape(N, NX)
+        worst = float(np.abs(res).max())
+        worst = max(worst, float(np.max(qa[5] - dw)), float(np.max(dw - qa[6])))
+        if self.has_kernel_row:
+            row = float(self._source[-NX:] @ dX[N])
+            worst = max(worst, qa[3][-1] - row, row - qa[4][-1])
+        if worst > self.cfg.qp_feasibility_tol:
+            return f"qp_failed: HPIPM's point violates the QP's constraints by {worst:.2e} (infeasible or capped)"
+        return "ok"
+
+    def _line_search(self, w, dw, v0, lbw, ubw, box) -> tuple[np.ndarray, float]:
+        """Backtracking on the l1 merit f + mu * violation (full step when it decreases enough).
+
+        Without it, full Gauss-Newton steps can cycle where the kernel bends sharply (a wall
+        ahead of the terminal velocity switches phi between two regimes).
+        """
+        lam = self._qp.res[2]
+        self.mu = max(self.mu, 2.0 * float(np.abs(lam).max(initial=0.0)))
+        m0 = self._cost(w) + self.mu * v0
+        slope = float((self._H * w + self._g) @ dw) - self.mu * v0
+        a = 1.0
+        for _ in range(self.cfg.line_search_steps):
+            trial = w + a * dw
+            if self._cost(trial) + self.mu * self._violation(trial, lbw, ubw, box) <= m0 + 1e-4 * a * min(slope, 0.0):
+                break
+            a *= 0.5
+        else:
+            trial = w + a * dw  # smallest step tried: still progress, and the QP decides feasibility
+        return trial, float(a * np.abs(dw).max())

@@ -1,0 +1,185 @@
+"""Episode metrics of a closed-loop flight and their aggregates (with 95 % Wilson intervals).
+
+An episode's outcome, first match wins:
+
+* ``error``: the episode raised (solver exception, NaN input); ``reason`` says what;
+* ``collision``: the r-sphere overlapped an obstacle at some plant substep (clearance < 0);
+* ``abort-failed``: the abort was triggered but did not end at rest (or its OCP failed);
+* ``abort-triggered``: the abort was triggered and the vehicle ended at rest;
+* ``success``: the final state is at the goal by :func:`at_goal` (the one definition of success,
+  :class:`vk.config.SuccessConfig`: within ``position`` m of it, twist norm at most ``speed``);
+* ``infeasible-stop``: not at the goal and the last MPC solve was infeasible;
+* ``timeout``: the flight ended elsewhere, the controller still feasible.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+import pandas as pd
+
+from vk.config import SuccessConfig
+from vk.simulation.plant import STATE_COLUMNS
+
+__all__ = [
+    "OUTCOMES",
+    "REST_SPEED",
+    "aggregate",
+    "at_goal",
+    "describe_success",
+    "episode_metrics",
+    "outcome",
+    "wilson",
+]
+
+OUTCOMES = ("success", "collision", "infeasible-stop", "abort-triggered", "abort-failed", "timeout", "error")
+REST_SPEED = 0.05  # m/s (twist norm): "at rest" after an abort
+DEFAULT_SUCCESS = SuccessConfig()
+_SOLVED = ("nominal", "backup", "no_plan", "unsupervised")
+
+
+def wilson(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """The Wilson score interval of a rate k / n (95 % for the default z); (0, 1) when n = 0."""
+    if n <= 0:
+        return 0.0, 1.0
+    p = k / n
+    den = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / den
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def at_goal(states, goal: Sequence[float], success: SuccessConfig = DEFAULT_SUCCESS):
+    """Whether a state (12,) -- or each row of states (n, 12) -- counts as having reached ``goal``.
+
+    The one definition of success for flights (``reached_target``) and evaluations (outcome
+    ``success``, time to goal): position within ``success.position`` m of the goal position and
+    twist norm ``||[v; omega]||`` at most ``success.speed``.  A bool for one state, else an array.
+    """
+    X = np.asarray(states, dtype=float)
+    err = np.linalg.norm(X[..., :3] - np.asarray(goal, dtype=float)[:3], axis=-1)
+    speed = np.linalg.norm(X[..., 6:12], axis=-1)
+    ok = (err <= success.position) & (speed <= success.speed)
+    return bool(ok) if X.ndim == 1 else ok
+
+
+def describe_success(success: SuccessConfig) -> str:
+    """The criterion in words, for printed summaries and reports."""
+    return f"within {success.position:g} m of the goal with twist norm <= {success.speed:g} (m/s, rad/s)"
+
+
+def outcome(
+    df: pd.DataFrame,
+    final_state: np.ndarray,
+    goal: Sequence[float],
+    success: SuccessConfig = DEFAULT_SUCCESS,
+    error: str | None = None,
+) -> str:
+    """The episode's outcome (see the module docstring) from its per-step table and final state."""
+    if error:
+        return "error"
+    if len(df) and float(df["clearance"].min()) < 0:
+        return "collision"
+    final_speed = float(np.linalg.norm(final_state[6:12]))
+    if len(df) and df["mode"].isin(["abort", "hold"]).any():
+        failed = "abort_status" in df and df["abort_status"].astype(str).str.startswith("error").any()
+        return "abort-triggered" if final_speed <= REST_SPEED and not failed else "abort-failed"
+    if at_goal(final_state, goal, success):
+        return "success"
+    if len(df) and df["status"].iloc[-1] == "infeasible":
+        return "infeasible-stop"
+    return "timeout"
+
+
+def episode_metrics(
+    df: pd.DataFrame,
+    final_state: np.ndarray,
+    goal: Sequence[float],
+    q: Sequence[float],
+    ts: float,
+    success: SuccessConfig = DEFAULT_SUCCESS,
+    error: str | None = None,
+) -> dict:
+    """One row of the episodes table from the per-step table ``df`` and the final state."""
+    goal = np.asarray(goal, dtype=float)
+    x_ref = np.zeros(12)
+    x_ref[:3] = goal
+    X = df[STATE_COLUMNS].to_numpy() if len(df) else np.zeros((0, 12))
+    Xall = np.vstack([X, final_state[None]])
+    err = np.linalg.norm(Xall[:, :3] - goal, axis=1)
+    spd = np.linalg.norm(Xall[:, 6:12], axis=1)
+    near = np.flatnonzero(at_goal(Xall, goal, success))
+    solve = df.loc[df["mode"].isin(_SOLVED), "solve_ms"].to_numpy() if len(df) else np.zeros(0)
+    solve = solve[np.isfinite(solve)]
+    streak = best = 0
+    for s in df["status"] if len(df) else []:
+        streak = streak + 1 if s == "infeasible" else 0
+        best = max(best, streak)
+    aborted = bool(len(df) and df["mode"].isin(["abort", "hold"]).any())
+    result = outcome(df, final_state, goal, success, error)
+
+    def stat(f, default=float("nan")):
+        return float(f(solve)) if solve.size else default
+
+    return {
+        "outcome": result,
+        "reason": error or "",
+        "success": result == "success",
+        "collision": result == "collision",
+        "min_clearance_m": float(df["clearance"].min()) if len(df) else float("nan"),
+        "time_to_goal_s": float(near[0] * ts) if near.size else float("nan"),
+        "path_length_m": float(np.linalg.norm(np.diff(Xall[:, :3], axis=0), axis=1).sum()),
+        "tracking_cost": float(np.sum(((X - x_ref) ** 2) @ np.asarray(q, dtype=float)) * ts),
+        "infeasible_steps": int((df["status"] == "infeasible").sum()) if len(df) else 0,
+        "max_consecutive_infeasible": int(best),
+        "abort_triggered": aborted,
+        "abort_completed_at_rest": bool(aborted and result == "abort-triggered"),
+        "final_position_error_m": float(err[-1]),
+        "final_speed": float(spd[-1]),
+        "steps": len(df),
+        "solve_ms_mean": stat(np.mean),
+        "solve_ms_p50": stat(np.median),
+        "solve_ms_p99": stat(lambda a: np.percentile(a, 99)),
+        "solve_ms_max": stat(np.max),
+    }
+
+
+def _rates(rows: pd.DataFrame) -> dict:
+    n = len(rows)
+    out = {}
+    for name in OUTCOMES:
+        k = int((rows["outcome"] == name).sum())
+        lo, hi = wilson(k, n)
+        out[name] = {"count": k, "rate": k / n if n else 0.0, "ci95": [lo, hi]}
+    return out
+
+
+def aggregate(episodes: pd.DataFrame) -> dict:
+    """Outcome counts, rates and Wilson intervals per variant and per (variant, family); clearance, solve time."""
+    variants, by_family = {}, {}
+    for variant, rows in episodes.groupby("variant", sort=False):
+        clr = rows["min_clearance_m"].to_numpy(dtype=float)
+        clr = clr[np.isfinite(clr)]
+        ttg = rows["time_to_goal_s"].to_numpy(dtype=float)
+        ttg = ttg[np.isfinite(ttg)]
+        variants[variant] = {
+            "n": len(rows),
+            "outcomes": _rates(rows),
+            "min_clearance_m": {
+                "min": float(clr.min()) if clr.size else float("nan"),
+                "p5": float(np.percentile(clr, 5)) if clr.size else float("nan"),
+                "median": float(np.median(clr)) if clr.size else float("nan"),
+            },
+            "solve_ms": {
+                "median": float(np.nanmedian(rows["solve_ms_p50"])) if len(rows) else float("nan"),
+                "p99": float(np.nanmax(rows["solve_ms_p99"])) if rows["solve_ms_p99"].notna().any() else float("nan"),
+                "max": float(np.nanmax(rows["solve_ms_max"])) if rows["solve_ms_max"].notna().any() else float("nan"),
+            },
+            "time_to_goal_s_median": float(np.median(ttg)) if ttg.size else float("nan"),
+        }
+        by_family[variant] = {
+            family: {"n": len(fam), "outcomes": _rates(fam)} for family, fam in rows.groupby("family", sort=True)
+        }
+    return {"variants": variants, "by_family": by_family}

@@ -1,0 +1,387 @@
+"""Viability-Boundary Optimal Control (paper Sec. III, eq. 6-7).
+
+For one problem (eta0, d, b) the OCP
+
+    max   gamma
+    s.t.  x_0 = [0, eta0, gamma d],  gamma >= 0
+          x_{k+1} = F(x_k, u_k)                  k = 0..M-1   (RK4, inputs held over dt)
+          x_M = x_{M-1}                           (at rest in an equilibrium)
+          b_lo + r <= p_k <= b_hi - r             k = 1..M     (the box eroded by r, p_0 = 0)
+          |phi_k|, |theta_k| <= attitude bound,  0 <= u_k <= u_max
+
+gives the largest viable twist norm gamma along the unit twist direction d.
+Writing nu_0 = gamma d with gamma >= 0 is the paper's (I - d d') nu_0 = 0,
+d' nu_0 >= 0 with d' nu_0 maximised, written without the redundant equality.
+
+The NLP is built once, with (eta0, d, b) as parameters, and reused.  Inputs are
+scaled to u / u_max in [0, 1] inside the solver.  With ``ocp.jit`` the NLP's functions
+(the oracle and every derivative IPOPT calls) are generated as C, compiled once into the
+user cache (``vk.files.cache_dir``, keyed by the source, compiler and flags) and loaded
+from there: only the first build on a machine pays the compile.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import subprocess
+import tempfile
+import time
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from vk.config import PlatformConfig, VbocOcpConfig, VbocSamplingConfig
+from vk.files import cache_dir
+from vk.model.dynamics import NX, discretize, rk4
+from vk.model.equilibria import hover_input, max_hover_tilt
+from vk.model.hexarotor import hexarotor_model
+
+__all__ = [
+    "VbocProblem",
+    "VbocResult",
+    "VbocSolver",
+    "compile_library",
+    "horizon_check",
+    "nlp_source",
+    "pad_solution",
+    "replay",
+    "roll_pitch_range",
+    "sample_problem",
+    "slice_problems",
+]
+
+NU = 6
+SUCCESS = ("Solve_Succeeded",)
+
+# The 15 kernel inputs, in the order of VbocProblem.vector: the public column names every tool reads.
+INPUT_COLUMNS = [f"eta_{i}" for i in range(3)] + [f"d_{i}" for i in range(6)] + [f"b_{i}" for i in range(6)]
+
+
+@dataclass(frozen=True)
+class VbocProblem:
+    """Initial attitude eta0 (rad), unit twist direction d (R^6), box b (m, order of vk.FACES)."""
+
+    eta0: np.ndarray
+    d: np.ndarray
+    b: np.ndarray
+
+    def __post_init__(self) -> None:
+        for name, n in (("eta0", 3), ("d", 6), ("b", 6)):
+            v = np.asarray(getattr(self, name), dtype=float).reshape(-1)
+            if v.shape != (n,) or not np.all(np.isfinite(v)):
+                raise ValueError(f"{name} must be {n} finite numbers, got {v.tolist()}")
+            object.__setattr__(self, name, v)
+        norm = np.linalg.norm(self.d)
+        if not 0.999 < norm < 1.001:
+            raise ValueError(f"d must be a unit vector, |d| = {norm:.6f}")
+        object.__setattr__(self, "d", self.d / norm)
+        if np.any(self.b[0::2] > 0) or np.any(self.b[1::2] < 0):
+            raise ValueError(f"b must have lo faces <= 0 <= hi faces, got {self.b.tolist()}")
+
+    @property
+    def vector(self) -> np.ndarray:
+        """The 15 kernel inputs [eta0, d, b]."""
+        return np.concatenate([self.eta0, self.d, self.b])
+
+
+def sample_problem(rng: np.random.Generator, sampling: VbocSamplingConfig, r: float, roll_pitch_max: float):
+    """One random problem per paper Sec. III (``roll_pitch_max`` in rad)."""
+    eta = np.array(
+        [
+            rng.uniform(-roll_pitch_max, roll_pitch_max),
+            rng.uniform(-roll_pitch_max, roll_pitch_max),
+            rng.uniform(-np.pi, np.pi),
+        ]
+    )
+    d = rng.normal(size=6)
+    d /= np.linalg.norm(d)
+    b = np.empty(6)
+    b[0::2] = rng.uniform(-sampling.b_max, -r, 3)
+    b[1::2] = rng.uniform(r, sampling.b_max, 3)
+    return VbocProblem(eta, d, b)
+
+
+@dataclass
+class VbocResult:
+    """Outcome of one VBOC solve; ``X`` (M+1, 12) and ``U`` (M, 6, Hz^2) are the last attempt's."""
+
+    gamma: float
+    success: bool
+    status: str
+    iterations: int
+    solve_time: float
+    attempts: int
+    X: np.ndarray = field(repr=False)
+    U: np.ndarray = field(repr=False)
+
+
+# The flags CasADi's JIT used here before the cache (the README's build and solve times).
+CC_FLAGS = ["-O1", "-fPIC", "-shared"]
+
+
+def nlp_source(nlp: ca.Function) -> str:
+    """C source of an nlpsol's oracle and every function it calls (what ``generate_dependencies`` writes)."""
+    cg = ca.CodeGenerator("vboc_nlp.c")
+    cg.add(nlp.oracle())
+    for name in nlp.get_function():
+        cg.add(nlp.get_function(name))
+    return cg.dump()
+
+
+def compile_library(src: str, name: str, cache: Path | None = None, force: bool = False) -> tuple[Path, bool]:
+    """``src`` compiled to ``<cache>/<name>-<hash>.so`` (hash of source, compiler and flags); (path, cache hit).
+
+    The library is written to a temp file in the cache and renamed into place, so that two
+    processes compiling at once never leave a partial file.  Raises OSError or CalledProcessError.
+    """
+    cc = os.environ.get("CC", "gcc")
+    digest = hashlib.sha256((src + cc + " ".join(CC_FLAGS)).encode()).hexdigest()[:16]
+    cache = cache or cache_dir()
+    so = cache / f"{name}-{digest}.so"
+    if so.exists() and not force:
+        return so, True
+    cache.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=cache, prefix=f".{name}-") as tmp:
+        c_file = Path(tmp) / f"{name}.c"
+        c_file.write_text(src)
+        out = Path(tmp) / f"{name}.so"
+        subprocess.run([cc, *CC_FLAGS, "-o", str(out), str(c_file)], check=True, capture_output=True)
+        os.replace(out, so)  # atomic
+    return so, False
+
+
+class VbocSolver:
+    """The parametric VBOC NLP of one platform and OCP config, built once and reused."""
+
+    def __init__(self, platform: PlatformConfig, ocp: VbocOcpConfig):
+        self.platform, self.ocp = platform, ocp
+        self.model = hexarotor_model(platform)
+        M, umax = ocp.horizon, platform.u_max
+
+        x, us = ca.SX.sym("x", NX), ca.SX.sym("u", NU)
+        step = ca.Function("step", [x, us], [rk4(self.model.f_casadi, x, us * umax, ocp.dt, ocp.substeps)])
+        X = ca.MX.sym("X", NX, M)  # x_1 .. x_M
+        U = ca.MX.sym("U", NU, M)  # u_0 .. u_{M-1}, scaled by u_max
+        gamma = ca.MX.sym("gamma")
+        P = ca.MX.sym("P", 15)  # eta0, d, b
+        x0 = ca.vertcat(ca.MX.zeros(3), P[0:3], gamma * P[3:9])
+        Xin = ca.horzcat(x0, X[:, : M - 1])
+        Xnext = step.map(M, "serial")(Xin, U)
+        g = ca.vertcat(ca.vec(X - Xnext), X[:, M - 1] - X[:, M - 2])  # dynamics; x_M = x_{M-1}
+        w = ca.veccat(gamma, X, U)
+        opts = {
+            "ipopt.print_level": 0,
+            "print_time": False,
+            "ipopt.sb": "yes",
+            "ipopt.tol": ocp.tol,
+            "ipopt.max_iter": ocp.max_iter,
+            "ipopt.mu_strategy": ocp.mu_strategy,
+        }
+        t0 = time.perf_counter()
+        self._nlp = ca.nlpsol("vboc", "ipopt", {"x": w, "p": P, "f": -gamma, "g": g}, opts)
+        self.library: Path | None = None  # the compiled NLP in use (None: CasADi's VM)
+        self.cache_hit = False  # the library came from the cache (no compile in this build)
+        self.compile_error: str | None = None  # why ``ocp.jit`` fell back to the VM
+        if ocp.jit:
+            self._load_compiled(opts)
+        self.build_time = time.perf_counter() - t0
+        self._nw = 1 + NX * M + NU * M
+
+        lbw = np.full(self._nw, -np.inf)
+        ubw = np.full(self._nw, np.inf)
+        lbw[0], ubw[0] = 0.0, ocp.gamma_max
+        xi = self._x_index()
+        att = platform.attitude_max
+        lbw[xi[:, 3:5]], ubw[xi[:, 3:5]] = -att, att
+        ui = 1 + NX * M + np.arange(NU * M)
+        lbw[ui], ubw[ui] = 0.0, 1.0
+        self._lbw, self._ubw = lbw, ubw
+
+    def _load_compiled(self, opts: dict) -> None:
+        """Swap in the NLP compiled from its generated C (from the cache, else compiled now).
+
+        A cached library that does not load is compiled again once; when compiling or loading
+        fails, the uncompiled solver stays, with a warning (same NLP, slower solves).
+        """
+        src = nlp_source(self._nlp)
+        for force in (False, True):
+            try:
+                so, hit = compile_library(src, "vboc_nlp", force=force)
+            except (OSError, subprocess.CalledProcessError) as exc:
+                stderr = getattr(exc, "stderr", None)
+                self.compile_error = stderr.decode(errors="replace").strip()[:300] if stderr else str(exc)
+                break
+            try:
+                self._nlp = ca.nlpsol("vboc", "ipopt", str(so), opts)
+            except RuntimeError as exc:
+                self.compile_error = f"{so}: {str(exc).strip().splitlines()[-1]}"
+                if hit:
+                    continue
+                break
+            self.library, self.cache_hit, self.compile_error = so, hit, None
+            return
+        warnings.warn(
+            f"could not compile the VBOC NLP ({self.compile_error}); using the uncompiled solver "
+            "(CasADi's VM: same solutions, several times slower per solve)",
+            stacklevel=3,
+        )
+
+    def _x_index(self) -> np.ndarray:
+        """Indices of x_1..x_M in w, shape (M, 12)."""
+        return 1 + np.arange(NX * self.ocp.horizon).reshape(self.ocp.horizon, NX)
+
+    def _bounds(self, problem: VbocProblem, fixed_gamma: float | None):
+        r = self.platform.safety_radius
+        lbw, ubw = self._lbw.copy(), self._ubw.copy()
+        xi = self._x_index()
+        lbw[xi[:, 0:3]] = problem.b[0::2] + r
+        ubw[xi[:, 0:3]] = problem.b[1::2] - r
+        if fixed_gamma is not None:
+            lbw[0] = ubw[0] = fixed_gamma
+        return lbw, ubw
+
+    def initial_guess(
+        self, problem: VbocProblem, perturb: float = 0.0, rng: np.random.Generator | None = None
+    ) -> np.ndarray:
+        """At rest at (0, eta0), hovering, gamma = 0.1; ``perturb`` adds noise from ``rng`` (retries)."""
+        M = self.ocp.horizon
+        try:
+            uh = hover_input(self.model, problem.eta0) / self.platform.u_max
+        except ValueError:
+            uh = hover_input(self.model) / self.platform.u_max
+        X = np.tile(np.concatenate([np.zeros(3), problem.eta0, np.zeros(6)]), (M, 1))
+        U = np.tile(uh, (M, 1))
+        gamma = 0.1
+        if perturb:
+            rng = rng or np.random.default_rng()
+            X[:, 6:] += perturb * rng.normal(size=(M, 6))
+            U = np.clip(U + 0.2 * perturb * rng.normal(size=U.shape), 0, 1)
+            gamma = float(rng.uniform(0.05, 1.0))
+        return np.concatenate([[gamma], X.ravel(), U.ravel()])
+
+    def solve(
+        self,
+        problem: VbocProblem,
+        w0: np.ndarray | None = None,
+        fixed_gamma: float | None = None,
+        key: tuple[int, ...] = (0,),
+    ) -> VbocResult:
+        """Solve; on failure retry ``ocp.retries`` times from perturbed starts.
+
+        The perturbations are drawn from ``default_rng([*key, attempt])``, so a
+        problem's result does not depend on what the solver solved before.
+        A solution with gamma at its upper bound ``ocp.gamma_max`` is not a label
+        (status ``gamma_at_bound``).
+        """
+        lbw, ubw = self._bounds(problem, fixed_gamma)
+        p = problem.vector
+        total, attempts = 0.0, 0
+        start = w0 if w0 is not None else self.initial_guess(problem)
+        while True:
+            attempts += 1
+            t0 = time.perf_counter()
+            sol = self._nlp(x0=np.clip(start, lbw, ubw), p=p, lbx=lbw, ubx=ubw, lbg=0.0, ubg=0.0)
+            total += time.perf_counter() - t0
+            stats = self._nlp.stats()
+            status = stats["return_status"]
+            w = np.asarray(sol["x"]).ravel()
+            ok = status in SUCCESS
+            if ok and fixed_gamma is None and w[0] >= self.ocp.gamma_max * (1 - 1e-6):
+                ok, status = False, "gamma_at_bound"
+                break
+            if ok or attempts > self.ocp.retries:
+                break
+            start = self.initial_guess(problem, 0.5 * attempts, np.random.default_rng([*key, attempts]))
+        M = self.ocp.horizon
+        X = np.vstack([np.concatenate([np.zeros(3), problem.eta0, w[0] * problem.d]), w[1 : 1 + NX * M].reshape(M, NX)])
+        U = np.clip(w[1 + NX * M :].reshape(M, NU), 0.0, 1.0) * self.platform.u_max  # IPOPT may overshoot ~1e-9
+        return VbocResult(
+            gamma=float(w[0]) if ok else float("nan"),
+            success=ok,
+            status=status,
+            iterations=int(stats["iter_count"]),
+            solve_time=total,
+            attempts=attempts,
+            X=X,
+            U=U,
+        )
+
+
+def roll_pitch_range(platform: PlatformConfig, sampling: VbocSamplingConfig) -> float:
+    """Sampling range for roll and pitch, rad: configured, or the hover-feasible square."""
+    if sampling.roll_pitch_max_deg is not None:
+        return float(np.radians(sampling.roll_pitch_max_deg))
+    return max_hover_tilt(hexarotor_model(platform)).square
+
+
+def replay(platform: PlatformConfig, ocp: VbocOcpConfig, x0: np.ndarray, U: np.ndarray, plant_dt: float = 1e-4):
+    """Apply U (Hz^2, held over each dt) to the plant (RK4 at ``plant_dt``); states at each dt, (M+1, 12)."""
+    model = hexarotor_model(platform)
+    n = max(1, round(ocp.dt / plant_dt))
+    F = discretize(model, ocp.dt, n)
+    xs = [np.asarray(x0, dtype=float)]
+    for u in U:
+        xs.append(np.asarray(F(xs[-1], u)).ravel())
+    return np.array(xs)
+
+
+def pad_solution(result: VbocResult, solver: VbocSolver) -> np.ndarray:
+    """A start for ``solver`` (a longer horizon) from a shorter solution, held at its final equilibrium."""
+    M_new, u_max = solver.ocp.horizon, solver.platform.u_max
+    X, U = result.X[1:], result.U / u_max
+    extra = M_new - len(U)
+    if extra < 0:
+        raise ValueError(f"cannot pad a horizon-{len(U)} solution to {M_new}")
+    X = np.vstack([X, np.repeat(X[-1:], extra, axis=0)])
+    U = np.vstack([U, np.repeat(U[-1:], extra, axis=0)])
+    return np.concatenate([[result.gamma], X.ravel(), U.ravel()])
+
+
+def horizon_check(short: VbocSolver, long: VbocSolver, problems: list[VbocProblem], threshold: float = 0.02) -> dict:
+    """Re-solve problems with a longer horizon (warm-started from the padded short solution).
+
+    Reports how often gamma still grows by more than ``threshold``: a horizon too
+    short to come to rest makes the kernel conservative.
+    """
+    ratios = []
+    for pr in problems:
+        a = short.solve(pr)
+        if not a.success:
+            continue
+        b = long.solve(pr, w0=pad_solution(a, long))
+        if b.success and a.gamma > 1e-6:
+            ratios.append(b.gamma / a.gamma)
+    ratios = np.array(ratios)
+    return {
+        "short_horizon": short.ocp.horizon,
+        "long_horizon": long.ocp.horizon,
+        "dt": short.ocp.dt,
+        "problems": len(problems),
+        "compared": len(ratios),
+        "grows_rate": float(np.mean(ratios > 1 + threshold)) if len(ratios) else float("nan"),
+        "threshold": threshold,
+        "median_ratio": float(np.median(ratios)) if len(ratios) else float("nan"),
+        "p90_ratio": float(np.percentile(ratios, 90)) if len(ratios) else float("nan"),
+        "max_ratio": float(ratios.max()) if len(ratios) else float("nan"),
+    }
+
+
+def slice_problems(b_max: float, r: float, points: int) -> tuple[np.ndarray, list[VbocProblem]]:
+    """The paper's Fig. 2 problems: motion along y only.
+
+    eta0 = 0, d = +e_y and -e_y, x and z faces at +-b_max, and the vehicle at
+    each of ``points`` positions y0 across the box y in [-b_max, b_max] eroded by
+    r, so that b_y = [-b_max - y0, b_max - y0].  Returns y0 and the problems
+    (for each y0: +e_y, then -e_y).
+    """
+    y0 = np.linspace(-b_max + r, b_max - r, points)
+    problems = []
+    for y in y0:
+        b = np.array([-b_max, b_max, -b_max - y, b_max - y, -b_max, b_max])
+        for sign in (1.0, -1.0):
+            problems.append(VbocProblem(np.zeros(3), np.array([0, sign, 0, 0, 0, 0]), b))
+    return y0, problems
