@@ -82,12 +82,18 @@ def test_same_seed_same_dataset_and_resume(first, tmp_path):
     assert generate(again, progress=lambda m: None)["throughput"]["run_problems"] == 0
 
 
-def test_a_killed_worker_is_replaced_and_nothing_is_lost(first, tmp_path, monkeypatch):
+def test_a_killed_worker_is_replaced_and_nothing_is_lost(first, tmp_path):
     cfg, _, _ = first
-    monkeypatch.setenv("VK_TEST_KILL_SHARD", "1")
+
+    def kill_at_shard_1_once(index: int, out_dir: Path) -> None:  # runs in the worker
+        marker = out_dir / f".killed-{index}"
+        if index == 1 and not marker.exists():
+            marker.touch()
+            os._exit(1)
+
     killed = tiny(tmp_path)
     messages = []
-    manifest = generate(killed, progress=messages.append)
+    manifest = generate(killed, progress=messages.append, before_shard=kill_at_shard_1_once)
     assert any("worker died" in m for m in messages)
     assert manifest["complete"] and contents(dataset_dir(killed)) == contents(dataset_dir(cfg))
 

@@ -111,9 +111,20 @@ def test_an_item_that_always_kills_its_worker_is_reported_lost(Doubler, tmp_path
     assert pool.deaths == 3  # the first try and both retries
 
 
-def test_an_injected_driver_failure_stops_after_the_stored_items(Doubler, tmp_path, monkeypatch):
-    monkeypatch.setenv("VK_TEST_FAIL_AFTER", "2")
-    pool = ActorPool(Doubler.remote, call({}, tmp_path), 1, progress=lambda _: None)
+def fail_after(n: int):
+    """An ``on_result`` hook: the driver fails once the caller has taken ``n`` items."""
+    taken = []
+
+    def hook(outcome) -> None:
+        taken.append(outcome.item)
+        if len(taken) == n:
+            raise RuntimeError(f"injected driver failure after {n} items")
+
+    return hook
+
+
+def test_an_injected_driver_failure_stops_after_the_stored_items(Doubler, tmp_path):
+    pool = ActorPool(Doubler.remote, call({}, tmp_path), 1, progress=lambda _: None, on_result=fail_after(2))
     seen = []
     with pytest.raises(RuntimeError, match="injected driver failure after 2 items"):
         for o in pool.run([5, 6, 7]):

@@ -144,7 +144,8 @@ def bench_vboc(
     import tempfile
 
     from vk.config import load_vboc
-    from vk.service.generate import ensure_ray, generate
+    from vk.service.generate import generate
+    from vk.service.pool import ensure_ray
 
     base = load_vboc(config)
     ensure_ray(num_cpus=max(workers))

@@ -12,7 +12,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import subprocess
 import time
 from pathlib import Path
 
@@ -21,7 +20,6 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-import vk
 from vk.config import VbocDatasetConfig
 from vk.files import sha256_file
 from vk.viability.vboc import INPUT_COLUMNS, VbocSolver, roll_pitch_range, sample_problem
@@ -88,27 +86,6 @@ def shard_ranges(cfg: VbocDatasetConfig) -> list[range]:
 
 def shard_name(index: int) -> str:
     return f"shard-{index:05d}.parquet"
-
-
-def code_version() -> str:
-    """vk's version and, in a git checkout, the commit (``-dirty`` with local changes)."""
-    root = Path(__file__).resolve().parents[2]
-    try:
-        sha = subprocess.run(
-            ["git", "rev-parse", "--short=12", "HEAD"], cwd=root, capture_output=True, text=True, timeout=5
-        )
-        dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"],
-            cwd=root,
-            capture_output=True,
-            text=True,
-            timeout=5,
-        )
-        if sha.returncode == 0:
-            return f"{vk.__version__}+g{sha.stdout.strip()}{'-dirty' if dirty.stdout.strip() else ''}"
-    except (OSError, subprocess.SubprocessError):
-        pass
-    return vk.__version__
 
 
 def content_hash(table: pa.Table) -> str:

@@ -255,7 +255,7 @@ def evaluate(
     """Run (or resume) the evaluation ``cfg``; returns the summary (see the module docstring)."""
     import ray
 
-    from vk.service.generate import ensure_ray
+    from vk.service.pool import ensure_ray
 
     # every check that can fail runs here, before anything is written (see the module docstring)
     layouts = build_layouts(cfg)  # bad layouts fail here, before any episode
@@ -275,7 +275,7 @@ def evaluate(
     cfg_json = cfg.model_dump_json()
     stored = out / "config.json"
     content = cfg.model_dump(mode="json", exclude={"root", "workers", "inflight_per_worker", "mlflow"})
-    from vk.service.datasets import code_version
+    from vk.service.provenance import code_version
 
     version = code_version()
     marker = out / "code_version.txt"
@@ -390,8 +390,8 @@ def _log_mlflow(cfg: EvalConfig, out: Path, summary: dict) -> str:
     """One MLflow run per evaluation folder (reused on a re-run): config, model, rates, report."""
     from mlflow.tracking import MlflowClient
 
-    from vk.service.datasets import code_version
     from vk.service.models import experiment_id, resolve_tracking_uri
+    from vk.service.provenance import code_version
 
     uri = resolve_tracking_uri(cfg.mlflow.tracking_uri)
     client = MlflowClient(uri)

@@ -21,7 +21,6 @@ import ray
 from vk.config import VbocDatasetConfig
 from vk.files import atomic_write_text
 from vk.service.datasets import (
-    code_version,
     config_hash,
     dataset_dir,
     plot_dataset,
@@ -29,35 +28,23 @@ from vk.service.datasets import (
     solve_shard,
     verify_shard,
 )
-from vk.service.pool import ActorPool, pool_size, vk_env_options
+from vk.service.pool import ActorPool, ensure_ray, pool_size, vk_env_options
+from vk.service.provenance import code_version
 from vk.service.reach import check_ray_address
 
-__all__ = ["ensure_ray", "generate"]
+__all__ = ["generate"]
 
 MAX_SHARD_RETRIES = 3
-
-
-def ensure_ray(address: str | None = None, num_cpus: int | None = None) -> None:
-    """Connect to ``address`` (or ``RAY_ADDRESS``; ``auto``: the cluster started on this machine),
-    else start a fresh local Ray with ``num_cpus``; no-op when already connected."""
-    if ray.is_initialized():
-        return
-    source = "--address" if address else "RAY_ADDRESS"
-    address = address or os.environ.get("RAY_ADDRESS")
-    if address:
-        check_ray_address(address, source)  # fail in seconds, not after Ray's minutes of retries
-        ray.init(address=address, log_to_driver=False)
-    else:
-        ray.init(address="local", num_cpus=num_cpus, include_dashboard=False, log_to_driver=False)
 
 
 @ray.remote(num_cpus=1)
 class ShardWorker:
     """Holds one VBOC solver (built once, its NLP compiled or loaded from the cache) and solves shards with it."""
 
-    def __init__(self, config_json: str):
+    def __init__(self, config_json: str, before_shard: Callable[[int, Path], None] | None = None):
         from vk.viability.vboc import VbocSolver
 
+        self.before_shard = before_shard
         self.cfg = VbocDatasetConfig.model_validate_json(config_json)
         self.solver = VbocSolver(self.cfg.platform, self.cfg.ocp)
 
@@ -69,17 +56,9 @@ class ShardWorker:
         }
 
     def solve(self, index: int, out_dir: str) -> dict:
-        _fault_injection(index, Path(out_dir))
+        if self.before_shard is not None:
+            self.before_shard(index, Path(out_dir))
         return solve_shard(self.solver, self.cfg, index, Path(out_dir))
-
-
-def _fault_injection(index: int, out_dir: Path) -> None:
-    """Test hook: ``VK_TEST_KILL_SHARD=k`` kills the worker process once, when it starts shard k."""
-    if os.environ.get("VK_TEST_KILL_SHARD") == str(index):
-        marker = out_dir / f".killed-{index}"
-        if not marker.exists():
-            marker.touch()
-            os._exit(1)
 
 
 def _earlier_nodes(path: Path) -> dict[str, str | None]:
@@ -105,8 +84,13 @@ def generate(
     cfg: VbocDatasetConfig,
     address: str | None = None,
     progress: Callable[[str], None] = print,
+    *,
+    before_shard: Callable[[int, Path], None] | None = None,
 ) -> dict:
-    """Generate (or resume) the dataset of ``cfg``; returns the manifest."""
+    """Generate (or resume) the dataset of ``cfg``; returns the manifest.
+
+    ``before_shard(k, folder)`` (a test seam) runs in each worker before it solves shard k: a test
+    kills the worker there."""
     out = dataset_dir(cfg)
     if not ray.is_initialized() and (address or os.environ.get("RAY_ADDRESS")):  # before anything is written
         check_ray_address(address or os.environ["RAY_ADDRESS"], "--address" if address else "RAY_ADDRESS")
@@ -151,7 +135,7 @@ def generate(
         n_workers = pool_size(cfg.workers, len(todo))
         worker = ShardWorker.options(**vk_env_options())
         pool = ActorPool(
-            lambda: worker.remote(cfg_json),
+            lambda: worker.remote(cfg_json, before_shard),
             lambda actor, k: actor.solve.remote(k, str(out)),
             n_workers,
             max_retries=MAX_SHARD_RETRIES,

@@ -9,7 +9,8 @@ Workers building their solvers is normal; only when no worker has been up for
 ``no_worker_warn_s`` (and three times the longest build a worker reported) does the pool warn
 that the cluster may have no room for one.
 
-Used by dataset generation (one shard per item) and evaluation (one episode per item).
+Used by dataset generation (one shard per item) and evaluation (one episode per item);
+:func:`ensure_ray` connects them (and the training sweep) to a cluster or starts a local Ray.
 """
 
 from __future__ import annotations
@@ -22,7 +23,9 @@ from typing import Any
 
 import ray
 
-__all__ = ["WORKER_LOST", "ActorPool", "Outcome", "pool_size", "vk_env_options"]
+from vk.service.reach import check_ray_address
+
+__all__ = ["WORKER_LOST", "ActorPool", "Outcome", "ensure_ray", "pool_size", "vk_env_options"]
 
 # What Ray raises for work whose worker process or node went away (the work itself did not fail).
 WORKER_LOST = (
@@ -31,6 +34,20 @@ WORKER_LOST = (
     ray.exceptions.NodeDiedError,
     ray.exceptions.ObjectLostError,  # a result that lived in a lost node's object store
 )
+
+
+def ensure_ray(address: str | None = None, num_cpus: int | None = None) -> None:
+    """Connect to ``address`` (or ``RAY_ADDRESS``; ``auto``: the cluster started on this machine),
+    else start a fresh local Ray with ``num_cpus``; no-op when already connected."""
+    if ray.is_initialized():
+        return
+    source = "--address" if address else "RAY_ADDRESS"
+    address = address or os.environ.get("RAY_ADDRESS")
+    if address:
+        check_ray_address(address, source)  # fail in seconds, not after Ray's minutes of retries
+        ray.init(address=address, log_to_driver=False)
+    else:
+        ray.init(address="local", num_cpus=num_cpus, include_dashboard=False, log_to_driver=False)
 
 
 def pool_size(requested: int | None, n_items: int) -> int:
@@ -79,11 +96,16 @@ class ActorPool:
         key: Callable[[Any], Any] = lambda item: item,
         progress: Callable[[str], None] = print,
         no_worker_warn_s: float = 120.0,
+        on_result: Callable[[Outcome], None] | None = None,
     ):
         """``no_worker_warn_s``: seconds with items waiting and no worker up before a warning (and
         between repeats); at least three times the longest ``build_seconds`` a worker's
-        ``describe()`` reported, so that a replacement's normal build never warns."""
+        ``describe()`` reported, so that a replacement's normal build never warns.
+
+        ``on_result(outcome)`` runs in the driver after the caller has taken each finished item (a
+        test seam: a hook that raises there fails the driver mid-run, after the items it has seen)."""
         self.make, self.call, self.key, self.progress = make, call, key, progress
+        self.on_result = on_result
         self.per_actor, self.max_retries, self.no_worker_warn_s = per_actor, max_retries, no_worker_warn_s
         self.slots = [_Slot(make()) for _ in range(n_actors)]
         self.described: list[dict] = []  # describe() of every actor that came up, replacements included
@@ -102,7 +124,6 @@ class ActorPool:
     def run(self, items: list) -> Iterator[Outcome]:
         """Yields one Outcome per item, in completion order."""
         queue = list(items)
-        done, fail_after = 0, int(os.environ.get("VK_TEST_FAIL_AFTER") or -1)
         retries: dict[Any, int] = {}
         tasks: dict[Any, tuple[int, _Slot, Any]] = {}  # ref -> (slot index, the slot it went to, item)
         probes: dict[Any, tuple[int, _Slot]] = {}  # describe() ref -> (slot index, slot)
@@ -178,10 +199,10 @@ class ActorPool:
                     queue.insert(0, item)
                 fill()
                 continue
-            yield Outcome(item, result, slot.info["node"])
-            done += 1
-            if done == fail_after:  # test hook: the driver fails once the caller has stored `done` items
-                raise RuntimeError(f"injected driver failure after {done} items (VK_TEST_FAIL_AFTER)")
+            outcome = Outcome(item, result, slot.info["node"])
+            yield outcome
+            if self.on_result is not None:
+                self.on_result(outcome)
             fill()
 
     def close(self) -> None:

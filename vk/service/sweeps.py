@@ -201,7 +201,7 @@ def run_trial(
     import torch
     from mlflow.tracking import MlflowClient
 
-    from vk.service.datasets import code_version
+    from vk.service.provenance import code_version
     from vk.viability.kernel import feature_params
     from vk.viability.training import fit, kernel_metrics
 
@@ -336,8 +336,8 @@ def run_sweep(
     import ray
     from mlflow.tracking import MlflowClient
 
-    from vk.service.datasets import code_version
-    from vk.service.generate import ensure_ray
+    from vk.service.pool import ensure_ray
+    from vk.service.provenance import code_version
 
     t0 = time.perf_counter()
     log = log or _print
