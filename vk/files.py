@@ -5,11 +5,13 @@ Also where vk keeps its user cache (compiled solvers).
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
+from collections.abc import Iterator
 from pathlib import Path
 
-__all__ = ["atomic_write_text", "cache_dir", "json_default", "sha256_file"]
+__all__ = ["atomic_path", "atomic_write_text", "cache_dir", "json_default", "sha256_file"]
 
 
 def cache_dir() -> Path:
@@ -38,13 +40,30 @@ def json_default(o):
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
-def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
-    """Write ``text`` to ``path`` through ``.<name>.<pid>.tmp`` and ``os.replace`` (atomic on POSIX)."""
+@contextlib.contextmanager
+def atomic_path(path: str | os.PathLike, *, mode: int | None = None) -> Iterator[Path]:
+    """A temp path ``.<name>.<pid>.tmp`` beside ``path`` to write; ``os.replace``-d onto ``path`` (atomic on POSIX).
+
+    The rename happens when the ``with`` block ends normally (after ``os.chmod(tmp, mode)`` when
+    ``mode`` is given); on an exception the temp file is removed and ``path`` is left as it was::
+
+        with atomic_path(out / "table.parquet") as tmp:
+            df.to_parquet(tmp)
+    """
     path = Path(path)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
-        tmp.write_text(text)
+        yield tmp
+        if mode is not None:
+            os.chmod(tmp, mode)
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
+    """Write ``text`` to ``path`` through :func:`atomic_path`."""
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        tmp.write_text(text)
     return path

@@ -19,7 +19,9 @@ import torch
 from torch import nn
 
 from vk.config import KernelArchConfig, TrialConfig
-from vk.viability.kernel import Kernel, n_features, physics_features
+from vk.viability.activations import activation
+from vk.viability.features import feature_matrix, n_features, physics_features
+from vk.viability.kernel import Kernel
 
 __all__ = [
     "ALPHAS",
@@ -34,15 +36,6 @@ __all__ = [
 
 ALPHAS = (0.0, 0.02, 0.05, 0.10)  # margins of the over-estimation metric
 TRAIN, VAL, TEST = 0, 1, 2
-
-_ACTIVATIONS: dict[str, Callable[[], nn.Module]] = {
-    "gelu": lambda: nn.GELU(approximate="none"),
-    "relu": nn.ReLU,
-    "tanh": nn.Tanh,
-    "silu": nn.SiLU,
-    "softplus": nn.Softplus,
-}
-
 
 class DivergedError(RuntimeError):
     """The training loss became NaN or infinite."""
@@ -66,7 +59,7 @@ class KernelNet(nn.Module):
         self.register_buffer("out_scale", torch.tensor(float(out_scale), dtype=torch.float64))
         sizes = [n_features(self.features)] + [arch.width] * arch.depth + [1]
         self.layers = nn.ModuleList(nn.Linear(a, b) for a, b in itertools.pairwise(sizes))
-        self.act = _ACTIVATIONS[arch.activation]()
+        self.act = activation(arch.activation).torch_module()
 
     def feature_values(self, x: torch.Tensor) -> torch.Tensor:
         if self.features["kind"] == "raw":
@@ -82,7 +75,7 @@ class KernelNet(nn.Module):
 
     def transform(self, t: torch.Tensor) -> torch.Tensor:
         """phi from t: the output transform (exp or softplus)."""
-        return torch.exp(t) if self.arch.output == "exp" else nn.functional.softplus(t)
+        return torch.exp(t) if self.arch.output == "exp" else activation("softplus").torch_function()(t)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.transform(self.pre_output(x))
@@ -91,7 +84,7 @@ class KernelNet(nn.Module):
     def for_data(cls, arch: KernelArchConfig, X: np.ndarray, gamma: np.ndarray, features=None) -> KernelNet:
         """A fresh network whose normalisation is fitted to the training inputs (features) and labels."""
         features = dict(features or {"kind": "raw"})
-        F = X if features["kind"] == "raw" else np.column_stack([X, *physics_features(list(X.T), np, features)])
+        F = feature_matrix(X, features)
         mean, std = F.mean(axis=0), F.std(axis=0)
         std = np.where(std > 1e-12, std, 1.0)
         target = np.log(gamma) if arch.output == "exp" else gamma
