@@ -79,7 +79,7 @@ class AbortOcp:
         X, U = ca.SX.sym("X", NX, M + 1), ca.SX.sym("U", NU, M)
         ref = ca.SX.sym("ref", NX)
         self._uh = hover_input(problem.model) / problem.model.u_max
-        Q, R = ca.DM(problem.q), ca.DM(problem.r)
+        Q, R = ca.DM(problem.q), ca.DM(problem.input_weight)
         f = 0
         for k in range(M + 1):
             e = X[:, k] - ref
@@ -193,7 +193,7 @@ class SafeAbort:
         """Time-varying LQR gains K_k (k, 6, 12) along (X, U [Hz^2]): u = U_k + u_max K_k (X_k - x)."""
         pb = self.mpc.problem
         A, B = self.mpc.solver.linearize(X, U / pb.model.u_max)
-        Q, R = np.diag(pb.q), np.diag(pb.r)
+        Q, R = np.diag(pb.q), np.diag(pb.input_weight)
         P = np.diag(pb.p)
         K = np.empty((len(U), B.shape[2], A.shape[1]))
         for k in range(len(U) - 1, -1, -1):

@@ -49,7 +49,7 @@ class OcpProblem:
     ts: float
     substeps: int
     q: np.ndarray  # (12,)
-    r: np.ndarray  # (6,)
+    input_weight: np.ndarray  # (6,): the diagonal of R (not the safety radius, which is ``radius``)
     p: np.ndarray  # (12,)
     x_ref: np.ndarray  # (12,)
     u_ref: np.ndarray  # (6,), normalised
@@ -85,7 +85,7 @@ class OcpProblem:
             ts=cfg.ts,
             substeps=cfg.substeps,
             q=q,
-            r=np.full(model.nu, cfg.r),
+            input_weight=np.full(model.nu, cfg.input_weight),
             p=q.copy() if cfg.p is None else np.array(cfg.p, dtype=float),
             x_ref=x_ref,
             u_ref=u_ref,
@@ -134,7 +134,9 @@ class OcpProblem:
 
     def cost_diagonal(self) -> tuple[np.ndarray, np.ndarray]:
         """(H diagonal, g) of 1/2 w'Hw + g'w, equal to the cost up to a constant (factor 2 absorbed)."""
-        H = self.pack(np.vstack([np.tile(self.q, (self.horizon, 1)), self.p]), np.tile(self.r, (self.horizon, 1)))
+        H = self.pack(
+            np.vstack([np.tile(self.q, (self.horizon, 1)), self.p]), np.tile(self.input_weight, (self.horizon, 1))
+        )
         ref = self.pack(np.tile(self.x_ref, (self.horizon + 1, 1)), np.tile(self.u_ref, (self.horizon, 1)))
         return H, -H * ref
 

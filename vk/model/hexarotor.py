@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from vk.config import PlatformConfig
+from vk.config import PlatformConfig, register_check
 from vk.model.dynamics import RigidBodyModel
 from vk.model.equilibria import hover_feasible
 
@@ -114,3 +114,9 @@ def platform_problems(cfg: PlatformConfig) -> list[tuple[str, str]]:
                 )
             )
     return problems
+
+
+# Loading a platform (a file, or a platform inside another config) runs these checks; vk.config
+# cannot import the model, so the model registers them.  vk/__init__.py imports this module, and
+# Python runs vk/__init__.py before any vk.config module, so they are registered before any load.
+register_check(PlatformConfig, platform_problems)

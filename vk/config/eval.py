@@ -1,0 +1,87 @@
+"""The closed-loop evaluation (``experiments/eval/``): layouts (generated families and/or a
+layout file) x controller variants, the success criterion, where results go.
+
+``layout_file`` is resolved relative to the YAML file that names it (the base folder of the
+validation context).
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal
+
+from pydantic import BeforeValidator, Field, ValidationInfo, model_validator
+
+from vk.config.base import Frozen, Name, PosInt, PosReal, context_base
+from vk.config.platform import PlatformConfig, PlatformRef
+from vk.config.scenario import BoxConfig, SuccessConfig
+from vk.config.train import MlflowConfig
+
+__all__ = ["EvalConfig", "LayoutFamilySpec", "VariantSpec"]
+
+
+def _relative_file(value: Any, info: ValidationInfo) -> Any:
+    """A path relative to the file naming it becomes absolute (no base: left as given)."""
+    base = context_base(info)
+    return str((base / value).resolve()) if isinstance(value, str) and base is not None else value
+
+
+class LayoutFamilySpec(Frozen):
+    """``count`` layouts of a generator family (``vk.geometry.generators``), with its keyword ``params``."""
+
+    family: Literal["paper-like", "clutter", "gap", "ceiling"]
+    count: Annotated[int, Field(strict=True, ge=0, le=100000)]
+    params: dict[str, Any] = {}  # noqa: RUF012 (a pydantic field: copied per instance)
+
+
+class VariantSpec(Frozen):
+    """A controller to evaluate: terminal constraint, abort supervisor on/off, plant (preset or YAML).
+
+    ``mpc``: an MPC preset or YAML for this variant (default: the evaluation's ``mpc``).
+    """
+
+    name: Name
+    terminal: Literal["kernel", "equilibrium", "none"]
+    abort: bool = True
+    plant: str = "nominal"
+    mpc: str | None = None
+
+
+class EvalConfig(Frozen):
+    """An evaluation: layouts (generated families and/or a layout file) x variants, as Ray work.
+
+    ``layout_file`` is relative to the YAML file that names it.  ``model`` is the kernel
+    reference of the ``kernel`` variants (None: the shipped kernel).  ``margin``: the
+    clearance start and goal keep from every obstacle in generated layouts.  ``success``: the
+    success criterion (:class:`SuccessConfig`, the same definition and default as a flight's).
+    Results go to ``<root>/<name>-<config hash>``; re-running the same config resumes there.
+    """
+
+    name: Name
+    seed: Annotated[int, Field(strict=True, ge=0)] = 0
+    families: tuple[LayoutFamilySpec, ...] = ()
+    layout_file: Annotated[str | None, BeforeValidator(_relative_file)] = None
+    variants: tuple[VariantSpec, ...] = (
+        VariantSpec(name="kernel", terminal="kernel"),
+        VariantSpec(name="equilibrium", terminal="equilibrium"),
+        VariantSpec(name="none", terminal="none"),
+    )
+    mpc: str = "paper"
+    model: str | None = None
+    platform: PlatformRef = PlatformConfig()
+    duration: PosReal = 5.0
+    box: BoxConfig = BoxConfig()
+    success: SuccessConfig = SuccessConfig()
+    margin: Annotated[float, Field(strict=True, ge=0, allow_inf_nan=False)] = 0.1
+    workers: PosInt | None = None
+    inflight_per_worker: Annotated[int, Field(strict=True, ge=1, le=16)] = 2
+    root: str = "results/eval"
+    mlflow: MlflowConfig = MlflowConfig(experiment="vk-eval")
+
+    @model_validator(mode="after")
+    def _sources(self) -> EvalConfig:
+        if not self.families and not self.layout_file:
+            raise ValueError("give layouts: families (generated) and/or layout_file")
+        names = [v.name for v in self.variants]
+        if not names or len(set(names)) != len(names):
+            raise ValueError(f"variants: names must be unique and at least one given, got {names}")
+        return self

@@ -1,0 +1,116 @@
+"""The safe MPC (``experiments/mpc/``): the terminal-constraint OCP (paper eq. 9-10), its
+terminal set, the SQP/HPIPM solver, the feasibility tolerances and the safe-abort procedure
+(paper Sec. IV-B).
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from pydantic import AliasChoices, Field
+
+from vk.config.base import Fraction, Frozen, NonNegReal, PosInt, PosReal, Weights12
+
+__all__ = ["AbortConfig", "FeasibilityConfig", "MpcConfig", "SolverConfig", "TerminalConfig"]
+
+
+class TerminalConfig(Frozen):
+    """The terminal set X_N (paper eq. 10).
+
+    ``kernel``: (1 - alpha) phi(eta_N, d_N, b*(p_N)) >= ||nu_N|| with the learned kernel
+    (``model``: a kernel reference, see ``vk kernel info``; None = the shipped kernel);
+    ``equilibrium``: nu_N = 0; ``none``.  ``norm_eps`` smooths ||nu|| inside the solver;
+    ``upper`` is the finite upper bound given to the QP for the one-sided kernel row.
+    """
+
+    kind: Literal["kernel", "equilibrium", "none"] = "kernel"
+    alpha: Fraction = 0.05
+    model: str | None = None
+    norm_eps: PosReal = 1e-3
+    upper: PosReal = 100.0
+
+
+class SolverConfig(Frozen):
+    """Sequential quadratic programming over compiled CasADi functions and HPIPM.
+
+    ``iterations`` Gauss-Newton SQP steps per control step (1: a real-time iteration),
+    warm-started by shifting the previous plan; ``init_iterations`` for the cold start (from
+    hover, before the loop), stopping early once the largest step is below ``step_tol``.
+    ``qp_max_iter`` caps HPIPM's interior-point iterations; a QP whose returned point violates
+    the QP's own constraints by more than ``qp_feasibility_tol`` makes the step infeasible.
+    Each step is shortened by backtracking (at most ``line_search_steps`` halvings) until an
+    l1 merit function decreases.  ``compile``: generate and compile the stage functions with
+    the system C compiler (falls back to CasADi's virtual machine, with a warning, when none
+    works).
+    """
+
+    iterations: PosInt = 1
+    init_iterations: PosInt = 30
+    step_tol: PosReal = 1e-6
+    line_search_steps: Annotated[int, Field(strict=True, ge=0, le=30)] = 6
+    qp_max_iter: PosInt = 30
+    qp_feasibility_tol: PosReal = 1e-6
+    hpipm_mode: Literal["speed_abs", "speed", "balance", "robust"] = "speed_abs"
+    compile: bool = True
+
+
+class FeasibilityConfig(Frozen):
+    """How far the plan, rolled out on the prediction model, may violate a constraint and still count as feasible.
+
+    Position in m (beyond the box eroded by r: 0 means the r-sphere may touch a face, never
+    cross it), attitude in rad, terminal constraint in m/s (kernel margin, or ||nu_N|| for
+    ``equilibrium``).
+    """
+
+    position_tol: NonNegReal = 0.0
+    attitude_tol: PosReal = 0.01
+    terminal_tol: PosReal = 0.02
+
+
+class AbortConfig(Frozen):
+    """The safe-abort procedure (paper Sec. IV-B): after N infeasible steps, stop within the last box.
+
+    The abort OCP has ``horizon`` M steps of the MPC's sample time, starts at the last
+    feasible plan's terminal state, stays in that plan's box and ends at rest (x_M = x_{M-1});
+    its cost tracks rest at the starting position, level attitude, same yaw.  Solved by IPOPT
+    from the first infeasible step on (on a ``background`` thread, beside the control loop),
+    so it is ready long before the N-th infeasible step needs it.  ``backup``: ``open_loop``
+    replays the stored inputs (the paper); ``feedback`` adds time-varying LQR feedback
+    (the MPC's Q and R, along the plan's linearisation) toward the stored states, for the
+    backup plan, the abort plan and the hold (our extension, for model mismatch).
+    """
+
+    enabled: bool = True
+    background: bool = True
+    backup: Literal["open_loop", "feedback"] = "open_loop"
+    horizon: Annotated[int, Field(strict=True, ge=2, le=1000)] = 50
+    tol: Annotated[float, Field(strict=True, gt=0, lt=1)] = 1e-6
+    max_iter: PosInt = 500
+
+
+class MpcConfig(Frozen):
+    """The terminal-constraint MPC (paper eq. 9-10) and its solver.
+
+    Stage cost ||x_k - x_r||_Q^2 + ||u_k - u_r||_R^2 on the input normalised by u_max (u_r = 0
+    as in the paper, or ``input_reference: hover``); terminal cost with P (None: P = Q).
+    ``input_weight``: R = input_weight * I (YAML key ``r``, as in the paper, or ``input_weight``;
+    named so as not to be confused with the safety radius r).
+    ``horizon`` N steps of ``ts`` seconds, each integrated by ``substeps`` RK4 steps.
+    The solver keeps positions in the greedy box eroded by r + ``box_margin`` (m), so that the
+    rollout of a real-time iteration, which differs slightly from the QP's linear prediction,
+    stays within the box eroded by r, where it is checked.
+    """
+
+    name: str = "paper"
+    horizon: Annotated[int, Field(strict=True, ge=2, le=500)] = 60
+    ts: Annotated[float, Field(strict=True, gt=0, le=1.0)] = 0.02
+    substeps: Annotated[int, Field(strict=True, ge=1, le=100)] = 1
+    q: Weights12 = (100.0,) * 6 + (10.0,) * 3 + (50.0,) * 3
+    input_weight: PosReal = Field(1.0, validation_alias=AliasChoices("input_weight", "r"))
+    p: Weights12 | None = None
+    input_reference: Literal["zero", "hover"] = "zero"
+    box_margin: NonNegReal = 0.01
+    terminal: TerminalConfig = TerminalConfig()
+    solver: SolverConfig = SolverConfig()
+    feasibility: FeasibilityConfig = FeasibilityConfig()
+    abort: AbortConfig = AbortConfig()

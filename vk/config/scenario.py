@@ -1,0 +1,92 @@
+"""The flight scenario (``experiments/scenario/``): start, target pose, duration, obstacles, the
+greedy box (paper Sec. IV-A) and what counts as success (also used by evaluations).
+
+``obstacles`` is a list or the path of an obstacles JSON file, read relative to the YAML file
+that names it (the base folder of the validation context).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import BeforeValidator, ValidationInfo, model_validator
+
+from vk.config.base import ConfigError, Frozen, PosReal, PosVec3, Real, Vec3, context_base, reference_error
+from vk.config.platform import PlatformConfig, PlatformRef
+from vk.config.source import read_json_list
+
+__all__ = ["BoxConfig", "ObstacleSpec", "Obstacles", "ScenarioConfig", "SuccessConfig"]
+
+
+class ObstacleSpec(Frozen):
+    """An axis-aligned box obstacle: centre and full side lengths, metres."""
+
+    center: Vec3
+    size: PosVec3
+
+
+def _obstacles_file(value: Any, info: ValidationInfo) -> Any:
+    """An obstacles file named by path is read (relative to the file naming it); its entries validate here."""
+    if not isinstance(value, str):
+        return value
+    path = (context_base(info) or Path()) / value
+    try:
+        return read_json_list(path, "obstacles")
+    except ConfigError as exc:
+        raise reference_error(str(exc)) from None
+
+
+Obstacles = Annotated[tuple[ObstacleSpec, ...], BeforeValidator(_obstacles_file)]
+"""Obstacles given inline or as the path of an obstacles JSON file (a list of :class:`ObstacleSpec`)."""
+
+
+class BoxConfig(Frozen):
+    """Greedy obstacle-free box settings.
+
+    ``half_width``: the initial box is p0 +- half_width (scalar or per axis), m.
+    ``method``: ``robust`` (default, vk's fixes) or ``paper`` (Sec. IV-A as written).
+    """
+
+    half_width: PosReal | PosVec3 = 2.0
+    method: Literal["robust", "paper"] = "robust"
+
+
+class SuccessConfig(Frozen):
+    """The one definition of success, for flights and evaluations (:func:`vk.simulation.metrics.at_goal` applies it).
+
+    A flight or episode succeeds when its final state is within ``position`` m of the goal
+    position and its twist norm ``||[v; omega]||`` is at most ``speed`` (m/s and rad/s mixed).
+    The defaults are what the evaluations were measured with; the paper's flight ends far
+    inside them (final error ~2e-5 m, at rest).
+    """
+
+    position: PosReal = 0.2
+    speed: PosReal = 0.5
+
+
+class ScenarioConfig(Frozen):
+    """A flight scenario: start at rest at ``start``, reach pose ``target``.
+
+    ``target`` is the pose xi_r = (p, eta) with eta in radians; ``duration`` in s.
+    ``obstacles`` is a list of obstacles or the path of an obstacles JSON file
+    (relative to the YAML file that names it).  ``success``: when the flight counts as
+    having reached the target (:class:`SuccessConfig`, the same default as evaluations).
+    """
+
+    name: str
+    platform: PlatformRef = PlatformConfig()
+    start: Vec3 = (0.0, 0.0, 0.0)
+    target: tuple[Real, Real, Real, Real, Real, Real]
+    duration: PosReal = 5.0
+    obstacles: Obstacles = ()
+    box: BoxConfig = BoxConfig()
+    success: SuccessConfig = SuccessConfig()
+
+    @model_validator(mode="after")
+    def _start_free(self) -> ScenarioConfig:
+        for i, ob in enumerate(self.obstacles):
+            inside = all(abs(s - c) <= h / 2 for s, c, h in zip(self.start, ob.center, ob.size, strict=True))
+            if inside:
+                raise ValueError(f"start {list(self.start)} lies inside obstacles[{i}]")
+        return self
