@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -10,7 +12,34 @@ from vk.control.abort import Mode, SafeAbort
 from vk.control.mpc import MpcController
 from vk.geometry.boxes import ObstacleSet
 from vk.service.models import load_kernel
-from vk.simulation import Plant, closed_loop
+from vk.simulation import Plant
+from vk.simulation import fly as fly_loop
+
+
+class InfeasibleSteps:
+    """The MPC with chosen steps reported infeasible: ``infeasible(k)`` for its k-th solve since the last
+    reset (retries of a step keep k; the cold start before the loop is k = -1).  Everything else is the MPC's."""
+
+    def __init__(self, mpc: MpcController, infeasible):
+        self._mpc, self._infeasible = mpc, infeasible
+
+    def __getattr__(self, name):
+        return getattr(self._mpc, name)
+
+    def _verdict(self, plan):
+        if self._infeasible(self._mpc.steps - 1):
+            return replace(plan, feasible=False, reason="forced infeasible (test double)")
+        return plan
+
+    def solve(self, *args, **kwargs):
+        return self._verdict(self._mpc.solve(*args, **kwargs))
+
+    def prepare(self, *args, **kwargs):
+        return self._verdict(self._mpc.prepare(*args, **kwargs))
+
+    def step(self, state, obstacles):
+        plan = self.solve(state, obstacles)
+        return plan.U[0], plan.step_info()
 
 
 @pytest.fixture(scope="module")
@@ -23,16 +52,14 @@ def setup():
 
 def fly(setup, infeasible, steps):
     scenario, cfg, mpc, obstacles = setup
-    sup = SafeAbort(mpc, cfg.abort)
-    mpc.force_infeasible = infeasible
+    sup = SafeAbort(InfeasibleSteps(mpc, infeasible), cfg.abort)
     plant = Plant(scenario.platform, PlantConfig(), cfg.ts, np.zeros(12))
     plans = []
 
     def keep(k, rec):
         plans.append(sup.plan)
 
-    recs = closed_loop(sup, plant, obstacles, steps, keep, scenario.platform.safety_radius)
-    mpc.force_infeasible = None
+    recs = fly_loop(sup, plant, obstacles, steps, radius=scenario.platform.safety_radius, on_step=keep).records
     return sup, plant, recs, plans
 
 
@@ -43,17 +70,17 @@ def test_short_infeasibility_plays_the_stored_plan_then_resets(setup):
     for k, rec in enumerate(recs):
         if k in bad:
             c = k - 9
-            assert rec["mode"] == "backup" and rec["counter"] == c
+            assert rec.info.mode == "backup" and rec.info.counter == c
             # the input applied is the stored plan's c-th input: the plan of the last feasible step (9)
-            np.testing.assert_allclose(rec["u"], plans[9].U[c])
+            np.testing.assert_allclose(rec.u, plans[9].U[c])
         else:
-            assert rec["mode"] == "nominal" and rec["counter"] == 0
-    assert recs[10]["transition"] == "nominal->backup" and recs[25]["transition"] == "backup->nominal"
+            assert rec.info.mode == "nominal" and rec.info.counter == 0
+    assert recs[10].info.transition == "nominal->backup" and recs[25].info.transition == "backup->nominal"
     # the abort plan is requested at the first infeasible step and logged once, when it is ready
-    assert recs[10]["abort_status"] in ("pending", "Solve_Succeeded")
-    logged = [k for k, r in enumerate(recs) if np.isfinite(r["abort_ms"])]
+    assert recs[10].info.abort_status in ("pending", "Solve_Succeeded")
+    logged = [k for k, r in enumerate(recs) if np.isfinite(r.info.abort_ms)]
     assert len(logged) == 1 and 10 <= logged[0] < 25
-    assert all(r["clearance"] > 0 for r in recs)
+    assert all(r.clearance > 0 for r in recs)
     assert N > len(bad)
 
 
@@ -62,11 +89,11 @@ def test_n_infeasible_steps_trigger_the_abort_which_ends_at_rest(setup):
     N, M = mpc.horizon, cfg.abort.horizon
     start = 20
     sup, plant, recs, plans = fly(setup, lambda k: k >= start, start + N + M + 15)
-    modes = [r["mode"] for r in recs]
+    modes = [r.info.mode for r in recs]
     assert modes[:start] == ["nominal"] * start
     assert modes[start : start + N - 1] == ["backup"] * (N - 1)
-    assert [r["counter"] for r in recs[start : start + N - 1]] == list(range(1, N))
-    assert modes[start + N - 1] == "abort" and recs[start + N - 1]["counter"] == N
+    assert [r.info.counter for r in recs[start : start + N - 1]] == list(range(1, N))
+    assert modes[start + N - 1] == "abort" and recs[start + N - 1].info.counter == N
     assert modes[start + N - 1 : start + N - 1 + M] == ["abort"] * M
     assert set(modes[start + N - 1 + M :]) == {"hold"}
     assert sup.abort_plan.success
@@ -76,26 +103,22 @@ def test_n_infeasible_steps_trigger_the_abort_which_ends_at_rest(setup):
     assert np.all(sup.abort_plan.X[:, :3] >= e.lo - 1e-6) and np.all(sup.abort_plan.X[:, :3] <= e.hi + 1e-6)
     # ends at rest without collision
     assert np.linalg.norm(plant.x[6:12]) < 0.02
-    assert min(r["clearance"] for r in recs) > 0
+    assert min(r.clearance for r in recs) > 0
     assert sup.mode is Mode.HOLD
 
 
 def test_infeasible_before_any_plan_is_reported(setup):
     recs = fly(setup, lambda k: k < 2, 4)[2]
-    assert [r["mode"] for r in recs] == ["no_plan", "no_plan", "nominal", "nominal"]
-    assert all(r["status"] == "infeasible" for r in recs[:2])
+    assert [r.info.mode for r in recs] == ["no_plan", "no_plan", "nominal", "nominal"]
+    assert all(r.info.verdict == "infeasible" for r in recs[:2])
 
 
 def test_supervisor_off_is_the_plain_mpc(setup):
     scenario, cfg, mpc, obstacles = setup
-    off = SafeAbort(mpc, cfg.abort.model_copy(update={"enabled": False}))
-    mpc.force_infeasible = lambda k: k == 1
-    try:
-        plant = Plant(scenario.platform, PlantConfig(), cfg.ts, np.zeros(12))
-        recs = closed_loop(off, plant, obstacles, 3, None, scenario.platform.safety_radius)
-    finally:
-        mpc.force_infeasible = None
-    assert [r["mode"] for r in recs] == ["nominal", "unsupervised", "nominal"]
+    off = SafeAbort(InfeasibleSteps(mpc, lambda k: k == 1), cfg.abort.model_copy(update={"enabled": False}))
+    plant = Plant(scenario.platform, PlantConfig(), cfg.ts, np.zeros(12))
+    recs = fly_loop(off, plant, obstacles, 3, radius=scenario.platform.safety_radius).records
+    assert [r.info.mode for r in recs] == ["nominal", "unsupervised", "nominal"]
 
 
 def test_background_abort_solve_gives_the_same_plan_as_inline(setup):
@@ -103,15 +126,13 @@ def test_background_abort_solve_gives_the_same_plan_as_inline(setup):
     N = mpc.horizon
     plans = []
     for background in (True, False):
-        sup = SafeAbort(mpc, cfg.abort.model_copy(update={"background": background}))
-        mpc.force_infeasible = lambda k: k >= 5
+        sup = SafeAbort(InfeasibleSteps(mpc, lambda k: k >= 5), cfg.abort.model_copy(update={"background": background}))
         try:
             plant = Plant(scenario.platform, PlantConfig(), cfg.ts, np.zeros(12))
-            recs = closed_loop(sup, plant, obstacles, 5 + N + 2, None, scenario.platform.safety_radius)
+            recs = fly_loop(sup, plant, obstacles, 5 + N + 2, radius=scenario.platform.safety_radius).records
         finally:
-            mpc.force_infeasible = None
             sup.close()
-        assert recs[-1]["mode"] == "abort"
+        assert recs[-1].info.mode == "abort"
         plans.append(sup.abort_plan)
     np.testing.assert_array_equal(plans[0].X, plans[1].X)
     np.testing.assert_array_equal(plans[0].U, plans[1].U)
@@ -122,17 +143,15 @@ def test_feedback_backup_tracks_the_stored_plan_under_mismatch(setup):
     scenario, cfg, mpc, obstacles = setup
     errors = {}
     for backup in ("open_loop", "feedback"):
-        sup = SafeAbort(mpc, cfg.abort.model_copy(update={"backup": backup}))
-        mpc.force_infeasible = lambda k: k >= 10
+        sup = SafeAbort(InfeasibleSteps(mpc, lambda k: k >= 10), cfg.abort.model_copy(update={"backup": backup}))
         try:
             plant = Plant(scenario.platform, PlantConfig(mass_scale=1.1, thrust_scale=0.95), cfg.ts, np.zeros(12))
-            recs = closed_loop(sup, plant, obstacles, 40, None, scenario.platform.safety_radius)
+            recs = fly_loop(sup, plant, obstacles, 40, radius=scenario.platform.safety_radius).records
         finally:
-            mpc.force_infeasible = None
             sup.close()
-        assert [r["mode"] for r in recs[10:]] == ["backup"] * 30
+        assert [r.info.mode for r in recs[10:]] == ["backup"] * 30
         plan = sup.plan  # the plan of step 9, played from step 10 on
         errors[backup] = np.linalg.norm(plant.x[:3] - plan.X[31, :3])  # after step 39 the state should be X[31]
-        assert all(np.all(r["u"] >= 0) and np.all(r["u"] <= mpc.u_max) for r in recs)
+        assert all(np.all(r.u >= 0) and np.all(r.u <= mpc.u_max) for r in recs)
     assert errors["feedback"] < 0.3 * errors["open_loop"]
     assert errors["open_loop"] > 0.05  # the mismatch is real

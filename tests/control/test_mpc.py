@@ -48,7 +48,7 @@ def test_one_step_moves_toward_target_within_constraints(scenario, kernel):
     c = controller(scenario, kernel)
     x0 = np.zeros(12)
     plan = c.solve(x0, OPEN)
-    assert plan.feasible, plan.status
+    assert plan.feasible, plan.reason
     assert_plan_within_constraints(c, plan)
     d0 = np.linalg.norm(x0[:3] - TARGET[:3])
     assert np.linalg.norm(plan.X[-1, :3] - TARGET[:3]) < 0.5 * d0
@@ -57,7 +57,7 @@ def test_one_step_moves_toward_target_within_constraints(scenario, kernel):
     plant = Plant(scenario.platform, PlantConfig(), c.cfg.ts, x0)
     for _ in range(10):
         u, info = c.step(plant.x, OPEN)
-        assert info["status"] == "feasible"
+        assert info.verdict == "feasible"
         plant.step(u)
     assert np.linalg.norm(plant.x[:3] - TARGET[:3]) < d0 - 0.05
 
@@ -85,7 +85,7 @@ def test_active_kernel_constraint_holds_on_the_plan(scenario, kernel):
     target = np.array(scenario.target)
     c = controller(scenario, kernel, "kernel", target, init_iterations=40)
     plan = c.solve(np.zeros(12), obstacles)
-    assert plan.feasible, plan.status
+    assert plan.feasible, plan.reason
     assert_plan_within_constraints(c, plan)
     free = controller(scenario, kernel, "none", target, init_iterations=40).solve(np.zeros(12), obstacles)
     term = c.problem.kernel
@@ -109,9 +109,9 @@ def test_infeasible_ocp_is_reported_not_applied_as_feasible(scenario, kernel):
     x0[6] = 5.0
     plan = c.solve(x0, wall)
     assert not plan.feasible
-    assert plan.status != "feasible"
+    assert plan.reason != "feasible"
     _, info = c.step(x0, wall)
-    assert info["status"] == "infeasible" and info["reason"]
+    assert info.verdict == "infeasible" and info.reason
 
 
 def test_an_infeasible_qp_is_a_failure_not_a_solution(scenario, kernel):

@@ -29,10 +29,9 @@ def tiny(tmp_path, **over) -> EvalConfig:
     return EvalConfig.model_validate(data | over)
 
 
-def test_tiny_batch_writes_consistent_results_and_resumes(tmp_path, ray_session, monkeypatch):
-    monkeypatch.setenv("VK_TEST_EPISODE_ERROR", "clutter-1-000__none")
+def test_tiny_batch_writes_consistent_results_and_resumes(tmp_path, ray_session):
     cfg = tiny(tmp_path)
-    s = evaluate(cfg, progress=lambda _: None)
+    s = evaluate(cfg, progress=lambda _: None, faults={"clutter-1-000__none"})
     out = tmp_path / "eval" / s["out_dir"].split("/")[-1]
     for name in ("episodes.parquet", "summary.json", "report.md", "report.html", "layouts.json", "config.json"):
         assert (out / name).is_file(), name
@@ -58,7 +57,6 @@ def test_tiny_batch_writes_consistent_results_and_resumes(tmp_path, ray_session,
     assert {a.path for a in client.list_artifacts(run.info.run_id)} >= {"report.md", "report.html", "summary.json"}
     # re-running skips every finished episode and reuses the run
     mtimes = {p.name: p.stat().st_mtime_ns for p in (out / "steps").glob("*.parquet")}
-    monkeypatch.delenv("VK_TEST_EPISODE_ERROR")
     again = evaluate(cfg, progress=lambda _: None)
     assert again["run_episodes"] == 0 and again["mlflow_run_id"] == s["mlflow_run_id"]
     assert {p.name: p.stat().st_mtime_ns for p in (out / "steps").glob("*.parquet")} == mtimes

@@ -237,6 +237,7 @@ def bench_mpc(scenario, cfg, kernel=None, baseline_every: int = 10, baseline_max
     from vk.control.abort import SafeAbort
     from vk.control.mpc import MpcController
     from vk.control.ocp import IpoptReference
+    from vk.simulation.loop import StepRecord, fly
     from vk.simulation.plant import Plant
 
     mpc = MpcController(cfg, scenario.platform, np.array(scenario.target), scenario.box, kernel)
@@ -247,22 +248,26 @@ def bench_mpc(scenario, cfg, kernel=None, baseline_every: int = 10, baseline_max
     x0[:3] = scenario.start
     plant = Plant(scenario.platform, PlantConfig(), cfg.ts, x0)
     steps = round(scenario.duration / cfg.ts)
-    ms, phases, base, base_ok, modes = [], [], [], 0, []
-    prepare_ms = sup.prepare(plant.x.copy(), obstacles).solve_ms
-    for k in range(steps):
-        x = plant.x.copy()
-        guess = mpc._w.copy() if k == 0 else mpc._shifted(x)  # the warm start the step will use
-        u, info = sup.step(x, obstacles)
-        modes.append(info["mode"])
-        if info["mode"] in ("nominal", "backup"):
-            ms.append(info["solve_ms"])
-            phases.append(info["timings"])
-        if k and k % baseline_every == 0 and info.get("box") is not None:
-            sol = ref.solve(x, info["box"], guess)
-            base.append(sol.solve_ms)
-            base_ok += sol.success
-        plant.step(u)
-    ms_a, base_a = np.array(ms), np.array(base)
+    ms, phases, base, modes = [], [], [], []
+    guess: list[np.ndarray] = []
+
+    def before_step(k: int, x: np.ndarray, _controller) -> None:
+        if k and k % baseline_every == 0:
+            guess[:] = [mpc.warm_start(x)]  # the warm start the step will use
+
+    def on_step(k: int, rec: StepRecord) -> None:
+        info = rec.info
+        modes.append(info.mode)
+        if info.mode in ("nominal", "backup"):
+            ms.append(info.solve_ms)
+            phases.append(info.timings)
+        if k and k % baseline_every == 0 and info.box is not None:
+            sol = ref.solve(rec.x, info.box, guess[0])
+            base.append((sol.solve_ms, sol.success))
+
+    episode = fly(sup, plant, obstacles, steps, before_step=before_step, on_step=on_step)
+    prepare_ms, base_ok = episode.prepare_ms, sum(ok for _, ok in base)
+    ms_a, base_a = np.array(ms), np.array([t for t, _ in base])
     breakdown = {key: float(np.median([p.get(key, 0.0) for p in phases])) for key in phases[0]} if phases else {}
     med = float(np.median(ms_a))
     return {
@@ -283,6 +288,6 @@ def bench_mpc(scenario, cfg, kernel=None, baseline_every: int = 10, baseline_max
         "baseline_median_ms": float(np.median(base_a)) if base_a.size else float("nan"),
         "baseline_max_ms": float(base_a.max()) if base_a.size else float("nan"),
         "speedup": float(np.median(base_a) / med) if base_a.size else float("nan"),
-        "final_position_error_m": float(np.linalg.norm(plant.x[:3] - np.array(scenario.target[:3]))),
+        "final_position_error_m": float(np.linalg.norm(episode.final_state[:3] - np.array(scenario.target[:3]))),
         "abort_triggered": "abort" in modes,
     }

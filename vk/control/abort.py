@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import time
 from concurrent.futures import Future, ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from enum import StrEnum
 
 import casadi as ca
@@ -41,6 +41,7 @@ from vk.control.ocp import NU, OcpProblem, stage_function
 from vk.geometry.boxes import Box, ObstacleSet
 from vk.model.dynamics import NX
 from vk.model.equilibria import hover_input
+from vk.simulation.loop import StepInfo
 
 __all__ = ["AbortOcp", "AbortPlan", "Mode", "SafeAbort"]
 
@@ -125,7 +126,13 @@ class AbortOcp:
 
 
 class SafeAbort:
-    """The supervisor: ``step(state, obstacles) -> (u, info)`` with the MPC inside (see module docstring)."""
+    """The supervisor: ``step(state, obstacles) -> (u, StepInfo)`` with the MPC inside (see module docstring).
+
+    It uses the MPC's public interface only (``solve``, ``prepare``, ``step``, ``reset``,
+    ``guess_from``, ``save_guess`` / ``restore_guess``, ``problem``, ``solver``, ``horizon``,
+    ``u_max``), so any object with that interface (e.g. a test double around an
+    :class:`MpcController`) can stand in for it.
+    """
 
     def __init__(self, controller: MpcController, cfg: AbortConfig):
         self.mpc, self.cfg = controller, cfg
@@ -166,8 +173,8 @@ class SafeAbort:
         else:
             self._abort_future = self._pool.submit(self.abort_ocp.solve, x, box)
 
-    def _abort_plan_record(self, info: dict, wait: bool) -> None:
-        """Collect the abort plan when it is ready (or, with ``wait``, now) and log its solve once."""
+    def _abort_plan_record(self, wait: bool) -> float:
+        """Collect the abort plan when it is ready (or, with ``wait``, now); its solve time the first time, else NaN."""
         if self.abort_plan is None and self._abort_future is not None and (wait or self._abort_future.done()):
             try:
                 self.abort_plan = self._abort_future.result()
@@ -178,8 +185,9 @@ class SafeAbort:
                     np.tile(x, (M + 1, 1)), np.tile(uh, (M, 1)), self.plan.box, False, f"error: {exc}", float("nan")
                 )
         if self.abort_plan is not None and not self._abort_logged:
-            info["abort_ms"] = self.abort_plan.solve_ms
             self._abort_logged = True
+            return self.abort_plan.solve_ms
+        return float("nan")
 
     def prepare(self, state: np.ndarray, obstacles: ObstacleSet) -> Plan:
         """The MPC's cold start before the loop; a feasible result is the first stored plan."""
@@ -222,40 +230,39 @@ class SafeAbort:
         U, X = self.abort_plan.U, self.abort_plan.X
         return self._tracked(U[-1:], X[-1:], None if K is None else K[-1:], 0, state)
 
-    def step(self, state: np.ndarray, obstacles: ObstacleSet) -> tuple[np.ndarray, dict]:
+    def step(self, state: np.ndarray, obstacles: ObstacleSet) -> tuple[np.ndarray, StepInfo]:
         before = self.mode
-        info: dict = {}
+        abort_ms = float("nan")
         if self.abort_ocp is None:  # supervisor off: the plain MPC
             u, info = self.mpc.step(state, obstacles)
-            info.update(mode="nominal" if info["status"] == "feasible" else "unsupervised", counter=0)
-            info.update(transition="", abort_ms=float("nan"), abort_status="")
-            return u, info
+            mode = "nominal" if info.feasible else "unsupervised"
+            return u, replace(info, mode=mode, counter=0, transition="", abort_ms=float("nan"), abort_status="")
         if self.mode in (Mode.ABORT, Mode.HOLD):
             t0 = time.perf_counter()
             u = self._abort_input(state)
-            info = {
-                "status": "abort" if self.mode is Mode.ABORT else "hold",
-                "reason": "",
-                "solve_ms": (time.perf_counter() - t0) * 1e3,
-                "iterations": 0,
-                "box": self.abort_plan.box,
-                "predicted": self.abort_plan.X,
-                "terminal_margin": float("nan"),
-                "timings": {},
-            }
+            info = StepInfo(
+                verdict="abort" if self.mode is Mode.ABORT else "hold",
+                reason="",
+                solve_ms=(time.perf_counter() - t0) * 1e3,
+                iterations=0,
+                box=self.abort_plan.box,
+                predicted=self.abort_plan.X,
+                terminal_margin=float("nan"),
+                timings={},
+            )
         else:
             plan = self.mpc.solve(state, obstacles)
             if not plan.feasible and self.mode is Mode.BACKUP:
                 # the vehicle follows the stored plan, not the MPC's last iterate: retry from the plan's rest
-                w_own = self.mpc._w
+                w_own = self.mpc.save_guess()
                 alt = self.mpc.solve(state, obstacles, self.mpc.guess_from(self.plan, self.counter + 1), retry=True)
                 alt.solve_ms += plan.solve_ms
                 if alt.feasible:
                     plan = alt
                 else:
-                    self.mpc._w = w_own
+                    self.mpc.restore_guess(w_own)
                     plan.solve_ms = alt.solve_ms
-            info = plan.info()
+            info = plan.step_info()
             if plan.feasible:
                 self.plan, self.counter, self.mode = plan, 0, Mode.NOMINAL
                 self._forget_abort()
@@ -267,21 +274,24 @@ class SafeAbort:
                 self.counter += 1
                 if self._abort_future is None:
                     self._request_abort_plan()
-                self._abort_plan_record(info, wait=self.counter >= self.N)
+                abort_ms = self._abort_plan_record(wait=self.counter >= self.N)
                 if self.counter < self.N:
                     self.mode = Mode.BACKUP
                     if self.cfg.backup == "feedback" and self._plan_gains is None:
                         self._plan_gains = self._tracking_gains(self.plan.X, self.plan.U)
                     u = self._tracked(self.plan.U, self.plan.X, self._plan_gains, self.counter, state)
-                    info["box"], info["predicted"] = self.plan.box, self.plan.X[self.counter :]
+                    info = replace(info, box=self.plan.box, predicted=self.plan.X[self.counter :])
                 else:
                     self.mode, self._abort_index = Mode.ABORT, 0
                     u = self._abort_input(state)
-                    info["box"], info["predicted"] = self.abort_plan.box, self.abort_plan.X
-        info["mode"] = str(self.mode)
-        info["counter"] = self.counter
-        info["transition"] = f"{before}->{self.mode}" if self.mode is not before else ""
-        info.setdefault("abort_ms", float("nan"))
+                    info = replace(info, box=self.abort_plan.box, predicted=self.abort_plan.X)
         pending = self._abort_future is not None and self.abort_plan is None
-        info["abort_status"] = "pending" if pending else ("" if self.abort_plan is None else self.abort_plan.status)
+        info = replace(
+            info,
+            mode=str(self.mode),
+            counter=self.counter,
+            transition=f"{before}->{self.mode}" if self.mode is not before else "",
+            abort_ms=abort_ms,
+            abort_status="pending" if pending else ("" if self.abort_plan is None else self.abort_plan.status),
+        )
         return np.asarray(u, dtype=float), info

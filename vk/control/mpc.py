@@ -10,8 +10,15 @@ At every control step, :meth:`MpcController.solve`:
    QP, or a rollout that violates a constraint by more than the configured tolerance, is
    *infeasible*: the plan is returned flagged, never presented as feasible.
 
-:meth:`MpcController.step` is the loop's interface ``step(state, obstacles) -> (u, info)``;
-the abort supervisor (:mod:`vk.control.abort`) uses :meth:`solve` and decides what to apply.
+:meth:`MpcController.step` is the loop's interface ``step(state, obstacles) -> (u, StepInfo)``
+(:class:`vk.simulation.loop.Controller`); the abort supervisor (:mod:`vk.control.abort`) uses
+:meth:`solve` and decides what to apply.  The warm start is public: :meth:`MpcController.warm_start`
+(the guess the next solve will start from), :meth:`MpcController.save_guess` /
+:meth:`MpcController.restore_guess` (the solver's last iterate, kept across a trial solve).
+
+Names: :attr:`Plan.feasible` is the verdict, :attr:`Plan.reason` is ``"feasible"`` or the first
+reason the plan is not; a step's :class:`~vk.simulation.loop.StepInfo` has them as ``verdict``
+and ``reason``.
 """
 
 from __future__ import annotations
@@ -27,6 +34,7 @@ from vk.control.sqp import SqpSolver
 from vk.control.terminal import KernelTerminal
 from vk.geometry.boxes import Box, ObstacleSet
 from vk.geometry.shrinking import PositionInObstacleError, greedy_box
+from vk.simulation.loop import StepInfo
 
 __all__ = ["MpcController", "Plan"]
 
@@ -35,8 +43,8 @@ __all__ = ["MpcController", "Plan"]
 class Plan:
     """One MPC solve: inputs (N, 6, Hz^2), the rollout X (N+1, 12), the box and the verdict."""
 
-    feasible: bool
-    status: str  # "feasible" or the first reason it is not
+    feasible: bool  # the verdict
+    reason: str  # "feasible" or the first reason it is not
     U: np.ndarray
     X: np.ndarray
     box: Box | None
@@ -45,18 +53,22 @@ class Plan:
     solve_ms: float
     timings: dict[str, float] = field(default_factory=dict)
 
-    def info(self) -> dict:
-        """The step record the loop logs (no arrays but the box and the predicted trajectory)."""
-        return {
-            "status": "feasible" if self.feasible else "infeasible",
-            "reason": self.status,
-            "solve_ms": self.solve_ms,
-            "iterations": self.iterations,
-            "box": self.box,
-            "predicted": self.X,
-            "terminal_margin": self.terminal_margin,
-            "timings": dict(self.timings),
-        }
+    @property
+    def verdict(self) -> str:
+        return "feasible" if self.feasible else "infeasible"
+
+    def step_info(self) -> StepInfo:
+        """What the loop logs of this solve (the plain MPC's step: mode ``nominal``, counter 0)."""
+        return StepInfo(
+            verdict=self.verdict,
+            reason=self.reason,
+            solve_ms=self.solve_ms,
+            iterations=self.iterations,
+            box=self.box,
+            predicted=self.X,
+            terminal_margin=self.terminal_margin,
+            timings=dict(self.timings),
+        )
 
 
 class MpcController:
@@ -80,8 +92,7 @@ class MpcController:
         self.solver = SqpSolver(self.problem, cfg.solver, cfg.terminal.upper)
         self._w: np.ndarray | None = None
         self._prepared = False
-        self.force_infeasible = None  # test hook: callable(step_index) -> bool
-        self.steps = 0
+        self.steps = 0  # solves since the last reset, retries of a step not counted
 
     def set_target(self, target: np.ndarray) -> None:
         """A new reference pose (6) or state (12) for the same controller (no rebuild), e.g. per episode."""
@@ -120,17 +131,34 @@ class MpcController:
         r = self.platform.safety_radius
         return greedy_box(position, obstacles, self.box_cfg.half_width, r, self.box_cfg.method).box
 
-    def _shifted(self, x0: np.ndarray) -> np.ndarray:
+    def warm_start(self, x0: np.ndarray) -> np.ndarray:
+        """The w vector the next :meth:`solve` at ``x0`` (without ``guess``) starts from; changes nothing.
+
+        Hover at ``x0`` before any solve; right after :meth:`prepare`, its solution unshifted;
+        else the last solution shifted by one step.
+        """
         pb = self.problem
         if self._w is None:
             return pb.hover_guess(x0)
         if self._prepared:  # the loop's first step, at the state prepare() solved for
-            self._prepared = False
-            return self._w
+            return self._w.copy()
         X, U = pb.unpack(self._w)
         X = np.vstack([X[1:], X[-1:]])
         U = np.vstack([U[1:], U[-1:]])
         return pb.pack(X, U)
+
+    def _take_warm_start(self, x0: np.ndarray) -> np.ndarray:
+        w = self.warm_start(x0)
+        self._prepared = False
+        return w
+
+    def save_guess(self) -> np.ndarray | None:
+        """The solver's last iterate (the next warm start's source), for :meth:`restore_guess`."""
+        return self._w
+
+    def restore_guess(self, saved: np.ndarray | None) -> None:
+        """Make ``saved`` (from :meth:`save_guess`) the last iterate again, e.g. after a trial solve."""
+        self._w = saved
 
     def guess_from(self, plan: Plan, j: int) -> np.ndarray:
         """A warm start from a stored plan, from its j-th state on (padded with its last state and input)."""
@@ -159,23 +187,21 @@ class MpcController:
         t_box = time.perf_counter()
         cold = self._w is None and guess is None
         iters = self.cfg.solver.init_iterations if cold else self.cfg.solver.iterations
-        res = self.solver.solve(x0, box, self._shifted(x0) if guess is None else guess, iters)
+        res = self.solver.solve(x0, box, self._take_warm_start(x0) if guess is None else guess, iters)
         self._w = res.w
         self.steps += 0 if retry else 1
         t_sol = time.perf_counter()
         _, U = pb.unpack(res.w)
         U = np.clip(U, 0.0, 1.0)
         X = self.solver.rollout(x0, U)
-        status, margin = res.status if not res.success else "feasible", float("nan")
+        reason, margin = res.status if not res.success else "feasible", float("nan")
         if res.success:
-            status, margin = self._check(X, box)
-        if self.force_infeasible is not None and self.force_infeasible(self.steps - 1):
-            status = "forced infeasible (test hook)"
+            reason, margin = self._check(X, box)
         t_end = time.perf_counter()
         timings = {"box": (t_box - t0) * 1e3, **res.timings, "check": (t_end - t_sol) * 1e3}
         return Plan(
-            feasible=status == "feasible",
-            status=status,
+            feasible=reason == "feasible",
+            reason=reason,
             U=U * pb.model.u_max,
             X=X,
             box=box,
@@ -212,7 +238,7 @@ class MpcController:
             (time.perf_counter() - t0) * 1e3,
         )  # fmt: skip
 
-    def step(self, state: np.ndarray, obstacles: ObstacleSet) -> tuple[np.ndarray, dict]:
-        """The plain MPC: apply the first planned input whatever the verdict (info says which)."""
+    def step(self, state: np.ndarray, obstacles: ObstacleSet) -> tuple[np.ndarray, StepInfo]:
+        """The plain MPC: apply the first planned input whatever the verdict (the info says which)."""
         plan = self.solve(state, obstacles)
-        return plan.U[0], plan.info()
+        return plan.U[0], plan.step_info()

@@ -5,8 +5,9 @@ the kernel, the abort OCP) and flies episodes; the driver keeps ``inflight_per_w
 episodes queued per actor, writes each finished episode as ``episodes/<id>.json`` and
 ``steps/<id>.parquet`` (atomically) and prints progress.  Re-running the same config skips
 finished episodes.  An episode that raises (solver exception, NaN) is recorded as outcome
-``error`` with its reason; a worker that dies (its process or its node) is replaced and its
-episodes go to the workers that are left (``vk.service.pool``; twice, then recorded as errors).
+``error`` with its reason (``evaluate(..., faults=...)`` injects such a failure, for tests); a
+worker that dies (its process or its node) is replaced and its episodes go to the workers that
+are left (``vk.service.pool``; twice, then recorded as errors).
 Each episode row names the Ray node that flew it.  At the end: ``episodes.parquet``, ``summary.json``, ``report.md``,
 ``report.html`` and figures, and one MLflow run with the config, the model and the report.
 
@@ -26,7 +27,7 @@ import os
 import tempfile
 import time
 import traceback
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from pathlib import Path
 
 import numpy as np
@@ -83,11 +84,20 @@ def eval_dir(cfg: EvalConfig, layouts: list[Layout]) -> Path:
     return Path(cfg.root) / f"{cfg.name}-{eval_hash(cfg, layouts)}"
 
 
-class EpisodeRunner:
-    """Flies episodes of one evaluation config; controllers built once per variant and reused."""
+class InjectedFault(FloatingPointError):
+    """The failure :class:`EpisodeRunner` raises in the episodes it is told to fail (``faults``)."""
 
-    def __init__(self, cfg: EvalConfig, kernel=None):
+
+class EpisodeRunner:
+    """Flies episodes of one evaluation config; controllers built once per variant and reused.
+
+    ``faults``: episode ids that fail with :class:`InjectedFault` before their first step
+    (a seam for tests of the error path: recorded as outcome ``error``, the batch goes on).
+    """
+
+    def __init__(self, cfg: EvalConfig, kernel=None, faults: Collection[str] = ()):
         self.cfg, self.kernel = cfg, kernel
+        self.faults = frozenset(faults)
         self._mpc_cfgs: dict[str, object] = {}
         self._controllers: dict[str, object] = {}
         self._plants: dict[tuple[str, float], object] = {}
@@ -121,9 +131,9 @@ class EpisodeRunner:
             self._plants[name, ts] = Plant(self.cfg.platform, load_plant(name), ts, np.zeros(12))
         return self._plants[name, ts]
 
-    def row(self, layout: Layout, variant, seed: int, records: list[dict], final, error: str | None, t0: float):
-        """(episodes-table row, per-step table) of a flown (or failed) episode."""
-        from vk.service.flight import trajectory_frame
+    def row(self, layout: Layout, variant, seed: int, records: list, final, error: str | None, t0: float):
+        """(episodes-table row, per-step table) of a flown (or failed) episode (``records``: its StepRecords)."""
+        from vk.simulation.loop import trajectory_frame
 
         mpc_cfg, s = self.mpc_config(variant), self.cfg.success
         df = trajectory_frame(records) if records else pd.DataFrame(columns=_EMPTY_STEPS)
@@ -145,15 +155,16 @@ class EpisodeRunner:
 
     def run(self, layout: Layout, variant, seed: int) -> tuple[dict, pd.DataFrame]:
         """One episode: (episodes-table row, per-step table)."""
-        from vk.simulation.loop import closed_loop
+        from vk.simulation.loop import StepRecord, fly
 
         t0 = time.perf_counter()
         goal = np.array(layout.goal, dtype=float)
-        records: list[dict] = []
+        records: list[StepRecord] = []
         error, final, trace = None, np.zeros(12), None
         try:
-            if os.environ.get("VK_TEST_EPISODE_ERROR") == episode_id(layout, variant.name):  # test hook
-                raise FloatingPointError("injected failure (VK_TEST_EPISODE_ERROR)")
+            eid = episode_id(layout, variant.name)
+            if eid in self.faults:
+                raise InjectedFault(f"injected failure (episode {eid} is in the runner's faults)")
             sup = self._controller(variant)
             sup.mpc.set_target(np.concatenate([goal, np.zeros(3)]))
             obstacles = layout.obstacle_set()
@@ -161,15 +172,14 @@ class EpisodeRunner:
             x0[:3] = layout.start
             plant = self._plant(variant.plant, sup.mpc.cfg.ts)
             plant.reset(x0, [self.cfg.seed, seed])
-            sup.prepare(x0, obstacles)
             steps = round(self.cfg.duration / sup.mpc.cfg.ts)
             r = self.cfg.platform.safety_radius
-            closed_loop(sup, plant, obstacles, steps, lambda k, rec: records.append(rec), r, prepare=False)
-            final = plant.x.copy()
+            # the records go out step by step: an episode that raises keeps the steps it flew
+            final = fly(sup, plant, obstacles, steps, radius=r, on_step=lambda k, rec: records.append(rec)).final_state
         except Exception as exc:  # an episode that fails is an outcome, never the end of the batch
             error = f"{type(exc).__name__}: {exc}".splitlines()[0][:300]
             trace = traceback.format_exc()[-2000:]
-            final = records[-1]["x"] if records else np.zeros(12)
+            final = records[-1].x if records else np.zeros(12)
         row, df = self.row(layout, variant, seed, records, final, error, t0)
         if trace:
             row["traceback"] = trace
@@ -181,7 +191,7 @@ def _ray_worker():
 
     @ray.remote(num_cpus=1)
     class EpisodeWorker:
-        def __init__(self, cfg_json: str, kernel_files: dict[str, bytes] | None):
+        def __init__(self, cfg_json: str, kernel_files: dict[str, bytes] | None, faults: tuple[str, ...] = ()):
             from vk.viability.kernel import Kernel
 
             cfg = EvalConfig.model_validate_json(cfg_json)
@@ -191,7 +201,7 @@ def _ray_worker():
                 for name, data in kernel_files.items():
                     (folder / name).write_bytes(data)
                 kernel = Kernel.load(folder)
-            self.runner = EpisodeRunner(cfg, kernel)
+            self.runner = EpisodeRunner(cfg, kernel, faults)
 
         def describe(self) -> dict:
             return {"node": ray.get_runtime_context().get_node_id()}
@@ -251,8 +261,12 @@ def evaluate(
     progress: Callable[[str], None] = print,
     out_dir: str | Path | None = None,
     tracking: bool = True,
+    faults: Collection[str] = (),
 ) -> dict:
-    """Run (or resume) the evaluation ``cfg``; returns the summary (see the module docstring)."""
+    """Run (or resume) the evaluation ``cfg``; returns the summary (see the module docstring).
+
+    ``faults``: episode ids that fail with an injected error (see :class:`EpisodeRunner`).
+    """
     import ray
 
     from vk.service.pool import ensure_ray
@@ -315,7 +329,7 @@ def evaluate(
         kernel_ref = ray.put(kernel_files)
 
         pool = ActorPool(
-            lambda: Worker.remote(cfg_json, kernel_ref),
+            lambda: Worker.remote(cfg_json, kernel_ref, tuple(sorted(faults))),
             lambda actor, e: actor.run.remote(e[0].model_dump_json(), e[1].name, e[2]),
             n_workers,
             per_actor=cfg.inflight_per_worker,

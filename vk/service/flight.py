@@ -29,7 +29,7 @@ from vk.control.abort import SafeAbort
 from vk.control.mpc import MpcController
 from vk.files import atomic_write_text
 from vk.geometry.boxes import ObstacleSet
-from vk.simulation import STATE_COLUMNS, Plant, closed_loop
+from vk.simulation import Plant, StepRecord, fly, trajectory_frame
 from vk.simulation.metrics import DEFAULT_SUCCESS, at_goal, describe_success
 
 __all__ = [
@@ -53,43 +53,24 @@ def with_terminal(cfg: MpcConfig, terminal: str | None, model: str | None = None
     return cfg.model_copy(update={"terminal": cfg.terminal.model_copy(update=update)}) if update else cfg
 
 
-def build_controller(scenario: ScenarioConfig, cfg: MpcConfig, tracking_uri: str | None = None):
-    """(supervisor, kernel or None): the MPC for the scenario's target inside the abort supervisor."""
+def build_controller(
+    scenario: ScenarioConfig,
+    cfg: MpcConfig,
+    tracking_uri: str | None = None,
+    wrap_mpc: Callable[[MpcController], object] | None = None,
+):
+    """(supervisor, kernel or None): the MPC for the scenario's target inside the abort supervisor.
+
+    ``wrap_mpc(mpc)``, when given, returns what the supervisor gets instead of the MPC (an object
+    with the MPC's public interface, e.g. a fault-injecting test double).
+    """
     kernel = None
     if cfg.terminal.kind == "kernel":
         from vk.service.models import load_kernel
 
         kernel = load_kernel(cfg.terminal.model, tracking_uri)
     mpc = MpcController(cfg, scenario.platform, np.array(scenario.target), scenario.box, kernel)
-    return SafeAbort(mpc, cfg.abort), kernel
-
-
-def trajectory_frame(records: list[dict]) -> pd.DataFrame:
-    """The per-step records as the documented trajectory table."""
-    rows = []
-    for r in records:
-        row = {"step": r["step"], "t": r["t"]}
-        row.update(dict(zip(STATE_COLUMNS, r["x"], strict=True)))
-        row.update({f"u_{i}": float(v) for i, v in enumerate(r["u"])})
-        box = r.get("box")
-        for a, ax in enumerate("xyz"):
-            row[f"box_lo_{ax}"] = float(box.lo[a]) if box is not None else np.nan
-            row[f"box_hi_{ax}"] = float(box.hi[a]) if box is not None else np.nan
-        row.update(
-            status=r["status"],
-            reason=r.get("reason", ""),
-            mode=r.get("mode", "nominal"),
-            counter=int(r.get("counter", 0)),
-            transition=r.get("transition", ""),
-            solve_ms=float(r["solve_ms"]),
-            iterations=int(r.get("iterations", 0)),
-            terminal_margin=float(r.get("terminal_margin", np.nan)),
-            abort_ms=float(r.get("abort_ms", np.nan)),
-            abort_status=str(r.get("abort_status", "")),
-            clearance=float(r["clearance"]),
-        )
-        rows.append(row)
-    return pd.DataFrame(rows)
+    return SafeAbort(mpc if wrap_mpc is None else wrap_mpc(mpc), cfg.abort), kernel
 
 
 def _stats(ms: np.ndarray) -> dict:
@@ -136,18 +117,18 @@ def summarize(
     }
 
 
-def _progress(total: int, every: int = 25) -> Callable[[int, dict], None]:
+def _progress(total: int, every: int = 25) -> Callable[[int, StepRecord], None]:
     t0 = time.perf_counter()
 
-    def show(k: int, rec: dict) -> None:
+    def show(k: int, rec: StepRecord) -> None:
         if (k + 1) % every and k + 1 != total:
             return
         el = time.perf_counter() - t0
         rate = (k + 1) / el
         print(
-            f"  t = {rec['t']:5.2f} s  step {k + 1}/{total}  {rate:6.1f} steps/s"
+            f"  t = {rec.t:5.2f} s  step {k + 1}/{total}  {rate:6.1f} steps/s"
             f"  ETA {(total - k - 1) / rate:5.1f} s"
-            f"  mode {rec.get('mode', '')}  clearance {rec['clearance']:.3f} m",
+            f"  mode {rec.info.mode}  clearance {rec.clearance:.3f} m",
             file=sys.stderr,
             flush=True,
         )
@@ -163,12 +144,13 @@ def run_flight(
     *,
     figures: bool = True,
     progress: bool = True,
-    force_infeasible=None,
     tracking_uri: str | None = None,
+    wrap_mpc: Callable[[MpcController], object] | None = None,
 ) -> dict:
     """Fly the scenario with the MPC + safe abort; write trajectory, summary and figures to ``out_dir``.
 
     The kernel, the controller and the plant are built (and can fail) before ``out_dir`` is created.
+    ``wrap_mpc``: see :func:`build_controller` (a seam for tests, e.g. forced infeasible steps).
     """
     out = Path(out_dir)
     if (out / "summary.json").exists() or (out / "trajectory.parquet").exists():
@@ -176,8 +158,7 @@ def run_flight(
     if out.exists() and not out.is_dir():
         raise FileExistsError(f"{out} is a file, not a folder; choose another --out")
     t_build = time.perf_counter()
-    supervisor, kernel = build_controller(scenario, cfg, tracking_uri)
-    supervisor.mpc.force_infeasible = force_infeasible
+    supervisor, kernel = build_controller(scenario, cfg, tracking_uri, wrap_mpc)
     build_s = time.perf_counter() - t_build
     obstacles = ObstacleSet.from_specs(scenario.obstacles)
     x0 = np.zeros(12)
@@ -185,19 +166,15 @@ def run_flight(
     plant = Plant(scenario.platform, plant_cfg, cfg.ts, x0)
     out.mkdir(parents=True, exist_ok=True)  # only now: nothing above left a folder behind when it failed
     steps = round(scenario.duration / cfg.ts)
-    prepare_ms = supervisor.prepare(plant.x.copy(), obstacles).solve_ms
-    t0 = time.perf_counter()
-    records = closed_loop(
+    episode = fly(
         supervisor,
         plant,
         obstacles,
         steps,
-        _progress(steps) if progress else None,
-        scenario.platform.safety_radius,
-        prepare=False,
+        radius=scenario.platform.safety_radius,
+        on_step=_progress(steps) if progress else None,
     )
-    wall = time.perf_counter() - t0
-    df = trajectory_frame(records)
+    df = episode.to_frame()
     target = np.zeros(12)
     target[:6] = scenario.target
     summary = {
@@ -205,8 +182,8 @@ def run_flight(
         "terminal": cfg.terminal.kind,
         "alpha": cfg.terminal.alpha,
         "plant": plant_cfg.name,
-        **summarize(df, plant.x, target, prepare_ms, scenario.success),
-        "wall_s": wall,
+        **summarize(df, episode.final_state, target, episode.prepare_ms, scenario.success),
+        "wall_s": episode.wall_s,
         "build_s": build_s,
         "kernel": None if kernel is None else {"name": kernel.meta.get("name"), "metrics": kernel.meta.get("metrics")},
         "config": {"mpc": cfg.model_dump(), "plant": plant_cfg.model_dump(), "scenario": scenario.model_dump()},

@@ -1,15 +1,214 @@
-"""The closed loop (paper Sec. V-A): ``u, info = controller.step(x, obstacles)``, then ``x = plant.step(u)``."""
+"""The closed loop (paper Sec. V-A): ``u, info = controller.step(x, world)``, then ``x = plant.step(u)``.
+
+:func:`fly` is the one closed loop of the package (the flight service, the evaluation's
+episodes and the MPC benchmark use it).  A controller is anything with
+``step(x, world) -> (u, StepInfo)`` (:class:`Controller`) and, optionally,
+``prepare(x, world)``, the cold start run before the clock starts.  Every control step gives
+one :class:`StepRecord` (state before it, input, clearance, the controller's :class:`StepInfo`);
+an :class:`Episode` holds them and writes them as the documented trajectory table
+(:meth:`Episode.to_frame`; column names of ``trajectory.parquet`` and the evaluation's
+``steps/*.parquet``).
+
+Names: a :class:`StepInfo` has a ``verdict`` (``feasible``, ``infeasible``, or ``abort`` /
+``hold`` when the supervisor plays its abort plan; the table's ``status`` column) and a
+``reason`` (``feasible`` or why the plan is not; the ``reason`` column).
+"""
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import time
+import warnings
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
+import pandas as pd
 
-from vk.geometry.boxes import ObstacleSet
-from vk.simulation.plant import Plant, path_clearance
+from vk.geometry.boxes import Box, ObstacleSet
+from vk.simulation.plant import STATE_COLUMNS, Plant, path_clearance
 
-__all__ = ["closed_loop"]
+__all__ = [
+    "Controller",
+    "Episode",
+    "StepInfo",
+    "StepRecord",
+    "closed_loop",
+    "fly",
+    "trajectory_frame",
+]
+
+NAN = float("nan")
+
+
+@dataclass(frozen=True, slots=True)
+class StepInfo:
+    """What a controller reports about one control step (the MPC, or the safe-abort supervisor around it).
+
+    ``verdict``: ``feasible`` / ``infeasible`` (the MPC solve of this step), ``abort`` / ``hold``
+    (the supervisor played its abort plan; no MPC solve).  ``reason``: ``feasible`` or the first
+    reason the plan is not (empty without a solve).  ``mode``, ``counter``, ``transition``: the
+    supervisor's state after the step (``nominal``/0/"" for the plain MPC).  ``box``: the box
+    the applied plan keeps to; ``predicted``: the states that plan predicts from here on.
+    ``abort_ms``: the abort plan's solve time, logged once, at the step it is ready;
+    ``abort_status``: ``pending``, IPOPT's return status, or "" (no abort plan).
+    """
+
+    verdict: str
+    reason: str = ""
+    mode: str = "nominal"
+    counter: int = 0
+    transition: str = ""
+    solve_ms: float = NAN
+    iterations: int = 0
+    terminal_margin: float = NAN
+    box: Box | None = None
+    predicted: np.ndarray | None = None
+    timings: Mapping[str, float] = field(default_factory=dict)
+    abort_ms: float = NAN
+    abort_status: str = ""
+
+    @property
+    def feasible(self) -> bool:
+        return self.verdict == "feasible"
+
+
+@runtime_checkable
+class Controller(Protocol):
+    """The loop's view of a controller.
+
+    It may also have ``prepare(x, world)``, the cold start :func:`fly` runs once before the
+    first step (a vehicle before take-off); its return value is not used.
+    """
+
+    def step(self, x: np.ndarray, world: ObstacleSet) -> tuple[np.ndarray, StepInfo]: ...
+
+
+@dataclass(frozen=True, slots=True)
+class StepRecord:
+    """One control step: index, time, the state before it, the applied input, the controller's info and
+    the smallest clearance of the r-sphere over the sample that followed (every plant substep; < 0: collision)."""
+
+    step: int
+    t: float
+    x: np.ndarray
+    u: np.ndarray
+    clearance: float
+    info: StepInfo
+
+    def as_dict(self) -> dict[str, Any]:
+        """The legacy flat record of :func:`closed_loop` (step, t, x, u, clearance and the info's fields,
+        the verdict under ``status``)."""
+        info = {f: getattr(self.info, f) for f in StepInfo.__dataclass_fields__}
+        info["status"] = info.pop("verdict")
+        return {"step": self.step, "t": self.t, "x": self.x, "u": self.u, "clearance": self.clearance, **info}
+
+
+def trajectory_frame(records: Sequence[StepRecord]) -> pd.DataFrame:
+    """The per-step records as the documented trajectory table (one row per step)."""
+    rows = []
+    for r in records:
+        i = r.info
+        row = {"step": r.step, "t": r.t}
+        row.update(dict(zip(STATE_COLUMNS, r.x, strict=True)))
+        row.update({f"u_{j}": float(v) for j, v in enumerate(r.u)})
+        for a, ax in enumerate("xyz"):
+            row[f"box_lo_{ax}"] = float(i.box.lo[a]) if i.box is not None else np.nan
+            row[f"box_hi_{ax}"] = float(i.box.hi[a]) if i.box is not None else np.nan
+        row.update(
+            status=i.verdict,  # column name kept: "status" holds the verdict
+            reason=i.reason,
+            mode=i.mode,
+            counter=int(i.counter),
+            transition=i.transition,
+            solve_ms=float(i.solve_ms),
+            iterations=int(i.iterations),
+            terminal_margin=float(i.terminal_margin),
+            abort_ms=float(i.abort_ms),
+            abort_status=str(i.abort_status),
+            clearance=float(r.clearance),
+        )
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+@dataclass
+class Episode:
+    """A flown (or partly flown) closed loop: the step records, the final state and the timings.
+
+    ``prepare_ms``: the controller's cold start before the loop (NaN without one);
+    ``wall_s``: the loop's wall time (without the cold start).
+    """
+
+    records: list[StepRecord]
+    final_state: np.ndarray
+    prepare_ms: float = NAN
+    wall_s: float = NAN
+
+    def __len__(self) -> int:
+        return len(self.records)
+
+    def __iter__(self) -> Iterator[StepRecord]:
+        return iter(self.records)
+
+    def __getitem__(self, k: int) -> StepRecord:
+        return self.records[k]
+
+    @property
+    def infos(self) -> list[StepInfo]:
+        return [r.info for r in self.records]
+
+    @property
+    def modes(self) -> list[str]:
+        return [r.info.mode for r in self.records]
+
+    def to_frame(self) -> pd.DataFrame:
+        """The trajectory table (:func:`trajectory_frame`)."""
+        return trajectory_frame(self.records)
+
+
+def fly(
+    controller: Controller,
+    plant: Plant,
+    world: ObstacleSet,
+    steps: int,
+    *,
+    radius: float = 0.0,
+    prepare: bool = True,
+    before_step: Callable[[int, np.ndarray, Controller], None] | None = None,
+    on_step: Callable[[int, StepRecord], None] | None = None,
+) -> Episode:
+    """Run ``steps`` control steps of ``controller`` on ``plant`` among the obstacles ``world``.
+
+    With ``prepare`` and a controller that has ``prepare(x, world)``, that cold start runs first,
+    at the plant's state, before the clock starts (timed as ``Episode.prepare_ms``).
+    ``before_step(k, x, controller)`` is called before step k's ``controller.step(x, world)``
+    (e.g. to read the warm start the step will use); ``on_step(k, record)`` after the plant
+    has flown the step.  ``radius``: the safety sphere of the clearance.  A non-finite input
+    raises :class:`FloatingPointError` (the records so far went to ``on_step``).
+    """
+    prepare_ms = NAN
+    cold_start = getattr(controller, "prepare", None) if prepare else None
+    if cold_start is not None:
+        t0 = time.perf_counter()
+        cold_start(plant.x.copy(), world)
+        prepare_ms = (time.perf_counter() - t0) * 1e3
+    records: list[StepRecord] = []
+    t0 = time.perf_counter()
+    for k in range(steps):
+        x = plant.x.copy()
+        if before_step is not None:
+            before_step(k, x, controller)
+        u, info = controller.step(x, world)
+        if not np.all(np.isfinite(u)):
+            raise FloatingPointError(f"step {k}: the controller returned a non-finite input {u}")
+        plant.step(u)
+        clearance = path_clearance(plant.path, world, radius)
+        rec = StepRecord(k, k * plant.ts, x, np.asarray(u, dtype=float), clearance, info)
+        records.append(rec)
+        if on_step is not None:
+            on_step(k, rec)
+    return Episode(records, plant.x.copy(), prepare_ms, time.perf_counter() - t0)
 
 
 def closed_loop(
@@ -21,25 +220,8 @@ def closed_loop(
     radius: float = 0.0,
     prepare: bool = True,
 ) -> list[dict]:
-    """Run ``steps`` control steps; one record per step (state before it, input, info, clearance).
-
-    A controller with a ``prepare(state, obstacles)`` method (the MPC's cold start) has it
-    called first, before the clock starts, as on a vehicle before take-off.
-    ``clearance`` is the smallest clearance of the ``radius``-sphere to the obstacles over the
-    sample that follows the step (every plant substep), negative on collision.
-    """
-    records = []
-    if prepare and hasattr(controller, "prepare"):
-        controller.prepare(plant.x.copy(), obstacles)
-    for k in range(steps):
-        x = plant.x.copy()
-        u, info = controller.step(x, obstacles)
-        if not np.all(np.isfinite(u)):
-            raise FloatingPointError(f"step {k}: the controller returned a non-finite input {u}")
-        plant.step(u)
-        clearance = path_clearance(plant.path, obstacles, radius)
-        rec = {"step": k, "t": k * plant.ts, "x": x, "u": np.asarray(u, dtype=float), "clearance": clearance, **info}
-        records.append(rec)
-        if on_step is not None:
-            on_step(k, rec)
-    return records
+    """Deprecated: :func:`fly`, with the records as flat dicts (:meth:`StepRecord.as_dict`)."""
+    warnings.warn("closed_loop is deprecated: use vk.simulation.fly", DeprecationWarning, stacklevel=2)
+    hook = None if on_step is None else (lambda k, rec: on_step(k, rec.as_dict()))
+    episode = fly(controller, plant, obstacles, steps, radius=radius, prepare=prepare, on_step=hook)
+    return [r.as_dict() for r in episode.records]
