@@ -8,11 +8,24 @@ that could still grow.
 
 from __future__ import annotations
 
+import argparse
+import json
 import time
 from collections.abc import Sequence
 
 import numpy as np
 
+from vk.cli.common import (
+    _count,
+    _count0,
+    _presets,
+    command,
+    flight_configs,
+    flight_options,
+    json_option,
+    model_options,
+    set_option,
+)
 from vk.geometry.boxes import Box, ObstacleSet
 from vk.geometry.shrinking import greedy_box
 
@@ -291,3 +304,102 @@ def bench_mpc(scenario, cfg, kernel=None, baseline_every: int = 10, baseline_max
         "final_position_error_m": float(np.linalg.norm(episode.final_state[:3] - np.array(scenario.target[:3]))),
         "abort_triggered": "abort" in modes,
     }
+
+
+# --- the command group: ``vk bench box | vboc | kernel | mpc`` -------------------------------------------
+
+
+def _cmd_bench_box(args: argparse.Namespace) -> int:
+    rows = bench_box(args.sizes, calls=args.calls, seed=args.seed)
+    quality = box_quality(scenes=args.scenes, seed=args.seed) if args.scenes else []
+    if args.json:
+        print(json.dumps({"timing": rows, "quality": quality}, indent=2))
+        return 0
+    print(
+        f"{'scene':>6} {'obstacles':>9} {'method':>7} {'median us':>10} {'p90 us':>8} {'overlap B0':>10} {'moves':>6}"
+    )
+    for r in rows:
+        print(
+            f"{r['family']:>6} {r['obstacles']:>9} {r['method']:>7} {r['median_us']:>10.1f} {r['p90_us']:>8.1f} "
+            f"{r['mean_overlapping_initial_box']:>10.1f} {r['mean_moves']:>6.1f}"
+        )
+    for q in quality:
+        print(
+            f"{q['method']:>7}: start outside eroded box though a box exists {100 * q['core_lost_rate']:.1f} % "
+            f"of {q['free_core_scenes']}; box not tight {100 * q['not_tight_rate']:.1f} % of {q['scenes']}"
+        )
+    return 0
+
+
+def _cmd_bench_vboc(args: argparse.Namespace) -> int:
+    report = bench_vboc(args.config, args.problems, args.workers)
+    if args.json:
+        print(json.dumps(report, indent=2))
+        return 0
+    print(f"VBOC ({args.config}: M = {report['horizon']}, dt = {report['dt']} s), {args.problems} problems per run")
+    print(
+        f"{'workers':>7} {'labelled/s':>10} {'per worker':>10} {'speed-up':>8} {'success':>8} "
+        f"{'wall s':>7} {'build s':>7}"
+    )
+    for r in report["rows"]:
+        print(
+            f"{r['workers']:>7} {r['labelled_per_s']:>10.2f} {r['labelled_per_s_per_worker']:>10.2f} "
+            f"{r['speedup']:>8.2f} {100 * r['success_rate']:>7.1f}% {r['wall_s']:>7.1f} {r['build_s']:>7.1f}"
+        )
+    return 0
+
+
+def _cmd_bench_kernel(args: argparse.Namespace) -> int:
+    from vk.service.models import load_kernel
+
+    report = bench_kernel(load_kernel(args.model, args.tracking_uri), calls=args.calls)
+    if args.json:
+        print(json.dumps(report, indent=2))
+    else:
+        for name, row in report["per_call_us"].items():
+            print(f"{name:<40} median {row['median']:8.1f} us   p99 {row['p99']:8.1f} us")
+    return 0
+
+
+def _cmd_bench_mpc(args: argparse.Namespace) -> int:
+    from vk.service.models import load_kernel
+
+    scenario, cfg, _ = flight_configs(args, plant=False)
+    kernel = load_kernel(cfg.terminal.model, args.tracking_uri) if cfg.terminal.kind == "kernel" else None
+    report = bench_mpc(scenario, cfg, kernel, baseline_every=args.baseline_every)
+    if args.json:
+        print(json.dumps(report, indent=2))
+    else:
+        print(
+            f"MPC step over {report['steps']} steps: median {report['median_ms']:.2f} ms, p99 {report['p99_ms']:.2f}, "
+            f"max {report['max_ms']:.2f}; IPOPT on {report['baseline_steps']} of the same steps: median "
+            f"{report['baseline_median_ms']:.1f} ms -> speedup {report['speedup']:.0f}x"
+        )
+        print("median per phase (ms): " + ", ".join(f"{k} {v:.2f}" for k, v in report["breakdown_median_ms"].items()))
+    return 0
+
+
+def add_parser(sub) -> None:
+    bench = sub.add_parser("bench", help="benchmarks (speed, not tests)")
+    bsub = bench.add_subparsers(dest="bench", required=True, metavar="WHAT")
+    bb = command(bsub, "box", _cmd_bench_box, "greedy box time per call and quality on random scenes")
+    bb.add_argument("--sizes", type=_count, nargs="+", default=[3, 30, 300], help="obstacle counts (default 3 30 300)")
+    bb.add_argument("--calls", type=_count, default=500, help="timed calls per size (default 500)")
+    bb.add_argument("--scenes", type=_count0, default=2000, help="random scenes for the quality comparison (0: skip)")
+    bb.add_argument("--seed", type=_count0, default=0, help="random seed (default 0)")
+    json_option(bb)
+    bv = command(bsub, "vboc", _cmd_bench_vboc, "labelled VBOC samples per second with 1 and 2 Ray workers")
+    bv.add_argument("--config", default="quick", help=_presets("vboc", "quick"))
+    bv.add_argument("--problems", type=_count, default=400, help="problems per run (default 400)")
+    bv.add_argument("--workers", type=_count, nargs="+", default=[1, 2], help="worker counts to time (default 1 2)")
+    json_option(bv)
+    bk = command(bsub, "kernel", _cmd_bench_kernel, "kernel value and Jacobian time per call: numpy, CasADi")
+    bk.add_argument("--calls", type=_count, default=2000, help="timed calls (default 2000)")
+    model_options(bk)
+    json_option(bk)
+    bm = command(bsub, "mpc", _cmd_bench_mpc, "MPC step time on the paper flight, against IPOPT on the same steps")
+    flight_options(bm)
+    bm.add_argument("--baseline-every", type=_count, default=10, metavar="K",
+                    help="solve IPOPT on every k-th step (default 10)")  # fmt: skip
+    set_option(bm, "a field of the scenario or MPC config: the key starts with scenario. or mpc.")
+    json_option(bm)

@@ -1,0 +1,184 @@
+"""``vk evaluate`` (episodes on Ray, with a report), ``vk report`` (one episode drawn), ``vk pipeline``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from vk.cli.common import (
+    UsageError,
+    _presets,
+    _replace,
+    address_option,
+    check_set_prefixes,
+    command,
+    configured,
+    json_option,
+    set_option,
+    tracking_option,
+    workers_option,
+)
+
+
+def _eval_config(args: argparse.Namespace):
+    """The evaluation config from --config, narrowed by --layouts, --terminal, --model, --workers."""
+    from pathlib import Path
+
+    from vk.config import load_eval
+
+    cfg = load_eval(args.config or "quick")
+    options: dict[str, tuple[str, object]] = {}
+    layouts: list[tuple[str, str, object]] = []
+    if args.layouts:
+        path = Path(args.layouts)
+        if not path.is_file():
+            raise UsageError(f"--layouts: no such file {path}")
+        name = "".join(c if c.isalnum() or c in "_.-" else "-" for c in path.stem) or "layouts"
+        layouts = [("--layouts", "families", []), ("--layouts", "layout_file", str(path.resolve())),
+                   ("--layouts", "name", name)]  # fmt: skip
+    if args.terminal:
+        kinds = [t.strip() for t in args.terminal.split(",") if t.strip()]
+        bad = [t for t in kinds if t not in ("kernel", "equilibrium", "none")]
+        if bad or not kinds:
+            raise UsageError(f"--terminal: expected a comma-separated list of kernel, equilibrium, none; got {bad}")
+        options["--terminal"] = ("variants", [{"name": t, "terminal": t} for t in dict.fromkeys(kinds)])
+    options |= {
+        "--model": ("model", args.model),
+        "--workers": ("workers", args.workers),
+        "--tracking-uri": ("mlflow.tracking_uri", args.tracking_uri),
+    }
+    cfg = configured(cfg, args)  # --set first: the options below win
+    return _replace(cfg, [*layouts, *((o, p, v) for o, (p, v) in options.items() if v is not None)])
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from vk.service.evaluate import evaluate
+
+    cfg = _eval_config(args)
+    summary = evaluate(cfg, address=args.address, out_dir=args.out, tracking=not args.no_mlflow,
+                       progress=lambda m: print(m, file=sys.stderr, flush=True))  # fmt: skip
+    if args.json:
+        print(json.dumps({k: v for k, v in summary.items() if k != "config"}, indent=2, default=str))
+    else:
+        print(_eval_table(summary))
+    return 0
+
+
+def _eval_table(summary: dict) -> str:
+    lines = [f"{'variant':<14} {'n':>4}  {'success':>22}  {'collision':>22}  {'abort':>6} {'timeout':>7} {'error':>5}"]
+
+    def rate(o: dict, key: str) -> str:
+        lo, hi = o[key]["ci95"]
+        return f"{100 * o[key]['rate']:5.1f} % [{100 * lo:4.1f}, {100 * hi:5.1f}]"
+
+    for name, v in summary["variants"].items():
+        o = v["outcomes"]
+        aborts = o["abort-triggered"]["count"] + o["abort-failed"]["count"]
+        lines.append(
+            f"{name:<14} {v['n']:>4}  {rate(o, 'success'):>22}  {rate(o, 'collision'):>22}  {aborts:>6} "
+            f"{o['timeout']['count']:>7} {o['error']['count']:>5}"
+        )
+    if summary.get("success_criterion"):
+        from vk.config import SuccessConfig
+        from vk.simulation.metrics import describe_success
+
+        lines.append(f"success: {describe_success(SuccessConfig.model_validate(summary['success_criterion']))}")
+    out = summary["out_dir"]
+    lines.append(f"report: {out}/report.md, {out}/report.html; episodes: {out}/episodes.parquet")
+    if summary.get("episodes_per_core_minute"):
+        lines.append(
+            f"{summary['run_episodes']} episodes run in {summary['wall_s']:.0f} s on {summary['workers']} workers: "
+            f"{summary['episodes_per_core_minute']:.1f} episodes per core-minute"
+        )
+    if summary.get("mlflow_run_id"):
+        lines.append(f"MLflow run {summary['mlflow_run_id']} (experiment vk-eval)")
+    return "\n".join(lines)
+
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    import pandas as pd
+
+    from vk.config import PlatformConfig
+    from vk.geometry.layouts import load_layouts
+    from vk.service.eval_report import plot_episode
+
+    root = Path(args.episodes)
+    steps = root / "steps" / f"{args.episode}.parquet"
+    if not (root / "layouts.json").is_file():
+        raise UsageError(f"--episodes: {root} holds no evaluation (layouts.json missing)")
+    if not steps.is_file():
+        known = sorted(p.stem for p in (root / "steps").glob("*.parquet"))[:5]
+        raise UsageError(f"--episode: no episode {args.episode!r} in {root} (e.g. {', '.join(known)})")
+    df = pd.read_parquet(steps)
+    layout_name = args.episode.split("__")[0]
+    layouts = {lay.name: lay for lay in load_layouts(root / "layouts.json")}
+    if layout_name not in layouts:
+        raise UsageError(f"--episode: layout {layout_name!r} is not in {root}/layouts.json")
+    out = Path(args.out) if args.out else root / f"episode-{args.episode}.png"
+    if out.exists():
+        raise FileExistsError(f"--out {out}: exists (never overwritten); choose another path")
+    r = PlatformConfig().safety_radius
+    plot_episode(df, layouts[layout_name], r, out, title=args.episode)
+    print(json.dumps({"png": str(out), "episode": args.episode}) if args.json else out)
+    return 0
+
+
+def _cmd_pipeline(args: argparse.Namespace) -> int:
+    from vk.config import load_eval, load_train, load_vboc
+    from vk.service.pipeline import run_pipeline
+
+    def log(m: str) -> None:
+        print(m, file=sys.stderr, flush=True)
+
+    check_set_prefixes(args, ("vboc", "train", "eval"))
+    vboc = configured(load_vboc(args.config), args, prefix="vboc")
+    train = configured(load_train(args.config), args, prefix="train")
+    ev = configured(load_eval(args.config), args, prefix="eval")
+    result = run_pipeline(args.config, args.address, args.tracking_uri, log, vboc=vboc, train=train, ev=ev)
+    summary, uri = result["evaluation"], result["tracking_uri"]
+    if args.json:
+        print(json.dumps(result | {"evaluation": {k: v for k, v in summary.items() if k != "config"}}, indent=2,
+                         default=str))  # fmt: skip
+        return 0
+    print(_eval_table(summary))
+    print(f"registered model: {result['model']} (version {result['model_version']})")
+    print(f"MLflow: {uri}")
+    if uri.startswith("sqlite:"):
+        print(f"  browse: mlflow ui --backend-store-uri {uri}   (then open http://127.0.0.1:5000)")
+    print(f"pipeline done in {result['seconds']:.0f} s")
+    return 0
+
+
+def add_parser(sub) -> None:
+    ev = command(sub, "evaluate", _cmd_evaluate, "closed-loop episodes over layouts x variants on Ray, with a report")
+    ev.add_argument("--config", default="quick", help=_presets("eval", "quick"))
+    ev.add_argument("--layouts", metavar="FILE", help="a layout file (JSON) instead of the config's generated layouts")
+    ev.add_argument("--terminal", help="variants, e.g. kernel,equilibrium,none (abort on; default: the config's)")
+    ev.add_argument("--model", metavar="REF", help="kernel reference (default: the config's, else the shipped kernel)")
+    address_option(ev)
+    workers_option(ev)
+    tracking_option(ev)
+    ev.add_argument("--no-mlflow", action="store_true", help="do not log an MLflow run")
+    ev.add_argument("--out", metavar="DIR", help="output folder (default: <root>/<name>-<config hash>; re-run resumes)")
+    set_option(ev, "a field of the eval config", "duration=2")
+    json_option(ev)
+
+    rp = command(sub, "report", _cmd_report, "draw one episode of an evaluation: 3D path, boxes, obstacles, traces")
+    rp.add_argument("--episodes", required=True, metavar="DIR", help="the evaluation's output folder")
+    rp.add_argument("--episode", required=True, metavar="ID", help="episode id (<layout>__<variant>)")
+    rp.add_argument("--out", metavar="PNG", help="new PNG file (default: <folder>/episode-<id>.png)")
+    rp.set_defaults(out_is="file")
+    json_option(rp)
+
+    pl = command(sub, "pipeline", _cmd_pipeline, "dataset -> training sweep -> evaluation, end to end")
+    text = "the vboc, train and eval presets of this name (default: quick; --preset is the old name)"
+    pl.add_argument("--config", "--preset", dest="config", default="quick", help=text)
+    address_option(pl)
+    tracking_option(pl)
+    set_option(
+        pl, "a field of the vboc, train or eval config: the key starts with vboc., train. or eval.", "vboc.problems=200"
+    )
+    json_option(pl)

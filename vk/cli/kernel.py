@@ -1,0 +1,137 @@
+"""``vk kernel predict | info | export`` (use a trained kernel) and ``vk train`` (a training sweep)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from vk.cli.common import (
+    _check_free_output,
+    _presets,
+    address_option,
+    command,
+    configured,
+    json_option,
+    model_options,
+    set_option,
+    tracking_option,
+)
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
+    from vk.config import load_train
+    from vk.service.sweeps import run_sweep
+
+    cfg = configured(load_train(args.config), args, {"--dataset": ("dataset", args.dataset)})
+    result = run_sweep(cfg, address=args.address, tracking_uri=args.tracking_uri)
+    if args.json:
+        print(json.dumps(result.to_json(), indent=2, default=str))
+    else:
+        print(_sweep_table(result))
+        print(f"MLflow: {result.tracking_uri} (experiment {cfg.mlflow.experiment}, parent run {result.parent_run_id})")
+        if result.tracking_uri.startswith("sqlite:"):
+            print(f"  browse: mlflow ui --backend-store-uri {result.tracking_uri}   (then open http://127.0.0.1:5000)")
+    return 0 if result.champion is not None else 1
+
+
+def _sweep_table(result) -> str:
+    from vk.service.sweeps import sweep_table
+
+    c = result.champion
+    if c:
+        last = f"champion: {c['name']} -> models:/{c['model']}@{c['alias']} (version {c['version']}, run {c['run_id']})"
+    else:
+        last = "no champion: no finished trial met the over-estimation bound"
+    return sweep_table(result.trials) + last
+
+
+def _cmd_kernel_predict(args: argparse.Namespace) -> int:
+    from vk.service.predict import predict_file
+
+    info = predict_file(args.model, args.input, args.out, args.tracking_uri)
+    print(json.dumps(info))  # JSON with or without --json
+    return 0
+
+
+def _cmd_kernel_info(args: argparse.Namespace) -> int:
+    from vk.service.models import load_kernel
+
+    kernel = load_kernel(args.model, args.tracking_uri)
+    info = {"model": args.model or "shipped", **kernel.info()}
+    if args.json:
+        print(json.dumps(info, indent=2))
+        return 0
+    a, d = info["architecture"], info.get("dataset", {})
+    print(
+        f"kernel {info['model']}: {a['depth']} x {a['width']} {a['activation']}, features {a.get('features', 'raw')}, "
+        f"output {a['output']}, {info['n_params']} parameters"
+    )
+    if d:
+        print(
+            f"trained on dataset {d.get('name')} ({d.get('config_hash')}, {d.get('labelled')} labels) "
+            f"in folder {d.get('path')} under the dataset root (data/vboc by default)\n"
+            f"  labelled with OCP horizon M = {d.get('horizon')}, dt = {d.get('dt')} s; platform {d.get('platform')}"
+        )
+    test = info.get("metrics", {}).get("test")
+    if test:
+        print(
+            f"test ({int(test['n'])} samples): RMSE {test['rmse']:.4f}, MAE {test['mae']:.4f}, R2 {test['r2']:.4f}, "
+            f"rel err median {100 * test['rel_err_median']:.2f} % / p99 {100 * test['rel_err_p99']:.1f} % "
+            f"/ max {100 * test['rel_err_max']:.0f} %"
+        )
+        print(
+            "  over-estimation rate at alpha 0 / 2 / 5 / 10 %: "
+            + " / ".join(f"{100 * test[f'overest_{k}']:.2f} %" for k in (0, 2, 5, 10))
+        )
+    return 0
+
+
+def _cmd_kernel_export(args: argparse.Namespace) -> int:
+    from vk.service.models import load_kernel
+
+    _check_free_output(args.out, "--out")
+    kernel = load_kernel(args.model, args.tracking_uri)
+    out = kernel.save(args.out)
+    info = {"exported": str(out), "model": args.model or "shipped", "n_params": kernel.n_params}
+    print(json.dumps(info))  # JSON with or without --json
+    return 0
+
+
+def add_parser(sub, which: tuple[str, ...] = ("train", "kernel")) -> None:
+    """The group's commands, those of ``which`` (in ``vk --help``, train and kernel are not side by side)."""
+    if "train" in which:
+        _add_train(sub)
+    if "kernel" in which:
+        _add_kernel(sub)
+
+
+def _add_train(sub) -> None:
+    tr = command(
+        sub, "train", _cmd_train, "a kernel training sweep: trials on Ray, runs in MLflow, the best registered"
+    )
+    tr.add_argument("--config", default="quick", help=_presets("train", "quick"))
+    tr.add_argument("--dataset", help="dataset: a vboc preset, YAML or dataset folder (default: the config's)")
+    address_option(tr)
+    tracking_option(tr)
+    set_option(tr, "a field of the train config", "optim.epochs=5")
+    json_option(tr)
+
+
+def _add_kernel(sub) -> None:
+    kn = sub.add_parser("kernel", help="use a trained kernel: predict, info, export")
+    ksub = kn.add_subparsers(dest="kernel", required=True, metavar="WHAT")
+    kp = command(ksub, "predict", _cmd_kernel_predict, "add a phi column to a Parquet file with the 15 input columns")
+    kp.add_argument("--input", required=True, metavar="FILE",
+                    help="Parquet file with eta_0..2, d_0..5, b_0..5 (d is normalised, d = 0 refused)")  # fmt: skip
+    kp.add_argument("--out", "--output", dest="out", required=True, metavar="FILE",
+                    help="new Parquet file to write (--output is the old name)")  # fmt: skip
+    model_options(kp)
+    json_option(kp, always=True)
+    kp.set_defaults(out_is="file")
+    ki = command(ksub, "info", _cmd_kernel_info, "architecture, training data (horizon M, dt) and test metrics")
+    model_options(ki)
+    json_option(ki)
+    ke = command(ksub, "export", _cmd_kernel_export, "copy a kernel (e.g. the champion) into a new folder")
+    ke.add_argument("--out", required=True, metavar="DIR", help="new or empty folder")
+    model_options(ke)
+    json_option(ke, always=True)
