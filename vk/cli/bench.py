@@ -401,5 +401,5 @@ def add_parser(sub) -> None:
     flight_options(bm)
     bm.add_argument("--baseline-every", type=_count, default=10, metavar="K",
                     help="solve IPOPT on every k-th step (default 10)")  # fmt: skip
-    set_option(bm, "a field of the scenario or MPC config: the key starts with scenario. or mpc.")
+    set_option(bm, "a field of the scenario or MPC config: the key starts with scenario. or mpc.", "mpc.horizon=25")
     json_option(bm)
