@@ -578,38 +578,60 @@ def test_a_killed_worker_node_loses_no_data(cluster, tmp_path):
     assert json.loads((folder / "summary.json").read_text())["worker_deaths"] >= 1, log_of(out)
 
 
-def test_a_failed_job_resumes_when_resubmitted(cluster, tmp_path):
+def stop_job_once(cluster: Cluster, sid: str, proc: subprocess.Popen, count, n: int) -> None:
+    """Once ``count()`` >= n (what the job has stored), ``ray job stop`` it and wait until it has ended."""
+    deadline = time.time() + 300
+    while count() < n:
+        assert proc.poll() is None, f"the job ended before it was stopped:\n{log_of(proc.stdout.read())}"
+        assert time.time() < deadline, f"the job stored fewer than {n} items in 300 s"
+        time.sleep(0.2)
+    subprocess.run([RAY, "job", "stop", f"--address={cluster.address}", sid], env=cluster.env, capture_output=True,
+                   text=True, timeout=120, check=True)  # fmt: skip
+    proc.communicate(timeout=120)
+    assert "STOPPED" in cluster.job_status(sid)
+    time.sleep(2)  # the job's workers are gone with it: nothing is written after this
+
+
+def test_a_stopped_job_resumes_when_resubmitted(cluster, tmp_path):
+    """A real interruption (``ray job stop`` once N items are stored) lands anywhere after N: the
+    resubmitted job takes over what is there (>= N) and does only the rest."""
     cluster.ensure_worker()
-    # a dataset job whose driver fails after 3 shards: the resubmitted job solves only the others
-    cfg = vboc_config(tmp_path, "fail", 100)
-    res = cluster.submit("jobs/generate.py", "--config", str(cfg), env_vars={"VK_TEST_FAIL_AFTER": "3"})
-    assert res.returncode != 0 and "injected driver failure" in res.stdout + res.stderr
+    # a dataset job stopped after >= 3 shards: the resubmitted job solves only the others
+    shards = 20
+    cfg = vboc_config(tmp_path, "fail", 10 * shards)
+    proc = cluster.submit("jobs/generate.py", "--config", str(cfg), wait=False, sid="vk-resume-generate")
+    stop_job_once(
+        cluster, "vk-resume-generate", proc, lambda: len(list((tmp_path / "data").glob("fail-*/shard-*.parquet"))), 3
+    )
     folder = only_dir(tmp_path / "data" / "fail-*")
     before = {p.name: p.stat().st_mtime_ns for p in folder.glob("shard-*.parquet")}
-    assert 3 <= len(before) < 10
+    assert 3 <= len(before) < shards
     res = cluster.submit("jobs/generate.py", "--config", str(cfg))
     assert res.returncode == 0, log_of(res)
-    assert f"{len(before)} complete, {10 - len(before)} to solve" in res.stdout + res.stderr
+    assert f"{len(before)} complete, {shards - len(before)} to solve" in res.stdout + res.stderr
     manifest = json.loads((folder / "manifest.json").read_text())
-    assert manifest["complete"] and [s["index"] for s in manifest["shards"]] == list(range(10))
+    assert manifest["complete"] and [s["index"] for s in manifest["shards"]] == list(range(shards))
     kept = {s["file"] for s in manifest["shards"] if s["seconds"] is None}  # taken over, not solved again
     assert kept == set(before)
     assert {p.name: p.stat().st_mtime_ns for p in folder.glob("shard-*.parquet") if p.name in before} == before
 
-    # an evaluation whose driver fails after 2 episodes: the resubmitted job flies only the others
-    cfg = eval_config(tmp_path, "fail", [{"family": "clutter", "count": 4}], [{"name": "none", "terminal": "none"}],
-                      cluster.tracking_uri)  # fmt: skip
-    res = cluster.submit("jobs/evaluate.py", "--config", str(cfg), env_vars={"VK_TEST_FAIL_AFTER": "2"})
-    assert res.returncode != 0 and "injected driver failure" in res.stdout + res.stderr
+    # an evaluation stopped after >= 2 episodes: the resubmitted job flies only the others
+    episodes = 10
+    cfg = eval_config(tmp_path, "fail", [{"family": "clutter", "count": episodes}],
+                      [{"name": "none", "terminal": "none"}], cluster.tracking_uri, duration=2.0)  # fmt: skip
+    proc = cluster.submit("jobs/evaluate.py", "--config", str(cfg), wait=False, sid="vk-resume-evaluate")
+    stop_job_once(
+        cluster, "vk-resume-evaluate", proc, lambda: len(list((tmp_path / "eval").glob("fail-*/episodes/*.json"))), 2
+    )
     folder = only_dir(tmp_path / "eval" / "fail-*")
     before = {p.name: p.stat().st_mtime_ns for p in (folder / "episodes").glob("*.json")}
-    assert len(before) >= 2 and not (folder / "episodes.parquet").exists()
+    assert 2 <= len(before) < episodes and not (folder / "episodes.parquet").exists()
     res = cluster.submit("jobs/evaluate.py", "--config", str(cfg), "--json")
     assert res.returncode == 0, log_of(res)
     summary = json.loads((folder / "summary.json").read_text())
-    assert summary["episodes"] == 4 and summary["run_episodes"] == 4 - len(before)
+    assert summary["episodes"] == episodes and summary["run_episodes"] == episodes - len(before)
     assert {p.name: p.stat().st_mtime_ns for p in (folder / "episodes").glob("*.json") if p.name in before} == before
-    assert pd.read_parquet(folder / "episodes.parquet")["episode_id"].nunique() == 4
+    assert pd.read_parquet(folder / "episodes.parquet")["episode_id"].nunique() == episodes
 
 
 def test_an_unreachable_tracking_server_fails_the_job_in_seconds(cluster, tmp_path):
