@@ -1,6 +1,6 @@
 # Two commands do all set-up on a fresh machine:
 #   make run    the main job on embedded defaults
-#   make test   lint, format check and the test suite
+#   make test   lint, format check, layer contracts (import-linter) and the test suite
 PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
@@ -21,6 +21,7 @@ run: $(BIN)/.installed
 lint: $(BIN)/.installed
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
+	$(BIN)/lint-imports
 
 test: lint
 	$(BIN)/python -m pytest

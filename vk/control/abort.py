@@ -36,12 +36,12 @@ import casadi as ca
 import numpy as np
 
 from vk.config import AbortConfig
+from vk.control.info import StepInfo
 from vk.control.mpc import MpcController, Plan
 from vk.control.ocp import NU, OcpProblem, stage_function
 from vk.geometry.boxes import Box, ObstacleSet
 from vk.model.dynamics import NX
 from vk.model.equilibria import hover_input
-from vk.simulation.loop import StepInfo
 
 __all__ = ["AbortOcp", "AbortPlan", "Mode", "SafeAbort"]
 

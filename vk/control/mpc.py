@@ -29,12 +29,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from vk.config import BoxConfig, MpcConfig, PlatformConfig
+from vk.control.info import StepInfo
 from vk.control.ocp import OcpProblem
 from vk.control.sqp import SqpSolver
 from vk.control.terminal import KernelTerminal
 from vk.geometry.boxes import Box, ObstacleSet
 from vk.geometry.shrinking import PositionInObstacleError, greedy_box
-from vk.simulation.loop import StepInfo
 
 __all__ = ["MpcController", "Plan"]
 

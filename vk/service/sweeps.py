@@ -198,17 +198,16 @@ def run_trial(
     Returns ``{"status": "FINISHED", "val": {...}, "test": {...}}`` or
     ``{"status": "FAILED", "error": ...}``; never raises for a training failure.
     """
-    import torch
     from mlflow.tracking import MlflowClient
 
     from vk.service.provenance import code_version
     from vk.viability.kernel import feature_params
-    from vk.viability.training import fit, kernel_metrics
+    from vk.viability.training import fit, kernel_metrics, use_threads
 
     trial = TrialConfig.model_validate_json(trial_json)
     cfg = TrainConfig.model_validate_json(cfg_json)
     client = MlflowClient(tracking_uri=tracking_uri)
-    torch.set_num_threads(cfg.threads_per_trial)
+    torch_version = use_threads(cfg.threads_per_trial)
     t0 = time.perf_counter()
     node = _ray_node()
     if node:
@@ -261,7 +260,7 @@ def run_trial(
                 "calibration_shift": result.calibration_shift,
                 "seconds": round(result.seconds, 1),
                 "threads": cfg.threads_per_trial,
-                "torch": torch.__version__,
+                "torch": torch_version,
             },
             "code_version": code_version(),
             "code": code_record(),

@@ -18,14 +18,15 @@ from __future__ import annotations
 
 import time
 import warnings
-from collections.abc import Callable, Iterator, Mapping, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 import pandas as pd
 
-from vk.geometry.boxes import Box, ObstacleSet
+from vk.control.info import StepInfo
+from vk.geometry.boxes import ObstacleSet
 from vk.simulation.plant import STATE_COLUMNS, Plant, path_clearance
 
 __all__ = [
@@ -38,39 +39,8 @@ __all__ = [
     "trajectory_frame",
 ]
 
+
 NAN = float("nan")
-
-
-@dataclass(frozen=True, slots=True)
-class StepInfo:
-    """What a controller reports about one control step (the MPC, or the safe-abort supervisor around it).
-
-    ``verdict``: ``feasible`` / ``infeasible`` (the MPC solve of this step), ``abort`` / ``hold``
-    (the supervisor played its abort plan; no MPC solve).  ``reason``: ``feasible`` or the first
-    reason the plan is not (empty without a solve).  ``mode``, ``counter``, ``transition``: the
-    supervisor's state after the step (``nominal``/0/"" for the plain MPC).  ``box``: the box
-    the applied plan keeps to; ``predicted``: the states that plan predicts from here on.
-    ``abort_ms``: the abort plan's solve time, logged once, at the step it is ready;
-    ``abort_status``: ``pending``, IPOPT's return status, or "" (no abort plan).
-    """
-
-    verdict: str
-    reason: str = ""
-    mode: str = "nominal"
-    counter: int = 0
-    transition: str = ""
-    solve_ms: float = NAN
-    iterations: int = 0
-    terminal_margin: float = NAN
-    box: Box | None = None
-    predicted: np.ndarray | None = None
-    timings: Mapping[str, float] = field(default_factory=dict)
-    abort_ms: float = NAN
-    abort_status: str = ""
-
-    @property
-    def feasible(self) -> bool:
-        return self.verdict == "feasible"
 
 
 @runtime_checkable

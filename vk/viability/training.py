@@ -122,6 +122,12 @@ class KernelNet(nn.Module):
         return torch.cat(out).double().numpy() if out else np.zeros(0)
 
 
+def use_threads(n: int) -> str:
+    """Train on ``n`` CPU threads; returns the torch version (recorded with every trained kernel)."""
+    torch.set_num_threads(n)
+    return torch.__version__
+
+
 def split_ids(problem_ids: np.ndarray, seed: int, val: float, test: float) -> np.ndarray:
     """TRAIN / VAL / TEST (0 / 1 / 2) per problem id, from a hash of (id, seed).
 

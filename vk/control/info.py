@@ -1,0 +1,50 @@
+"""What a controller reports about one control step: the typed record the closed loop logs.
+
+Defined in the control layer, beside the controllers that fill it in (:mod:`vk.control.mpc`,
+:mod:`vk.control.abort`); the loop (:mod:`vk.simulation.loop`) carries it in its step records.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from vk.geometry.boxes import Box
+
+__all__ = ["StepInfo"]
+
+NAN = float("nan")
+
+
+@dataclass(frozen=True, slots=True)
+class StepInfo:
+    """What a controller reports about one control step (the MPC, or the safe-abort supervisor around it).
+
+    ``verdict``: ``feasible`` / ``infeasible`` (the MPC solve of this step), ``abort`` / ``hold``
+    (the supervisor played its abort plan; no MPC solve).  ``reason``: ``feasible`` or the first
+    reason the plan is not (empty without a solve).  ``mode``, ``counter``, ``transition``: the
+    supervisor's state after the step (``nominal``/0/"" for the plain MPC).  ``box``: the box
+    the applied plan keeps to; ``predicted``: the states that plan predicts from here on.
+    ``abort_ms``: the abort plan's solve time, logged once, at the step it is ready;
+    ``abort_status``: ``pending``, IPOPT's return status, or "" (no abort plan).
+    """
+
+    verdict: str
+    reason: str = ""
+    mode: str = "nominal"
+    counter: int = 0
+    transition: str = ""
+    solve_ms: float = NAN
+    iterations: int = 0
+    terminal_margin: float = NAN
+    box: Box | None = None
+    predicted: np.ndarray | None = None
+    timings: Mapping[str, float] = field(default_factory=dict)
+    abort_ms: float = NAN
+    abort_status: str = ""
+
+    @property
+    def feasible(self) -> bool:
+        return self.verdict == "feasible"
