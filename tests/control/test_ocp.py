@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from vk.config import load_mpc, load_scenario
-from vk.control.ocp import OcpProblem, stage_function
-from vk.control.sqp import compile_function
+from vk.control.ocp import OcpProblem
+from vk.control.stages import compile_function, stage_function
 from vk.geometry.boxes import Box
 
 

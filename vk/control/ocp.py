@@ -23,21 +23,16 @@ import casadi as ca
 import numpy as np
 
 from vk.config import MpcConfig, PlatformConfig
+from vk.control.stages import stage_function
 from vk.control.terminal import KernelTerminal
 from vk.geometry.boxes import Box
-from vk.model.dynamics import NX, RigidBodyModel, rk4
+from vk.model.dynamics import NX, RigidBodyModel
 from vk.model.equilibria import hover_input
 from vk.model.hexarotor import hexarotor_model
 
 __all__ = ["NU", "IpoptReference", "OcpProblem", "OcpSolution", "stage_function"]
 
 NU = 6
-
-
-def stage_function(model: RigidBodyModel, ts: float, substeps: int = 1) -> ca.Function:
-    """F(x, u) -> x_next: RK4 over ``ts`` with the input normalised by u_max (SX)."""
-    x, u = ca.SX.sym("x", NX), ca.SX.sym("u", model.nu)
-    return ca.Function("F", [x, u], [rk4(model.f_casadi, x, u * model.u_max, ts, substeps)], ["x", "u"], ["x_next"])
 
 
 @dataclass(frozen=True, eq=False)

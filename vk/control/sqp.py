@@ -22,54 +22,19 @@ as failed, never returned as a solution.
 
 from __future__ import annotations
 
-import hashlib
-import os
-import subprocess
-import tempfile
 import time
-import warnings
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
 from vk.config import SolverConfig
 from vk.control.ocp import NU, OcpProblem
-from vk.files import cache_dir
+from vk.control.stages import compile_function, linearised_stage
 from vk.geometry.boxes import Box
-from vk.model.dynamics import NX, rk4
+from vk.model.dynamics import NX
 
 __all__ = ["SqpResult", "SqpSolver", "compile_function"]
-
-
-def compile_function(f: ca.Function, cache: Path | None = None) -> ca.Function:
-    """``f`` generated as C, compiled with the system C compiler and loaded (cached by source hash).
-
-    Falls back to ``f`` itself (CasADi's virtual machine) with a warning when compiling fails.
-    """
-    cg = ca.CodeGenerator(f"{f.name()}.c", {"with_header": False})
-    cg.add(f)
-    src = cg.dump()
-    cc = os.environ.get("CC", "gcc")
-    flags = ["-O2", "-fPIC", "-shared"]
-    digest = hashlib.sha256((src + cc + " ".join(flags)).encode()).hexdigest()[:16]
-    cache = cache or cache_dir()
-    so = cache / f"{f.name()}-{digest}.so"
-    if not so.exists():
-        try:
-            cache.mkdir(parents=True, exist_ok=True)
-            with tempfile.TemporaryDirectory(dir=cache) as tmp:
-                c_file = Path(tmp) / f"{f.name()}.c"
-                c_file.write_text(src)
-                out = Path(tmp) / "f.so"
-                subprocess.run([cc, *flags, "-o", str(out), str(c_file)], check=True, capture_output=True)
-                os.replace(out, so)  # atomic: a concurrent build of the same source is harmless
-        except (OSError, subprocess.CalledProcessError) as exc:
-            detail = exc.stderr.decode(errors="replace")[:300] if hasattr(exc, "stderr") and exc.stderr else exc
-            warnings.warn(f"could not compile {f.name()} ({detail}); using CasADi's VM (slower)", stacklevel=2)
-            return f
-    return ca.external(f.name(), str(so))
 
 
 class _Buffered:
@@ -110,12 +75,7 @@ class SqpSolver:
         self.terminal_upper = terminal_upper
         N = pb.horizon
         t0 = time.perf_counter()
-        x, u = ca.SX.sym("x", NX), ca.SX.sym("u", NU)
-        xn = rk4(pb.model.f_casadi, x, u * pb.model.u_max, pb.ts, pb.substeps)
-        lin = ca.Function("vk_stage_lin", [x, u], [xn, ca.densify(ca.jacobian(xn, x)), ca.densify(ca.jacobian(xn, u))])
-        step = ca.Function("vk_stage", [x, u], [xn])
-        if cfg.compile:
-            lin, step = compile_function(lin), compile_function(step)
+        lin, step = linearised_stage(pb.model, pb.ts, pb.substeps, compile=cfg.compile)
         self._lin_stage = lin
         self._lin = _Buffered(lin.map(N, "serial"))
         self._roll = _Buffered(step.mapaccum("vk_rollout", N))

@@ -159,22 +159,56 @@ def rk4(f: Callable[[Any, Any], Any], x: Any, u: Any, dt: float, substeps: int =
     return x
 
 
-def discretize(model: RigidBodyModel, dt: float, substeps: int = 1) -> ca.Function:
-    """x_{k+1} = F(x_k, u_k): RK4 over ``dt`` in ``substeps`` steps, as a CasADi Function.
+def discretize(
+    model: RigidBodyModel,
+    dt: float,
+    substeps: int = 1,
+    *,
+    normalised: bool = False,
+    unrolled: bool = False,
+    trajectory: bool = False,
+    name: str = "F",
+    io_names: bool = True,
+) -> ca.Function:
+    """x_{k+1} = F(x_k, u_k) = RK4(f, x_k, s u_k, dt, n): ``dt`` in n = ``substeps`` steps, a CasADi Function.
 
-    The substeps are expressed as a CasADi ``mapaccum`` over one RK4 step, so a
-    plant interval of 200 substeps (20 ms at 0.1 ms) stays one cheap call.
+    With h = dt / n and u held over the interval (zero-order hold), each substep is
+
+        k1 = f(x, u),  k2 = f(x + h/2 k1, u),  k3 = f(x + h/2 k2, u),  k4 = f(x + h k3, u)
+        x <- x + h/6 (k1 + 2 k2 + 2 k3 + k4)
+
+    The one stage builder of vk, in two forms of the same arithmetic:
+
+    * ``unrolled``: the n substeps as one SX expression (the OCP stages, which the NLP and
+      the SQP differentiate: :func:`vk.control.stages.stage_function`, the VBOC NLP);
+    * otherwise a CasADi ``mapaccum`` over one RK4 step, so a plant interval of 200 substeps
+      (20 ms at 0.1 ms) stays one cheap call; with ``trajectory`` the Function returns the
+      states after every substep, (12, n), instead of the last (the plant, which checks the
+      path between samples for collisions).
+
+    ``normalised``: the input is u / u_max (s = u_max, the solvers' scaling), else Hz^2 (s = 1).
+    Inputs are named ``x``, ``u``; the output ``x_next`` (``path`` with ``trajectory``); with
+    ``io_names=False`` CasADi's defaults (i0, i1, o0), as in the VBOC NLP, whose generated C
+    (and so its compile cache key) names them.
     """
     if dt <= 0:
         raise ValueError(f"dt must be > 0, got {dt}")
     if substeps < 1:
         raise ValueError(f"substeps must be >= 1, got {substeps}")
+    if unrolled and trajectory:
+        raise ValueError("trajectory needs the mapaccum form (unrolled=False)")
     x, u = ca.SX.sym("x", NX), ca.SX.sym("u", model.nu)
+    us = u * model.u_max if normalised else u
+    names = (["x", "u"], ["path" if trajectory else "x_next"]) if io_names else ()
+    if unrolled:
+        return ca.Function(name, [x, u], [rk4(model.f_casadi, x, us, dt, substeps)], *names)
     h = dt / substeps
-    one = ca.Function("rk4_step", [x, u], [rk4(model.f_casadi, x, u, h)])
-    if substeps == 1:
-        out = one(x, u)
-    else:
-        acc = one.mapaccum("rk4_acc", substeps)
-        out = acc(x, ca.repmat(u, 1, substeps))[:, -1]
-    return ca.Function("F", [x, u], [out], ["x", "u"], ["x_next"])
+    one = ca.Function("rk4_step", [x, u], [rk4(model.f_casadi, x, us, h)])
+    acc = one.mapaccum("rk4_acc", substeps)
+    if trajectory:
+        # a separate input symbol: the expression graph the plant has always had (sharing u
+        # with the inner step lets CasADi fold it to a different, smaller graph)
+        U = ca.SX.sym("u", model.nu)
+        return ca.Function(name, [x, U], [acc(x, ca.repmat(U, 1, substeps))], *names)
+    out = one(x, u) if substeps == 1 else acc(x, ca.repmat(u, 1, substeps))[:, -1]
+    return ca.Function(name, [x, u], [out], *names)

@@ -11,12 +11,11 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-import casadi as ca
 import numpy as np
 
 from vk.config import PlantConfig, PlatformConfig
 from vk.geometry.boxes import ObstacleSet
-from vk.model.dynamics import NX, rk4
+from vk.model.dynamics import discretize
 from vk.model.hexarotor import hexarotor_model
 
 __all__ = ["STATE_COLUMNS", "Plant", "path_clearance", "replace_platform"]
@@ -35,11 +34,7 @@ class Plant:
         self.model = hexarotor_model(true)
         self.cfg, self.ts = cfg, ts
         self.substeps = max(1, round(ts / cfg.dt))
-        x, u = ca.SX.sym("x", NX), ca.SX.sym("u", self.model.nu)
-        one = ca.Function("plant_step", [x, u], [rk4(self.model.f_casadi, x, u, ts / self.substeps)])
-        acc = one.mapaccum("plant", self.substeps)
-        U = ca.SX.sym("U", self.model.nu)
-        self._f = ca.Function("plant", [x, U], [acc(x, ca.repmat(U, 1, self.substeps))])
+        self._f = discretize(self.model, ts, self.substeps, trajectory=True, name="plant")  # states at every substep
         self.reset(x0, cfg.seed)
 
     def reset(self, x0: np.ndarray, seed: int | Sequence[int] | None = None) -> None:

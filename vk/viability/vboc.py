@@ -36,7 +36,7 @@ import numpy as np
 
 from vk.config import PlatformConfig, VbocOcpConfig, VbocSamplingConfig
 from vk.files import cache_dir
-from vk.model.dynamics import NX, discretize, rk4
+from vk.model.dynamics import NX, discretize
 from vk.model.equilibria import hover_input, max_hover_tilt
 from vk.model.hexarotor import hexarotor_model
 
@@ -160,10 +160,9 @@ class VbocSolver:
     def __init__(self, platform: PlatformConfig, ocp: VbocOcpConfig):
         self.platform, self.ocp = platform, ocp
         self.model = hexarotor_model(platform)
-        M, umax = ocp.horizon, platform.u_max
+        M = ocp.horizon
 
-        x, us = ca.SX.sym("x", NX), ca.SX.sym("u", NU)
-        step = ca.Function("step", [x, us], [rk4(self.model.f_casadi, x, us * umax, ocp.dt, ocp.substeps)])
+        step = discretize(self.model, ocp.dt, ocp.substeps, normalised=True, unrolled=True, name="step", io_names=False)
         X = ca.MX.sym("X", NX, M)  # x_1 .. x_M
         U = ca.MX.sym("U", NU, M)  # u_0 .. u_{M-1}, scaled by u_max
         gamma = ca.MX.sym("gamma")
