@@ -588,7 +588,7 @@ def stop_job_once(cluster: Cluster, sid: str, proc: subprocess.Popen, count, n: 
     subprocess.run([RAY, "job", "stop", f"--address={cluster.address}", sid], env=cluster.env, capture_output=True,
                    text=True, timeout=120, check=True)  # fmt: skip
     proc.communicate(timeout=120)
-    assert "STOPPED" in cluster.job_status(sid)
+    assert "was stopped" in cluster.job_status(sid)
     time.sleep(2)  # the job's workers are gone with it: nothing is written after this
 
 
