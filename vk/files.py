@@ -8,6 +8,7 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import os
+import secrets
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -42,16 +43,17 @@ def json_default(o):
 
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike, *, mode: int | None = None) -> Iterator[Path]:
-    """A temp path ``.<name>.<pid>.tmp`` beside ``path`` to write; ``os.replace``-d onto ``path`` (atomic on POSIX).
+    """A temp path ``.<name>.<pid>.<random>.tmp`` beside ``path`` to write, then ``os.replace``-d onto ``path``.
 
     The rename happens when the ``with`` block ends normally (after ``os.chmod(tmp, mode)`` when
-    ``mode`` is given); on an exception the temp file is removed and ``path`` is left as it was::
+    ``mode`` is given); on an exception the temp file is removed and ``path`` is left as it was.
+    The rename is atomic on POSIX; the random part keeps threads writing one path apart::
 
         with atomic_path(out / "table.parquet") as tmp:
             df.to_parquet(tmp)
     """
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
     try:
         yield tmp
         if mode is not None:

@@ -26,7 +26,7 @@ from vk.cli.common import (
     model_options,
     set_option,
 )
-from vk.geometry.boxes import Box, ObstacleSet
+from vk.geometry.boxes import SAFETY_RADIUS, Box, ObstacleSet
 from vk.geometry.shrinking import greedy_box
 
 __all__ = ["bench_box", "bench_kernel", "bench_mpc", "box_quality", "can_grow", "random_scene"]
@@ -89,7 +89,7 @@ def bench_box(sizes: Sequence[int] = (3, 30, 300), calls: int = 200, seed: int =
                 times, moves = [], []
                 for obs, p0 in scenes:
                     t0 = time.perf_counter()
-                    g = greedy_box(p0, obs, 2.0, 0.557, method)
+                    g = greedy_box(p0, obs, 2.0, SAFETY_RADIUS, method)
                     times.append(time.perf_counter() - t0)
                     moves.append(len(g.moves))
                 t = np.array(times) * 1e6
@@ -108,7 +108,9 @@ def bench_box(sizes: Sequence[int] = (3, 30, 300), calls: int = 200, seed: int =
     return rows
 
 
-def box_quality(scenes: int = 2000, n: int = 30, extent: float = 4.0, r: float = 0.557, seed: int = 1) -> list[dict]:
+def box_quality(
+    scenes: int = 2000, n: int = 30, extent: float = 4.0, r: float = SAFETY_RADIUS, seed: int = 1
+) -> list[dict]:
     """Rates of the paper's two weaknesses, per method, on random cluttered scenes.
 
     ``core_lost``: among starts whose cube p0 +- r is free (so a box containing

@@ -40,6 +40,7 @@ from vk.control.info import StepInfo
 from vk.control.mpc import MpcController, Plan
 from vk.control.ocp import NU, OcpProblem, stage_function
 from vk.geometry.boxes import Box, ObstacleSet
+from vk.ipopt import ipopt_options
 from vk.model.dynamics import NX
 from vk.model.equilibria import hover_input
 
@@ -91,13 +92,7 @@ class AbortOcp:
         gaps = F.map(M, "serial")(X[:, :M], U) - X[:, 1:]
         g = ca.vertcat(ca.vec(gaps), X[:, M] - X[:, M - 1])
         w = ca.veccat(X, U)
-        opts = {
-            "ipopt.print_level": 0,
-            "print_time": False,
-            "ipopt.sb": "yes",
-            "ipopt.tol": cfg.tol,
-            "ipopt.max_iter": cfg.max_iter,
-        }
+        opts = ipopt_options(cfg.tol, cfg.max_iter)
         self._nlp = ca.nlpsol("abort", "ipopt", {"x": w, "p": ref, "f": f, "g": g}, opts)
         self._ng = g.numel()
 

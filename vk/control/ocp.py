@@ -26,6 +26,7 @@ from vk.config import MpcConfig, PlatformConfig
 from vk.control.stages import stage_function
 from vk.control.terminal import KernelTerminal
 from vk.geometry.boxes import Box
+from vk.ipopt import ipopt_options
 from vk.model.dynamics import NX, RigidBodyModel
 from vk.model.equilibria import hover_input
 from vk.model.hexarotor import hexarotor_model
@@ -208,13 +209,7 @@ class IpoptReference:
             g.append(pb.kernel.casadi(Xs[:, N], lo, hi))
         H, lin = pb.cost_diagonal()
         f = 0.5 * ca.dot(ca.DM(H) * w, w) + ca.dot(ca.DM(lin), w)
-        opts = {
-            "ipopt.print_level": 0,
-            "print_time": False,
-            "ipopt.sb": "yes",
-            "ipopt.tol": tol,
-            "ipopt.max_iter": max_iter,
-        }
+        opts = ipopt_options(tol, max_iter)
         self._nlp = ca.nlpsol("mpc_ref", "ipopt", {"x": w, "p": ca.vertcat(lo, hi), "f": f, "g": ca.vertcat(*g)}, opts)
         self._ng = self._ng_dyn + (1 if pb.terminal == "kernel" else 0)
 

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from vk.config import ObstacleSpec
-from vk.geometry.boxes import ObstacleSet
+from vk.geometry.boxes import SAFETY_RADIUS, ObstacleSet
 from vk.geometry.layouts import Layout
 
 __all__ = ["FAMILIES", "PAPER_GOAL", "TRIES", "generate_family_set", "generate_layouts"]
@@ -166,7 +166,7 @@ def _vec(a: np.ndarray) -> tuple[float, float, float]:
 
 
 def generate_layouts(
-    family: str, count: int, seed: int, r: float = 0.557, margin: float = 0.1, **params: Any
+    family: str, count: int, seed: int, r: float = SAFETY_RADIUS, margin: float = 0.1, **params: Any
 ) -> list[Layout]:
     """``count`` layouts of ``family`` (one of :data:`FAMILIES`) for seed ``seed`` and safety radius ``r``.
 
@@ -199,7 +199,7 @@ def generate_layouts(
     return layouts
 
 
-def generate_family_set(specs: list[dict], seed: int, r: float = 0.557, margin: float = 0.1) -> list[Layout]:
+def generate_family_set(specs: list[dict], seed: int, r: float = SAFETY_RADIUS, margin: float = 0.1) -> list[Layout]:
     """Concatenate :func:`generate_layouts` over ``specs``, each ``{"family": str, "count": int, **params}``.
 
     A family may appear once (its layout names would repeat otherwise).

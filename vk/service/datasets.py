@@ -21,7 +21,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from vk.config import VbocDatasetConfig
-from vk.files import sha256_file
+from vk.files import atomic_path, sha256_file
 from vk.viability.vboc import INPUT_COLUMNS, VbocSolver, roll_pitch_range, sample_problem
 
 __all__ = [
@@ -127,9 +127,8 @@ def solve_shard(solver: VbocSolver, cfg: VbocDatasetConfig, index: int, out_dir:
     meta[b"shard"] = str(index).encode()
     table = pa.Table.from_pandas(df, schema=SCHEMA.with_metadata(meta), preserve_index=False)
     path = out_dir / shard_name(index)
-    tmp = out_dir / f".{shard_name(index)}.{os.getpid()}.tmp"
-    pq.write_table(table, tmp)
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        pq.write_table(table, tmp)
     return _shard_entry(index, path, table, seconds)
 
 

@@ -12,7 +12,6 @@ import base64
 import html
 import itertools
 import json
-import os
 from pathlib import Path
 from typing import Any
 
@@ -22,12 +21,12 @@ import pandas as pd
 from matplotlib.figure import Figure
 
 from vk.config import SuccessConfig
-from vk.files import atomic_write_text
-from vk.geometry.boxes import Box
+from vk.files import atomic_path, atomic_write_text
+from vk.geometry.boxes import SAFETY_RADIUS, Box
 from vk.geometry.layouts import Layout
 from vk.service.flight_plots import _checked, _off_nominal_spans, _sphere
 from vk.service.plotting import draw_scene  # also selects the Agg backend
-from vk.simulation.metrics import describe_success
+from vk.simulation.metrics import OUTCOMES, describe_success
 
 __all__ = [
     "OUTCOMES",
@@ -41,7 +40,6 @@ __all__ = [
     "write_report",
 ]
 
-OUTCOMES = ("success", "collision", "infeasible-stop", "abort-triggered", "abort-failed", "timeout", "error")
 #: The episodes columns the report reads.
 REQUIRED_COLUMNS = ("episode_id", "layout", "family", "variant", "outcome", "reason", "min_clearance_m")
 REQUIRED_COLUMNS += ("time_to_goal_s", "final_position_error_m")
@@ -87,12 +85,8 @@ def _check(episodes: pd.DataFrame) -> pd.DataFrame:
 def _save(fig: Figure, path: str | Path | None) -> Figure:
     if path is not None:
         path = Path(path)
-        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-        try:
+        with atomic_path(path) as tmp:
             fig.savefig(tmp, dpi=_DPI, format="png")
-            os.replace(tmp, path)
-        finally:
-            tmp.unlink(missing_ok=True)
     return fig
 
 
@@ -323,7 +317,7 @@ def write_report(
     summary: dict,
     layouts: dict[str, Layout],
     steps_dir: str | Path,
-    r: float = 0.557,
+    r: float = SAFETY_RADIUS,
 ) -> dict[str, Path]:
     """Write the figures, ``report.md`` and ``report.html`` into ``out_dir``; returns file name -> path."""
     episodes = _check(episodes)

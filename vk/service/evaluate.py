@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import io
 import json
-import os
 import tempfile
 import time
 import traceback
@@ -34,7 +33,7 @@ import numpy as np
 import pandas as pd
 
 from vk.config import ConfigError, EvalConfig, load_mpc, load_plant
-from vk.files import atomic_write_text, json_default
+from vk.files import atomic_path, atomic_write_text, json_default
 from vk.geometry.layouts import Layout, load_layouts, write_layouts
 from vk.simulation.metrics import aggregate, episode_metrics
 
@@ -243,9 +242,8 @@ def _done(out: Path, eid: str) -> dict | None:
 
 def _save(out: Path, row: dict, steps: bytes) -> None:
     eid = row["episode_id"]
-    tmp = out / "steps" / f".{eid}.parquet.tmp"
-    tmp.write_bytes(steps)
-    os.replace(tmp, out / "steps" / f"{eid}.parquet")
+    with atomic_path(out / "steps" / f"{eid}.parquet") as tmp:
+        tmp.write_bytes(steps)
     atomic_write_text(out / "episodes" / f"{eid}.json", json.dumps(row, default=json_default) + "\n")
 
 
@@ -367,9 +365,8 @@ def evaluate(
     wall = time.perf_counter() - t0
     table = pd.DataFrame([rows[episode_id(lay, v.name)] for lay, v, _ in episodes])
     table = table.drop(columns=["traceback"], errors="ignore")
-    tmp = out / ".episodes.parquet.tmp"
-    table.to_parquet(tmp, index=False)
-    os.replace(tmp, out / "episodes.parquet")
+    with atomic_path(out / "episodes.parquet") as tmp:
+        table.to_parquet(tmp, index=False)
     summary = aggregate(table)
     summary.update(
         name=cfg.name,

@@ -27,7 +27,7 @@ import pandas as pd
 from vk.config import MpcConfig, PlantConfig, ScenarioConfig, SuccessConfig
 from vk.control.abort import SafeAbort
 from vk.control.mpc import MpcController
-from vk.files import atomic_write_text
+from vk.files import atomic_path, atomic_write_text
 from vk.geometry.boxes import ObstacleSet
 from vk.simulation import Plant, StepRecord, fly, trajectory_frame
 from vk.simulation.metrics import DEFAULT_SUCCESS, at_goal, describe_success
@@ -188,9 +188,8 @@ def run_flight(
         "kernel": None if kernel is None else {"name": kernel.meta.get("name"), "metrics": kernel.meta.get("metrics")},
         "config": {"mpc": cfg.model_dump(), "plant": plant_cfg.model_dump(), "scenario": scenario.model_dump()},
     }
-    tmp = out / "trajectory.parquet.tmp"
-    df.to_parquet(tmp, index=False)
-    tmp.replace(out / "trajectory.parquet")
+    with atomic_path(out / "trajectory.parquet") as tmp:
+        df.to_parquet(tmp, index=False)
     if figures:
         from vk.service.flight_plots import write_flight_figures
 

@@ -25,6 +25,7 @@ def predict_file(
     import pyarrow as pa
     import pyarrow.parquet as pq
 
+    from vk.files import atomic_path
     from vk.service.models import load_kernel
     from vk.viability.vboc import INPUT_COLUMNS
 
@@ -57,8 +58,7 @@ def predict_file(
     kernel = load_kernel(model, tracking_uri)
     phi = kernel(X) if len(X) else np.zeros(0)
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.tmp")
-    pq.write_table(table.append_column("phi", pa.array(phi, pa.float64())), tmp)
-    tmp.replace(out)
+    with atomic_path(out) as tmp:
+        pq.write_table(table.append_column("phi", pa.array(phi, pa.float64())), tmp)
     normalised = int((np.abs(norm - 1) > 1e-9).sum())
     return {"output": str(out), "rows": len(phi), "d_normalised_rows": normalised, "model": model or "shipped"}

@@ -31,7 +31,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import os
 import subprocess
 import sys
 import tempfile
@@ -45,7 +44,7 @@ from typing import Any
 import numpy as np
 
 from vk.config import ConfigError, TrainConfig, TrialConfig, load_vboc
-from vk.files import sha256_file
+from vk.files import atomic_path, sha256_file
 from vk.service.datasets import dataset_dir, json_digest, load_dataset, read_manifest
 from vk.service.models import ARTIFACT, checked_tracking_uri, experiment_id, recorded_tracking_uri
 from vk.viability.vboc import INPUT_COLUMNS
@@ -591,7 +590,6 @@ def _slice_for(info: DatasetInfo, points: int):
 
     cfg = VbocDatasetConfig.model_validate(read_manifest(info.folder)["config"])
     df = slice_frame(cfg, points, jit=False)
-    tmp = cache.with_name(f".slice.{os.getpid()}.tmp")
-    df.to_parquet(tmp, index=False)
-    os.replace(tmp, cache)
+    with atomic_path(cache) as tmp:
+        df.to_parquet(tmp, index=False)
     return df

@@ -37,6 +37,7 @@ __all__ = [
 ALPHAS = (0.0, 0.02, 0.05, 0.10)  # margins of the over-estimation metric
 TRAIN, VAL, TEST = 0, 1, 2
 
+
 class DivergedError(RuntimeError):
     """The training loss became NaN or infinite."""
 

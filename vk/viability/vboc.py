@@ -35,7 +35,8 @@ import casadi as ca
 import numpy as np
 
 from vk.config import PlatformConfig, VbocOcpConfig, VbocSamplingConfig
-from vk.files import cache_dir
+from vk.files import atomic_path, cache_dir
+from vk.ipopt import ipopt_options
 from vk.model.dynamics import NX, discretize
 from vk.model.equilibria import hover_input, max_hover_tilt
 from vk.model.hexarotor import hexarotor_model
@@ -148,9 +149,8 @@ def compile_library(src: str, name: str, cache: Path | None = None, force: bool 
     with tempfile.TemporaryDirectory(dir=cache, prefix=f".{name}-") as tmp:
         c_file = Path(tmp) / f"{name}.c"
         c_file.write_text(src)
-        out = Path(tmp) / f"{name}.so"
-        subprocess.run([cc, *CC_FLAGS, "-o", str(out), str(c_file)], check=True, capture_output=True)
-        os.replace(out, so)  # atomic
+        with atomic_path(so) as out:
+            subprocess.run([cc, *CC_FLAGS, "-o", str(out), str(c_file)], check=True, capture_output=True)
     return so, False
 
 
@@ -172,14 +172,7 @@ class VbocSolver:
         Xnext = step.map(M, "serial")(Xin, U)
         g = ca.vertcat(ca.vec(X - Xnext), X[:, M - 1] - X[:, M - 2])  # dynamics; x_M = x_{M-1}
         w = ca.veccat(gamma, X, U)
-        opts = {
-            "ipopt.print_level": 0,
-            "print_time": False,
-            "ipopt.sb": "yes",
-            "ipopt.tol": ocp.tol,
-            "ipopt.max_iter": ocp.max_iter,
-            "ipopt.mu_strategy": ocp.mu_strategy,
-        }
+        opts = ipopt_options(ocp.tol, ocp.max_iter, mu_strategy=ocp.mu_strategy)
         t0 = time.perf_counter()
         self._nlp = ca.nlpsol("vboc", "ipopt", {"x": w, "p": P, "f": -gamma, "g": g}, opts)
         self.library: Path | None = None  # the compiled NLP in use (None: CasADi's VM)
