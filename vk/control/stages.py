@@ -6,25 +6,25 @@
 F is :func:`vk.model.dynamics.discretize` (unrolled, normalised input), the same expression
 for the reference IPOPT NLP (:mod:`vk.control.ocp`), the abort OCP (:mod:`vk.control.abort`)
 and the real-time SQP (:mod:`vk.control.sqp`); the SQP's stage and its Jacobians are
-generated as C and compiled once (:func:`compile_function`, cached by source hash in
-:func:`vk.files.cache_dir`).
+generated as C and compiled once (:func:`compile_function`, through
+:func:`vk.viability.vboc.compile_library`: cached by source, compiler and flags in :func:`vk.files.cache_dir`).
 """
 
 from __future__ import annotations
 
-import hashlib
-import os
 import subprocess
-import tempfile
 import warnings
 from pathlib import Path
 
 import casadi as ca
 
-from vk.files import atomic_path, cache_dir
 from vk.model.dynamics import NX, RigidBodyModel, discretize
+from vk.viability.vboc import compile_library
 
-__all__ = ["compile_function", "linearised_stage", "stage_function"]
+__all__ = ["CC_FLAGS", "compile_function", "linearised_stage", "stage_function"]
+
+# The stages' compiler flags (part of the cache key with the source and the compiler).
+CC_FLAGS = ["-O2", "-fPIC", "-shared"]
 
 
 def stage_function(model: RigidBodyModel, ts: float, substeps: int = 1, name: str = "F") -> ca.Function:
@@ -52,22 +52,10 @@ def compile_function(f: ca.Function, cache: Path | None = None) -> ca.Function:
     """
     cg = ca.CodeGenerator(f"{f.name()}.c", {"with_header": False})
     cg.add(f)
-    src = cg.dump()
-    cc = os.environ.get("CC", "gcc")
-    flags = ["-O2", "-fPIC", "-shared"]
-    digest = hashlib.sha256((src + cc + " ".join(flags)).encode()).hexdigest()[:16]
-    cache = cache or cache_dir()
-    so = cache / f"{f.name()}-{digest}.so"
-    if not so.exists():
-        try:
-            cache.mkdir(parents=True, exist_ok=True)
-            # atomic: a concurrent build of the same source is harmless
-            with tempfile.TemporaryDirectory(dir=cache) as tmp, atomic_path(so) as out:
-                c_file = Path(tmp) / f"{f.name()}.c"
-                c_file.write_text(src)
-                subprocess.run([cc, *flags, "-o", str(out), str(c_file)], check=True, capture_output=True)
-        except (OSError, subprocess.CalledProcessError) as exc:
-            detail = exc.stderr.decode(errors="replace")[:300] if hasattr(exc, "stderr") and exc.stderr else exc
-            warnings.warn(f"could not compile {f.name()} ({detail}); using CasADi's VM (slower)", stacklevel=2)
-            return f
+    try:  # atomic: a concurrent build of the same source is harmless
+        so, _ = compile_library(cg.dump(), f.name(), cache, flags=CC_FLAGS)
+    except (OSError, subprocess.CalledProcessError) as exc:
+        detail = exc.stderr.decode(errors="replace")[:300] if hasattr(exc, "stderr") and exc.stderr else exc
+        warnings.warn(f"could not compile {f.name()} ({detail}); using CasADi's VM (slower)", stacklevel=2)
+        return f
     return ca.external(f.name(), str(so))

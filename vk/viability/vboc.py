@@ -28,6 +28,7 @@ import subprocess
 import tempfile
 import time
 import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -133,14 +134,18 @@ def nlp_source(nlp: ca.Function) -> str:
     return cg.dump()
 
 
-def compile_library(src: str, name: str, cache: Path | None = None, force: bool = False) -> tuple[Path, bool]:
+def compile_library(
+    src: str, name: str, cache: Path | None = None, force: bool = False, flags: Sequence[str] = CC_FLAGS
+) -> tuple[Path, bool]:
     """``src`` compiled to ``<cache>/<name>-<hash>.so`` (hash of source, compiler and flags); (path, cache hit).
 
-    The library is written to a temp file in the cache and renamed into place, so that two
+    ``$CC`` (default gcc) with ``flags``; the cache defaults to :func:`vk.files.cache_dir`.  The
+    library is written to a temp file in the cache and renamed into place, so that two
     processes compiling at once never leave a partial file.  Raises OSError or CalledProcessError.
+    vk's one C compile step: the VBOC NLP here, the MPC's stages in :func:`vk.control.stages.compile_function`.
     """
     cc = os.environ.get("CC", "gcc")
-    digest = hashlib.sha256((src + cc + " ".join(CC_FLAGS)).encode()).hexdigest()[:16]
+    digest = hashlib.sha256((src + cc + " ".join(flags)).encode()).hexdigest()[:16]
     cache = cache or cache_dir()
     so = cache / f"{name}-{digest}.so"
     if so.exists() and not force:
@@ -150,7 +155,7 @@ def compile_library(src: str, name: str, cache: Path | None = None, force: bool 
         c_file = Path(tmp) / f"{name}.c"
         c_file.write_text(src)
         with atomic_path(so) as out:
-            subprocess.run([cc, *CC_FLAGS, "-o", str(out), str(c_file)], check=True, capture_output=True)
+            subprocess.run([cc, *flags, "-o", str(out), str(c_file)], check=True, capture_output=True)
     return so, False
 
 
