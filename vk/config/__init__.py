@@ -48,6 +48,7 @@ from vk.config.load import (
 from vk.config.mpc import AbortConfig, FeasibilityConfig, MpcConfig, SolverConfig, TerminalConfig
 from vk.config.plant import PlantConfig
 from vk.config.platform import PlatformConfig, PlatformRef
+from vk.config.route import RouteConfig
 from vk.config.scenario import BoxConfig, ObstacleSpec, ScenarioConfig, SuccessConfig
 from vk.config.source import preset_path, presets
 from vk.config.train import (
@@ -87,6 +88,7 @@ __all__ = [
     "PosReal",
     "PosVec3",
     "Real",
+    "RouteConfig",
     "ScenarioConfig",
     "SelectionConfig",
     "SolverConfig",
