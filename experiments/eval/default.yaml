@@ -1,4 +1,6 @@
-# The default sweep: 200 layouts (50 per family) x 3 variants (kernel / equilibrium / none, abort on) = 600 episodes.
+# The default sweep: 200 layouts (50 per family) x 4 variants = 800 episodes.  kernel / equilibrium / none
+# (terminal constraint; abort on) fly with route guidance (the default, vk.control.guidance); kernel-none is
+# the paper's scheme (guidance none: the reference is the goal), reported beside kernel.
 name: default
 seed: 0
 families:
@@ -10,6 +12,7 @@ variants:
   - {name: kernel, terminal: kernel, abort: true}
   - {name: equilibrium, terminal: equilibrium, abort: true}
   - {name: none, terminal: none, abort: true}
+  - {name: kernel-none, terminal: kernel, abort: true, guidance: none}
 mpc: paper
 model: null
 duration: 5.0

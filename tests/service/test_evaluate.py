@@ -44,9 +44,12 @@ def test_tiny_batch_writes_consistent_results_and_resumes(tmp_path, ray_session)
     bad = eps.set_index("episode_id").loc["clutter-1-000__none"]
     assert bad["outcome"] == "error" and "injected" in bad["reason"]
     good = eps[eps["outcome"] != "error"]
-    assert len(good) == 3 and (good["steps"] == 50).all()
+    # route guidance (the variants' default): the time budget grows with the route, never below the duration
+    assert len(good) == 3 and (good["steps"] == (good["budget_s"] / 0.02).round()).all() and (good["steps"] >= 50).all()
     steps = pd.read_parquet(out / "steps" / f"{good['episode_id'].iloc[0]}.parquet")
-    assert len(steps) == 50 and {"p_x", "mode", "clearance", "solve_ms"} <= set(steps.columns)
+    assert len(steps) == good["steps"].iloc[0] and {"p_x", "mode", "clearance", "solve_ms", "ref_x"} <= set(
+        steps.columns
+    )
     assert steps["clearance"].min() == pytest.approx(good["min_clearance_m"].iloc[0])
     # MLflow: one run with rates and the report
     from mlflow.tracking import MlflowClient

@@ -66,7 +66,10 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
 
 def _eval_table(summary: dict) -> str:
-    lines = [f"{'variant':<14} {'n':>4}  {'success':>22}  {'collision':>22}  {'abort':>6} {'timeout':>7} {'error':>5}"]
+    lines = [
+        f"{'variant':<14} {'n':>4}  {'success':>22}  {'collision':>22}  {'abort':>6} {'timeout':>7} "
+        f"{'no-route':>8} {'error':>5}"
+    ]
 
     def rate(o: dict, key: str) -> str:
         lo, hi = o[key]["ci95"]
@@ -77,7 +80,7 @@ def _eval_table(summary: dict) -> str:
         aborts = o["abort-triggered"]["count"] + o["abort-failed"]["count"]
         lines.append(
             f"{name:<14} {v['n']:>4}  {rate(o, 'success'):>22}  {rate(o, 'collision'):>22}  {aborts:>6} "
-            f"{o['timeout']['count']:>7} {o['error']['count']:>5}"
+            f"{o['timeout']['count']:>7} {o.get('no-route', {}).get('count', 0):>8} {o['error']['count']:>5}"
         )
     if summary.get("success_criterion"):
         from vk.config import SuccessConfig

@@ -25,10 +25,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
-    from vk.service.flight import format_flight, run_flight
+    from vk.service.flight import format_flight, run_flight, with_guidance
     from vk.service.scene import default_out_dir
 
     scenario, cfg, plant = flight_configs(args)
+    cfg = with_guidance(cfg, getattr(args, "guidance", None))
     out = args.out or default_out_dir(f"{scenario.name}-{cfg.terminal.kind}")
     print(f"vk: flying '{scenario.name}' ({scenario.duration:g} s) with terminal {cfg.terminal.kind} -> {out}",
           file=sys.stderr)  # fmt: skip
@@ -51,12 +52,21 @@ def _cmd_scene(args: argparse.Namespace) -> int:
 
 
 def add_parser(sub) -> None:
-    for name, func, text in (
-        ("run", _cmd_run, "the main job on embedded defaults: the paper's flight with the shipped kernel"),
-        ("simulate", _cmd_simulate, "a closed-loop flight: MPC + safe abort on the simulated plant"),
+    for name, func, text, guidance in (
+        ("run", _cmd_run, "the main job on embedded defaults: the paper's flight with the shipped kernel", None),
+        ("simulate", _cmd_simulate, "a closed-loop flight: MPC + safe abort on the simulated plant", "route"),
     ):
         fl = command(sub, name, func, text)
         flight_options(fl)
+        fl.add_argument(
+            "--guidance",
+            choices=("none", "route"),
+            default=guidance,
+            help="the MPC's reference: route (a planned route, vk.control.guidance) or none (the goal, as in the "
+            "paper); overrides mpc.guidance.kind (default: "
+            + ("route" if guidance else "the MPC config's, none for the paper preset: the paper's flight")
+            + ")",
+        )
         fl.add_argument("--plant", default="nominal", help=_presets("plant", "nominal"))
         fl.add_argument("--out", metavar="DIR", help="new output folder (default: results/<scenario>-<terminal>-<UTC>)")
         set_option(fl, FLIGHT_SET, "mpc.horizon=25")

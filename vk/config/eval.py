@@ -37,6 +37,9 @@ class VariantSpec(Frozen):
     """A controller to evaluate: terminal constraint, abort supervisor on/off, plant (preset or YAML).
 
     ``mpc``: an MPC preset or YAML for this variant (default: the evaluation's ``mpc``).
+    ``guidance``: the MPC's reference (``mpc.guidance.kind``, :class:`vk.config.mpc.GuidanceConfig`):
+    ``route`` (default: a planned route, :mod:`vk.control.guidance`) or ``none`` (the paper: the goal).
+    The planner and guidance parameters are the MPC config's ``guidance`` block.
     """
 
     name: Name
@@ -44,6 +47,7 @@ class VariantSpec(Frozen):
     abort: bool = True
     plant: str = "nominal"
     mpc: str | None = None
+    guidance: Literal["none", "route"] = "route"
 
 
 class EvalConfig(Frozen):
@@ -54,6 +58,8 @@ class EvalConfig(Frozen):
     clearance start and goal keep from every obstacle in generated layouts.  ``success``: the
     success criterion (:class:`SuccessConfig`, the same definition and default as a flight's).
     Results go to ``<root>/<name>-<config hash>``; re-running the same config resumes there.
+    ``duration``: the time budget of an episode, s; with route guidance it grows with the route
+    (``max(duration, route length / speed + settle)``, see :class:`vk.config.mpc.GuidanceConfig`).
     """
 
     name: Name

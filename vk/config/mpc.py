@@ -10,8 +10,9 @@ from typing import Annotated, Literal
 from pydantic import AliasChoices, Field
 
 from vk.config.base import Fraction, Frozen, NonNegReal, PosInt, PosReal, Weights12
+from vk.config.route import RouteConfig
 
-__all__ = ["AbortConfig", "FeasibilityConfig", "MpcConfig", "SolverConfig", "TerminalConfig"]
+__all__ = ["AbortConfig", "FeasibilityConfig", "GuidanceConfig", "MpcConfig", "SolverConfig", "TerminalConfig"]
 
 
 class TerminalConfig(Frozen):
@@ -88,6 +89,33 @@ class AbortConfig(Frozen):
     max_iter: PosInt = 500
 
 
+class GuidanceConfig(Frozen):
+    """Where the MPC's reference comes from (:mod:`vk.control.guidance`; not in the paper).
+
+    ``kind``: ``none`` (the paper: the reference is the goal pose) or ``route``: a route from
+    start to goal is planned (``route``: :class:`RouteConfig`) and at every step the reference
+    position is the farthest route point inside the current eroded box (the goal's attitude,
+    zero twist).  The safety layer (box constraint, terminal constraint, safe abort) is the same.
+    ``box``: ``route`` chooses, among the obstacle-free boxes of the greedy shrinking, the cuts that
+    keep the route ahead inside (largest volume first among them); ``greedy``: the MPC's own greedy
+    box (the paper's max-volume rule).
+    Replanning, from the current position: when the obstacles change and block the route, or
+    when the vehicle is more than ``replan_distance`` m from the route (at most once every
+    ``replan_interval`` steps).  Time budget of a flight or episode with a route:
+    ``max(duration, route length / speed + settle)`` s (``scale_duration: false``: the duration).
+    """
+
+    kind: Literal["none", "route"] = "none"
+    route: RouteConfig = RouteConfig()
+    box: Literal["route", "greedy"] = "route"
+    replan_distance: PosReal = 0.5
+    replan_interval: PosInt = 25
+    lookahead: PosReal = 0.5
+    speed: PosReal = 1.0
+    settle: NonNegReal = 2.0
+    scale_duration: bool = True
+
+
 class MpcConfig(Frozen):
     """The terminal-constraint MPC (paper eq. 9-10) and its solver.
 
@@ -99,6 +127,7 @@ class MpcConfig(Frozen):
     The solver keeps positions in the greedy box eroded by r + ``box_margin`` (m), so that the
     rollout of a real-time iteration, which differs slightly from the QP's linear prediction,
     stays within the box eroded by r, where it is checked.
+    ``guidance``: the reference (:class:`GuidanceConfig`; ``none``, the default, is the paper).
     """
 
     name: str = "paper"
@@ -114,3 +143,4 @@ class MpcConfig(Frozen):
     solver: SolverConfig = SolverConfig()
     feasibility: FeasibilityConfig = FeasibilityConfig()
     abort: AbortConfig = AbortConfig()
+    guidance: GuidanceConfig = GuidanceConfig()

@@ -93,12 +93,24 @@ class MpcController:
         self._w: np.ndarray | None = None
         self._prepared = False
         self.steps = 0  # solves since the last reset, retries of a step not counted
+        self._box_cache: tuple[bytes, ObstacleSet, Box] | None = None
 
-    def set_target(self, target: np.ndarray) -> None:
-        """A new reference pose (6) or state (12) for the same controller (no rebuild), e.g. per episode."""
+    def set_target(self, target: np.ndarray, keep_warm_start: bool = False) -> None:
+        """A new reference pose (6) or state (12) for the same controller (no rebuild), e.g. per episode.
+
+        ``keep_warm_start``: only the cost's reference changes, the warm start and the solver's
+        merit penalty are kept (a reference moved within a flight, :mod:`vk.control.guidance`);
+        by default the controller is reset (a new episode).
+        """
         self.problem = self.problem.with_target(target)
         self.solver.set_problem(self.problem)
-        self.reset()
+        if not keep_warm_start:
+            self.reset()
+
+    @property
+    def target(self) -> np.ndarray:
+        """The reference state x_r (12) of the cost."""
+        return self.problem.x_ref
 
     @property
     def horizon(self) -> int:
@@ -127,9 +139,28 @@ class MpcController:
         return plan
 
     def box(self, position: np.ndarray, obstacles: ObstacleSet) -> Box:
-        """The greedy obstacle-free box B* around ``position`` (not eroded)."""
+        """The greedy obstacle-free box B* around ``position`` (not eroded).
+
+        The last result is kept: a second call at the same position among the same obstacle set
+        (the guidance layer's, then the solve's, in one control step) does not recompute it.
+        """
+        p = np.asarray(position, dtype=float)
+        key = p.tobytes()
+        c = self._box_cache
+        if c is not None and c[1] is obstacles and c[0] == key:
+            return c[2]
         r = self.platform.safety_radius
-        return greedy_box(position, obstacles, self.box_cfg.half_width, r, self.box_cfg.method).box
+        box = greedy_box(p, obstacles, self.box_cfg.half_width, r, self.box_cfg.method).box
+        self._box_cache = (key, obstacles, box)
+        return box
+
+    def use_box(self, position: np.ndarray, obstacles: ObstacleSet, box: Box) -> None:
+        """Make ``box`` the box of the next solve at ``position`` among ``obstacles`` (instead of the greedy
+        box), e.g. the route guidance's choice among obstacle-free boxes.  It must be obstacle-free; the
+        solve checks the rollout against it like any box."""
+        if obstacles.overlapping(box).any():
+            raise ValueError(f"use_box: the box {box} overlaps an obstacle")
+        self._box_cache = (np.asarray(position, dtype=float).tobytes(), obstacles, box)
 
     def warm_start(self, x0: np.ndarray) -> np.ndarray:
         """The w vector the next :meth:`solve` at ``x0`` (without ``guess``) starts from; changes nothing.

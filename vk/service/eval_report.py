@@ -44,7 +44,11 @@ __all__ = [
 REQUIRED_COLUMNS = ("episode_id", "layout", "family", "variant", "outcome", "reason", "min_clearance_m")
 REQUIRED_COLUMNS += ("time_to_goal_s", "final_position_error_m")
 _COLOURS = dict(
-    zip(OUTCOMES, ("tab:green", "tab:red", "tab:orange", "tab:blue", "tab:purple", "tab:gray", "k"), strict=True)
+    zip(
+        OUTCOMES,
+        ("tab:green", "tab:red", "tab:orange", "tab:blue", "tab:purple", "tab:gray", "tab:brown", "k"),
+        strict=True,
+    )
 )
 _MODES = {"nominal": "tab:blue", "backup": "tab:orange", "abort": "tab:red", "hold": "tab:purple"}
 _POS, _VEL = ["p_x", "p_y", "p_z"], ["v_x", "v_y", "v_z"]
@@ -57,8 +61,9 @@ _HOW_TO_READ = (
     "r-sphere overlapped an obstacle at any plant substep; infeasible-stop = the MPC stayed infeasible and the "
     "episode was stopped (no abort supervisor); abort-triggered = the supervisor switched to the safe abort and "
     "it brought the vehicle to rest collision-free; abort-failed = the abort was triggered but did not end at "
-    "rest collision-free; timeout = the time limit passed before the goal was reached; error = the episode "
-    "raised (see reason). Min clearance = smallest signed distance between the r-sphere and any obstacle "
+    "rest collision-free; timeout = the time limit passed before the goal was reached; no-route = the route "
+    "planner (route guidance) concluded that no route to the goal exists, so the episode was not flown; error = "
+    "the episode raised (see reason). Min clearance = smallest signed distance between the r-sphere and any obstacle "
     "(< 0: overlap). Rates are shown with their 95 % confidence interval as computed by the evaluation."
 )
 
@@ -209,14 +214,23 @@ def plot_solve_times(
 
 
 def plot_episode(
-    steps: pd.DataFrame, layout: Layout, r: float, path: str | Path | None = None, title: str | None = None
+    steps: pd.DataFrame,
+    layout: Layout,
+    r: float,
+    path: str | Path | None = None,
+    title: str | None = None,
+    route: np.ndarray | None = None,
 ) -> Figure:
-    """One flight: 3D path coloured by mode with every 50th box and the final r-sphere; p and v traces."""
+    """One flight: 3D path coloured by mode with every 50th box and the final r-sphere; p and v traces.
+
+    ``route`` (n, 3): the planned route (route guidance), drawn beside the flown path.
+    """
     df = _checked(steps, ["t", *_POS, *_VEL, "mode", *_BOX])
     t, P = df["t"].to_numpy(float), df[_POS].to_numpy(float)
     mode = df["mode"].astype(str).to_numpy()
     obstacles, start, goal = layout.obstacle_set(), np.asarray(layout.start), np.asarray(layout.goal)
-    pts = np.vstack([obstacles.lo, obstacles.hi, P, start, goal])
+    route = None if route is None or len(route) == 0 else np.asarray(route, dtype=float).reshape(-1, 3)
+    pts = np.vstack([obstacles.lo, obstacles.hi, P, start, goal] + ([route] if route is not None else []))
     limits = (pts.min(axis=0) - r, pts.max(axis=0) + r)
     fig = plt.figure(figsize=(13, 6))
     grid = fig.add_gridspec(2, 2, width_ratios=(1.2, 1))
@@ -237,6 +251,8 @@ def plot_episode(
         m = mode[a]
         ax.plot(*P[a : b + 1].T, color=_MODES.get(m, "0.5"), linewidth=2, label=None if m in seen else m)
         seen.add(m)
+    if route is not None:
+        ax.plot(*route.T, color="tab:orange", linewidth=1.4, linestyle="--", marker=".", label="planned route")
     _sphere(ax, P[-1], r, f"final position (r = {r:g} m)")
     ax.view_init(elev=18, azim=-75)
     ax.legend(loc="upper left", fontsize=7)
@@ -254,6 +270,53 @@ def plot_episode(
     fig.suptitle(title or f"Episode on layout {layout.name}")
     fig.tight_layout()
     return _save(fig, path)
+
+
+def _route_points(row) -> np.ndarray | None:
+    """The route of an episode row (``route_points``, JSON), or None."""
+    text = row.get("route_points") if hasattr(row, "get") else None
+    if not isinstance(text, str) or not text:
+        return None
+    try:
+        return np.asarray(json.loads(text), dtype=float).reshape(-1, 3)
+    except (ValueError, TypeError):
+        return None
+
+
+def guidance_pairs(episodes: pd.DataFrame) -> list[tuple[str, str]]:
+    """(route variant, none variant) pairs with the same terminal, abort and plant (by the ``guidance`` column)."""
+    if "guidance" not in episodes.columns:
+        return []
+    keys = [c for c in ("terminal", "abort", "plant") if c in episodes.columns]
+    first = episodes.drop_duplicates("variant")
+    pairs = []
+    for _, a in first[first["guidance"] == "route"].iterrows():
+        match = first[(first["guidance"] == "none") & np.all([first[k] == a[k] for k in keys], axis=0)]
+        if len(match):
+            pairs.append((str(a["variant"]), str(match.iloc[0]["variant"])))
+    return pairs
+
+
+_PAIR_HEAD = ["route variant", "none variant", "success (route / none)", "timeout", "collision", "no-route"]
+_PAIR_HEAD += ["success with a route", "time to goal median [s]"]
+
+
+def _pair_row(episodes: pd.DataFrame, a: str, b: str) -> list[str]:
+    ra, rb = episodes[episodes["variant"] == a], episodes[episodes["variant"] == b]
+
+    def rate(rows, o):
+        return f"{100 * (rows['outcome'] == o).mean():.1f} %" if len(rows) else "–"
+
+    def routable(rows):
+        ok = rows[rows["outcome"] != "no-route"]
+        return f"{100 * (ok['outcome'] == 'success').mean():.1f} % of {len(ok)}" if len(ok) else "–"
+
+    def ttg(rows):
+        t = pd.to_numeric(rows["time_to_goal_s"], errors="coerce")
+        return _num(t[np.isfinite(t)].median(), ".2f") if np.isfinite(t).any() else "–"
+
+    cells = [f"{rate(ra, o)} / {rate(rb, o)}" for o in ("success", "timeout", "collision", "no-route")]
+    return [a, b, *cells, f"{routable(ra)} / {routable(rb)}", f"{ttg(ra)} / {ttg(rb)}"]
 
 
 def worst_episodes(episodes: pd.DataFrame, k: int = 3) -> pd.DataFrame:
@@ -347,7 +410,8 @@ def write_report(
         if not len(steps):  # an episode that failed before its first step (outcome error)
             notes.append(f"No figure for worst episode {eid}: it has no steps ({w['reason']}).")
             continue
-        plt.close(plot_episode(steps, layouts[w["layout"]], r, out / name, title=title))
+        route = _route_points(w)
+        plt.close(plot_episode(steps, layouts[w["layout"]], r, out / name, title=title, route=route))
         files[name] = out / name
     stats, fams = summary.get("variants", {}), summary.get("by_family", {})
     variants = list(dict.fromkeys([*stats, *_variants(episodes)]))
@@ -377,6 +441,17 @@ def write_report(
         for f, e in fams.get(v, {}).items()
     ]
     blocks += [("h2", "Per family"), ("table", ["variant", "family", "n", "success", "collision"], rows)]
+    pairs = guidance_pairs(episodes)
+    if pairs:
+        blocks += [
+            ("h2", "Route guidance vs none (same terminal, abort and plant)"),
+            (
+                "p",
+                "Per pair: success / timeout / collision / no-route rates over all layouts, success over the "
+                "layouts with a route (outcome not no-route), median time to goal.",
+            ),
+            ("table", _PAIR_HEAD, [_pair_row(episodes, a, b) for a, b in pairs]),
+        ]
     blocks += [("img", "outcomes.png"), ("h2", "Clearance, solve times, time to goal")]
 
     def stat(v: str, key: str, q: str | None = None, fmt: str = ".3f") -> str:

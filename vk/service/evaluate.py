@@ -8,7 +8,12 @@ finished episodes.  An episode that raises (solver exception, NaN) is recorded a
 ``error`` with its reason (``evaluate(..., faults=...)`` injects such a failure, for tests); a
 worker that dies (its process or its node) is replaced and its episodes go to the workers that
 are left (``vk.service.pool``; twice, then recorded as errors).
-Each episode row names the Ray node that flew it.  At the end: ``episodes.parquet``, ``summary.json``, ``report.md``,
+Each episode row names the Ray node that flew it.
+With route guidance (a variant's ``guidance: route``, the default) an episode plans first (timed and
+counted: ``plans``, ``plan_ms_total``), its time budget grows with the route (``budget_s``), an
+unreachable goal is outcome ``no-route`` (not flown), the row has the route (``route_points``, JSON)
+and the per-step table the reference (``ref_x/y/z``).  :func:`fly_layout`: one episode from Python.
+At the end: ``episodes.parquet``, ``summary.json``, ``report.md``,
 ``report.html`` and figures, and one MLflow run with the config, the model and the report.
 
 Every check that can fail on bad input runs before anything is written: the layouts, the
@@ -37,7 +42,7 @@ from vk.files import atomic_path, atomic_write_text, json_default
 from vk.geometry.layouts import Layout, load_layouts, write_layouts
 from vk.simulation.metrics import aggregate, episode_metrics
 
-__all__ = ["EpisodeRunner", "build_layouts", "episode_id", "eval_dir", "evaluate"]
+__all__ = ["EpisodeRunner", "build_layouts", "episode_id", "eval_dir", "evaluate", "fly_layout"]
 
 MAX_RETRIES = 2
 _EMPTY_STEPS = ["step", "t", "clearance", "mode", "status", "solve_ms"]  # an episode that failed before its first step
@@ -102,11 +107,12 @@ class EpisodeRunner:
         self._plants: dict[tuple[str, float], object] = {}
 
     def mpc_config(self, variant):
-        """The variant's MPC config (its own preset or the evaluation's; its terminal kind, abort on/off)."""
-        from vk.service.flight import with_terminal
+        """The variant's MPC config (its own preset or the evaluation's; its terminal kind, abort on/off, guidance)."""
+        from vk.service.flight import with_guidance, with_terminal
 
         if variant.name not in self._mpc_cfgs:
             cfg = with_terminal(load_mpc(variant.mpc or self.cfg.mpc), variant.terminal)
+            cfg = with_guidance(cfg, variant.guidance)
             self._mpc_cfgs[variant.name] = cfg.model_copy(
                 update={"abort": cfg.abort.model_copy(update={"enabled": variant.abort})}
             )
@@ -120,7 +126,12 @@ class EpisodeRunner:
             mpc_cfg = self.mpc_config(variant)
             kernel = self.kernel if variant.terminal == "kernel" else None
             mpc = MpcController(mpc_cfg, self.cfg.platform, np.zeros(6), self.cfg.box, kernel)
-            self._controllers[variant.name] = SafeAbort(mpc, mpc_cfg.abort)
+            ctrl = SafeAbort(mpc, mpc_cfg.abort)
+            if mpc_cfg.guidance.kind == "route":
+                from vk.control.guidance import RouteGuidance
+
+                ctrl = RouteGuidance(ctrl, mpc_cfg.guidance, np.zeros(6), self.cfg.platform.safety_radius)
+            self._controllers[variant.name] = ctrl
         return self._controllers[variant.name]
 
     def _plant(self, name: str, ts: float):
@@ -130,12 +141,31 @@ class EpisodeRunner:
             self._plants[name, ts] = Plant(self.cfg.platform, load_plant(name), ts, np.zeros(12))
         return self._plants[name, ts]
 
-    def row(self, layout: Layout, variant, seed: int, records: list, final, error: str | None, t0: float):
-        """(episodes-table row, per-step table) of a flown (or failed) episode (``records``: its StepRecords)."""
+    def row(
+        self,
+        layout: Layout,
+        variant,
+        seed: int,
+        records: list,
+        final,
+        error: str | None,
+        t0: float,
+        guidance=None,
+        budget_s: float | None = None,
+    ):
+        """(episodes-table row, per-step table) of a flown (or failed) episode (``records``: its StepRecords;
+        ``guidance``: its :class:`~vk.control.guidance.RouteGuidance`, for the route columns)."""
         from vk.simulation.loop import trajectory_frame
 
         mpc_cfg, s = self.mpc_config(variant), self.cfg.success
         df = trajectory_frame(records) if records else pd.DataFrame(columns=_EMPTY_STEPS)
+        no_route = None
+        if guidance is not None and guidance.plans and guidance.plans[0].no_route and not records and not error:
+            no_route = guidance.plans[0].reason
+        if guidance is not None and records:
+            from vk.service.flight import guidance_columns
+
+            df = guidance_columns(df, guidance)
         row = {
             "episode_id": episode_id(layout, variant.name),
             "layout": layout.name,
@@ -146,7 +176,10 @@ class EpisodeRunner:
             "plant": variant.plant,
             "reachable": layout.reachable,
             "seed": seed,
-            **episode_metrics(df, final, layout.goal, mpc_cfg.q, mpc_cfg.ts, s, error),
+            **episode_metrics(df, final, layout.goal, mpc_cfg.q, mpc_cfg.ts, s, error, no_route),
+            "guidance": mpc_cfg.guidance.kind,
+            "budget_s": float(budget_s if budget_s is not None else self.cfg.duration),
+            **_route_fields(guidance),
             "wall_s": time.perf_counter() - t0,
         }
         df.insert(0, "episode_id", row["episode_id"])
@@ -154,35 +187,106 @@ class EpisodeRunner:
 
     def run(self, layout: Layout, variant, seed: int) -> tuple[dict, pd.DataFrame]:
         """One episode: (episodes-table row, per-step table)."""
+        from vk.control.guidance import RouteGuidance, route_budget
         from vk.simulation.loop import StepRecord, fly
 
         t0 = time.perf_counter()
         goal = np.array(layout.goal, dtype=float)
         records: list[StepRecord] = []
-        error, final, trace = None, np.zeros(12), None
+        error, final, trace, guidance, budget = None, np.zeros(12), None, None, self.cfg.duration
         try:
             eid = episode_id(layout, variant.name)
             if eid in self.faults:
                 raise InjectedFault(f"injected failure (episode {eid} is in the runner's faults)")
             sup = self._controller(variant)
-            sup.mpc.set_target(np.concatenate([goal, np.zeros(3)]))
             obstacles = layout.obstacle_set()
             x0 = np.zeros(12)
             x0[:3] = layout.start
-            plant = self._plant(variant.plant, sup.mpc.cfg.ts)
-            plant.reset(x0, [self.cfg.seed, seed])
-            steps = round(self.cfg.duration / sup.mpc.cfg.ts)
-            r = self.cfg.platform.safety_radius
-            # the records go out step by step: an episode that raises keeps the steps it flew
-            final = fly(sup, plant, obstacles, steps, radius=r, on_step=lambda k, rec: records.append(rec)).final_state
+            if isinstance(sup, RouteGuidance):
+                guidance = sup
+                sup.set_goal(np.concatenate([goal, np.zeros(3)]))
+                route = sup.plan(x0, obstacles)
+                budget = route_budget(self.cfg.duration, route, sup.cfg)
+            else:
+                sup.mpc.set_target(np.concatenate([goal, np.zeros(3)]))
+            if guidance is None or not guidance.plans[0].no_route:
+                plant = self._plant(variant.plant, sup.mpc.cfg.ts)
+                plant.reset(x0, [self.cfg.seed, seed])
+                steps = round(budget / sup.mpc.cfg.ts)
+                r = self.cfg.platform.safety_radius
+                # the records go out step by step: an episode that raises keeps the steps it flew
+                on_step = lambda k, rec: records.append(rec)  # noqa: E731
+                final = fly(sup, plant, obstacles, steps, radius=r, on_step=on_step).final_state
+            else:
+                final = x0
         except Exception as exc:  # an episode that fails is an outcome, never the end of the batch
             error = f"{type(exc).__name__}: {exc}".splitlines()[0][:300]
             trace = traceback.format_exc()[-2000:]
             final = records[-1].x if records else np.zeros(12)
-        row, df = self.row(layout, variant, seed, records, final, error, t0)
+        row, df = self.row(layout, variant, seed, records, final, error, t0, guidance, budget)
         if trace:
             row["traceback"] = trace
         return row, df
+
+
+def fly_layout(
+    layout: Layout,
+    *,
+    terminal: str = "kernel",
+    guidance: str = "route",
+    mpc: str = "paper",
+    plant: str = "nominal",
+    duration: float = 5.0,
+    model: str | None = None,
+    seed: int = 0,
+) -> tuple[dict, pd.DataFrame]:
+    """One episode of ``layout`` (no Ray, nothing written): (episodes-table row, per-step table).
+
+    The same episode as an evaluation's variant ``{terminal, guidance, mpc, plant}`` with ``duration``
+    (the route budget applies): outcome, time to goal, route (``route_points``), planning counts.
+    """
+    from vk.config import EvalConfig, VariantSpec
+
+    variant = VariantSpec(name="flight", terminal=terminal, guidance=guidance, mpc=mpc, plant=plant)
+    cfg = EvalConfig(
+        name="fly-layout",
+        families=({"family": "clutter", "count": 0},),
+        variants=(variant,),
+        mpc=mpc,
+        model=model,
+        duration=duration,
+    )
+    kernel = None
+    if terminal == "kernel":
+        from vk.service.models import load_kernel
+
+        kernel = load_kernel(model)
+    return EpisodeRunner(cfg, kernel).run(layout, variant, seed)
+
+
+def _route_fields(guidance) -> dict:
+    """The episode row's route columns (NaN / empty without route guidance)."""
+    if guidance is None:
+        return {
+            "route_found": None,
+            "route_length_m": float("nan"),
+            "route_points": "",
+            "plans": 0,
+            "plan_ms_total": 0.0,
+            "guidance_ms_p50": float("nan"),
+            "guidance_ms_max": float("nan"),
+        }
+    r = guidance.route
+    ms = np.array([e["guidance_ms"] for e in guidance.log], dtype=float)
+    return {
+        "route_found": bool(r is not None and r.found),
+        "route_length_m": float(r.length) if r is not None and r.found else float("nan"),
+        "route_points": json.dumps(np.round(r.points, 4).tolist()) if r is not None and r.found else "",
+        "plans": guidance.plan_count,
+        "plan_ms_total": guidance.plan_ms_total,
+        "guidance_ms_p50": float(np.median(ms)) if ms.size else float("nan"),
+        "guidance_ms_max": float(ms.max()) if ms.size else float("nan"),
+    }
 
 
 def _ray_worker():

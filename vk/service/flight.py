@@ -9,6 +9,14 @@
   solve-time statistics (ms), the configs and the kernel's provenance;
 * ``snapshots.png`` (Fig. 3), ``tracking.png`` (Fig. 4), ``solve_times.png``.
 
+With route guidance (``mpc.guidance.kind: route``, :mod:`vk.control.guidance`) also ``route.json``
+(the planned route(s): points, length, planner, plan time, found, reason), the trajectory's
+``ref_x/y/z`` (the reference position), ``guidance_ms`` and ``replanned`` columns, the summary's
+``guidance`` block (planning count and total ms, guidance ms per step, the duration flown and the
+``route_budget_s`` an evaluation episode would get) and the
+route drawn in the figures.  When the planner concludes that no route exists, the flight is not
+flown: the summary's ``outcome`` is ``no-route`` (no trajectory, no figures).
+
 Everything that can fail on bad input (the kernel reference, the controller, the plant) is
 built before the output folder is created: a flight that cannot start leaves no folder.
 """
@@ -25,19 +33,28 @@ import numpy as np
 import pandas as pd
 
 from vk.config import MpcConfig, PlantConfig, ScenarioConfig, SuccessConfig
+from vk.config.mpc import GuidanceConfig
+from vk.config.platform import PlatformConfig
 from vk.control.abort import SafeAbort
+from vk.control.guidance import RouteGuidance, no_route_proven, plan_guided_route, route_budget
 from vk.control.mpc import MpcController
 from vk.files import atomic_path, atomic_write_text
 from vk.geometry.boxes import ObstacleSet
+from vk.geometry.route import Route
 from vk.simulation import Plant, StepRecord, fly, trajectory_frame
 from vk.simulation.metrics import DEFAULT_SUCCESS, at_goal, describe_success
 
 __all__ = [
     "FLIGHT_FILES",
     "build_controller",
+    "guidance_columns",
+    "guidance_summary",
+    "plan_layout_route",
+    "route_json",
     "run_flight",
     "summarize",
     "trajectory_frame",
+    "with_guidance",
 ]
 
 FLIGHT_FILES = ("trajectory.parquet", "summary.json", "snapshots.png", "tracking.png", "solve_times.png")
@@ -53,13 +70,78 @@ def with_terminal(cfg: MpcConfig, terminal: str | None, model: str | None = None
     return cfg.model_copy(update={"terminal": cfg.terminal.model_copy(update=update)}) if update else cfg
 
 
+def with_guidance(cfg: MpcConfig, kind: str | None) -> MpcConfig:
+    """``cfg`` with ``guidance.kind`` replaced (None: keep)."""
+    if kind is None or kind == cfg.guidance.kind:
+        return cfg
+    return cfg.model_copy(update={"guidance": cfg.guidance.model_copy(update={"kind": kind})})
+
+
+def plan_layout_route(
+    layout, mpc: str | MpcConfig = "paper", guidance: GuidanceConfig | None = None, radius: float | None = None
+) -> Route:
+    """The route that route guidance would fly for ``layout`` (a :class:`vk.geometry.layouts.Layout`):
+    ``guidance`` (default: the MPC config's), the MPC's box margin, ``radius`` (default: the platform's r)."""
+    from vk.config import load_mpc
+
+    cfg = load_mpc(mpc) if isinstance(mpc, str) else mpc
+    g = guidance or cfg.guidance
+    r = PlatformConfig().safety_radius if radius is None else radius
+    return plan_guided_route(layout.obstacle_set(), layout.start, layout.goal, r, cfg.box_margin, g)
+
+
+def route_json(guidance: RouteGuidance) -> dict:
+    """The planned route(s) of a guided flight, for ``route.json`` (the route flown last, every plan)."""
+    r = guidance.route
+    return {
+        "goal": [float(v) for v in guidance.goal[:3]],
+        "route": None
+        if r is None
+        else {"points": r.points.tolist(), "length": r.length, "planner": r.planner, "found": r.found},
+        "plans": [p.__dict__ | {"length": p.length if np.isfinite(p.length) else None} for p in guidance.plans],
+    }
+
+
+def guidance_columns(df: pd.DataFrame, guidance: RouteGuidance) -> pd.DataFrame:
+    """The trajectory table with the guidance's per-step reference, time (ms) and replanning flag."""
+    log = guidance.log[: len(df)]
+    ref = np.array([e["ref"] for e in log]).reshape(-1, 3)
+    pad = len(df) - len(log)
+    df = df.copy()
+    for a, ax in enumerate("xyz"):
+        df[f"ref_{ax}"] = np.concatenate([ref[:, a], np.full(pad, np.nan)])
+    df["guidance_ms"] = np.concatenate([[e["guidance_ms"] for e in log], np.full(pad, np.nan)])
+    df["replanned"] = np.concatenate([[e["replanned"] for e in log], np.zeros(pad, bool)]).astype(bool)
+    return df
+
+
+def guidance_summary(guidance: RouteGuidance | None, budget_s: float) -> dict:
+    """Planning count and total ms, guidance ms per step (median, p99, max), route length, time budget."""
+    if guidance is None:
+        return {"kind": "none", "budget_s": budget_s}
+    ms = np.array([e["guidance_ms"] for e in guidance.log], dtype=float)
+    r = guidance.route
+    return {
+        "kind": "route",
+        "planner": guidance.cfg.route.planner,
+        "route_found": bool(r is not None and r.found),
+        "route_length_m": float(r.length) if r is not None and r.found else None,
+        "plans": guidance.plan_count,
+        "replans": max(0, guidance.plan_count - 1),
+        "plan_ms_total": guidance.plan_ms_total,
+        "guidance_ms": _stats(ms),
+        "budget_s": budget_s,
+    }
+
+
 def build_controller(
     scenario: ScenarioConfig,
     cfg: MpcConfig,
     tracking_uri: str | None = None,
     wrap_mpc: Callable[[MpcController], object] | None = None,
 ):
-    """(supervisor, kernel or None): the MPC for the scenario's target inside the abort supervisor.
+    """(controller, kernel or None): the MPC for the scenario's target inside the abort supervisor,
+    inside :class:`~vk.control.guidance.RouteGuidance` when ``cfg.guidance.kind`` is ``route``.
 
     ``wrap_mpc(mpc)``, when given, returns what the supervisor gets instead of the MPC (an object
     with the MPC's public interface, e.g. a fault-injecting test double).
@@ -70,7 +152,12 @@ def build_controller(
 
         kernel = load_kernel(cfg.terminal.model, tracking_uri)
     mpc = MpcController(cfg, scenario.platform, np.array(scenario.target), scenario.box, kernel)
-    return SafeAbort(mpc if wrap_mpc is None else wrap_mpc(mpc), cfg.abort), kernel
+    supervisor = SafeAbort(mpc if wrap_mpc is None else wrap_mpc(mpc), cfg.abort)
+    if cfg.guidance.kind == "route":
+        return RouteGuidance(
+            supervisor, cfg.guidance, np.array(scenario.target), scenario.platform.safety_radius
+        ), kernel
+    return supervisor, kernel
 
 
 def _stats(ms: np.ndarray) -> dict:
@@ -164,8 +251,14 @@ def run_flight(
     x0 = np.zeros(12)
     x0[:3] = scenario.start
     plant = Plant(scenario.platform, plant_cfg, cfg.ts, x0)
+    guidance = supervisor if isinstance(supervisor, RouteGuidance) else None
+    duration = scenario.duration  # a flight flies its scenario's duration (an episode's budget scales)
+    if guidance is not None:
+        route = guidance.plan(x0, obstacles)
+        if no_route_proven(route):
+            return _no_route_flight(scenario, cfg, plant_cfg, out, guidance, build_s)
     out.mkdir(parents=True, exist_ok=True)  # only now: nothing above left a folder behind when it failed
-    steps = round(scenario.duration / cfg.ts)
+    steps = round(duration / cfg.ts)
     episode = fly(
         supervisor,
         plant,
@@ -175,6 +268,8 @@ def run_flight(
         on_step=_progress(steps) if progress else None,
     )
     df = episode.to_frame()
+    if guidance is not None:
+        df = guidance_columns(df, guidance)
     target = np.zeros(12)
     target[:6] = scenario.target
     summary = {
@@ -188,12 +283,51 @@ def run_flight(
         "kernel": None if kernel is None else {"name": kernel.meta.get("name"), "metrics": kernel.meta.get("metrics")},
         "config": {"mpc": cfg.model_dump(), "plant": plant_cfg.model_dump(), "scenario": scenario.model_dump()},
     }
+    route_points = None
+    if guidance is not None:
+        summary["outcome"] = "success" if summary["reached_target"] else "not-reached"
+        summary["guidance"] = guidance_summary(guidance, duration)
+        summary["guidance"]["route_budget_s"] = route_budget(duration, guidance.route, cfg.guidance)
+        atomic_write_text(out / "route.json", json.dumps(route_json(guidance), indent=2, default=str) + "\n")
+        route_points = None if guidance.route is None else guidance.route.points
     with atomic_path(out / "trajectory.parquet") as tmp:
         df.to_parquet(tmp, index=False)
     if figures:
         from vk.service.flight_plots import write_flight_figures
 
-        write_flight_figures(df, obstacles, scenario.platform.safety_radius, scenario.target, out)
+        write_flight_figures(
+            df,
+            obstacles,
+            scenario.platform.safety_radius,
+            scenario.target,
+            out,
+            route=route_points,
+        )
+    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2, default=str) + "\n")
+    summary["out_dir"] = str(out)
+    return summary
+
+
+def _no_route_flight(scenario, cfg, plant_cfg, out: Path, guidance: RouteGuidance, build_s: float) -> dict:
+    """The summary of a flight that is not flown: the planner concluded that no route exists."""
+    out.mkdir(parents=True, exist_ok=True)
+    reason = guidance.plans[-1].reason
+    summary = {
+        "scenario": scenario.name,
+        "terminal": cfg.terminal.kind,
+        "alpha": cfg.terminal.alpha,
+        "plant": plant_cfg.name,
+        "outcome": "no-route",
+        "reached_target": False,
+        "no_route_reason": reason,
+        "success_criterion": scenario.success.model_dump(mode="json"),
+        "steps": 0,
+        "solve_time_ms": {},
+        "guidance": guidance_summary(guidance, scenario.duration),
+        "build_s": build_s,
+        "config": {"mpc": cfg.model_dump(), "plant": plant_cfg.model_dump(), "scenario": scenario.model_dump()},
+    }
+    atomic_write_text(out / "route.json", json.dumps(route_json(guidance), indent=2, default=str) + "\n")
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2, default=str) + "\n")
     summary["out_dir"] = str(out)
     return summary
@@ -201,6 +335,8 @@ def run_flight(
 
 def format_flight(summary: dict) -> str:
     """A few lines for the terminal."""
+    if summary.get("outcome") == "no-route":
+        return f"flight '{summary['scenario']}': no-route ({summary['no_route_reason']}); not flown"
     st = summary["solve_time_ms"]
     criterion = describe_success(SuccessConfig.model_validate(summary["success_criterion"]))
     lines = [
@@ -216,6 +352,14 @@ def format_flight(summary: dict) -> str:
             f"MPC step ({st['n']} steps): mean {st['mean']:.2f} ms, median {st['median']:.2f}, "
             f"p99 {st['p99']:.2f}, max {st['max']:.2f}, min {st['min']:.2f}; "
             f"cold start before the loop {summary['prepare_ms']:.0f} ms"
+        )
+    g = summary.get("guidance")
+    if g and g.get("kind") == "route":
+        gm = g["guidance_ms"] or {"median": float("nan"), "max": float("nan")}
+        lines.append(
+            f"route guidance ({g['planner']}): route {g['route_length_m'] or float('nan'):.2f} m, "
+            f"{g['plans']} plan(s) in {g['plan_ms_total']:.0f} ms, guidance per step median {gm['median']:.3f} ms "
+            f"(max {gm['max']:.3f}), time budget {g['budget_s']:.1f} s"
         )
     if "out_dir" in summary:
         lines.append(f"wrote {summary['out_dir']}/trajectory.parquet, summary.json, snapshots.png, tracking.png")

@@ -68,15 +68,20 @@ def plot_snapshots(
     target: Sequence[float],
     times: Sequence[float] = (0.0, 0.4, 0.6, 1.0, 1.4, 2.0),
     path: str | Path | None = None,
+    route: np.ndarray | None = None,
 ) -> Figure:
-    """3D snapshots (paper Fig. 3), one panel per time: the last step at or before it."""
+    """3D snapshots (paper Fig. 3), one panel per time: the last step at or before it.
+
+    ``route`` (n, 3): the planned route (route guidance), drawn beside the flown path.
+    """
     df = _checked(df, _SNAPSHOT_COLUMNS)
     if len(times) == 0:
         raise ValueError("times is empty")
     t = df["t"].to_numpy(float)
     P = df[_POS].to_numpy(float)
     goal = np.asarray(target, dtype=float).ravel()[:3]
-    pts = np.vstack([obstacles.lo, obstacles.hi, P, goal[None, :]])
+    route = None if route is None or len(route) == 0 else np.asarray(route, dtype=float).reshape(-1, 3)
+    pts = np.vstack([obstacles.lo, obstacles.hi, P, goal[None, :]] + ([route] if route is not None else []))
     limits = (pts.min(axis=0) - r, pts.max(axis=0) + r)  # the sphere stays inside
     cols = min(len(times), 3)
     rows = -(-len(times) // cols)
@@ -101,6 +106,8 @@ def plot_snapshots(
         draw_scene(obstacles, boxes=boxes, points=points, title=title, ax=ax, limits=limits)
         ax.plot(*P.T, color="tab:blue", linewidth=0.9, alpha=0.45, linestyle="--", label="whole path")
         ax.plot(*P[: k + 1].T, color="tab:blue", linewidth=1.8, label="flown")
+        if route is not None:
+            ax.plot(*route.T, color="tab:orange", linewidth=1.4, marker=".", markersize=4, label="planned route")
         _sphere(ax, P[k], r, f"vehicle (r = {r:g} m)")
         ax.view_init(elev=18, azim=-75)
         ax.set_proj_type("ortho")
@@ -177,15 +184,23 @@ def plot_solve_times(df: pd.DataFrame, path: str | Path | None = None, period_ms
 
 
 def write_flight_figures(
-    df: pd.DataFrame, obstacles: ObstacleSet, r: float, target: Sequence[float], out_dir: str | Path
+    df: pd.DataFrame,
+    obstacles: ObstacleSet,
+    r: float,
+    target: Sequence[float],
+    out_dir: str | Path,
+    route: np.ndarray | None = None,
 ) -> list[Path]:
-    """Write ``snapshots.png``, ``tracking.png`` and ``solve_times.png`` into ``out_dir``; returns their paths."""
+    """Write ``snapshots.png``, ``tracking.png`` and ``solve_times.png`` into ``out_dir``; returns their paths.
+
+    ``route``: the planned route (n, 3), drawn in the snapshots beside the flown path.
+    """
     df = _checked(df, FLIGHT_COLUMNS)  # before anything is written
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = [out / "snapshots.png", out / "tracking.png", out / "solve_times.png"]
     makers = (
-        lambda p: plot_snapshots(df, obstacles, r, target, path=p),
+        lambda p: plot_snapshots(df, obstacles, r, target, path=p, route=route),
         lambda p: plot_tracking(df, target, path=p),
         lambda p: plot_solve_times(df, path=p),
     )

@@ -2,6 +2,8 @@
 
 An episode's outcome, first match wins:
 
+* ``no-route``: route guidance's planner concluded that no route from start to goal exists
+  (the episode is not flown; ``reason`` says why);
 * ``error``: the episode raised (solver exception, NaN input); ``reason`` says what;
 * ``collision``: the r-sphere overlapped an obstacle at some plant substep (clearance < 0);
 * ``abort-failed``: the abort was triggered but did not end at rest (or its OCP failed);
@@ -34,7 +36,16 @@ __all__ = [
     "wilson",
 ]
 
-OUTCOMES = ("success", "collision", "infeasible-stop", "abort-triggered", "abort-failed", "timeout", "error")
+OUTCOMES = (
+    "success",
+    "collision",
+    "infeasible-stop",
+    "abort-triggered",
+    "abort-failed",
+    "timeout",
+    "no-route",
+    "error",
+)
 REST_SPEED = 0.05  # m/s (twist norm): "at rest" after an abort
 DEFAULT_SUCCESS = SuccessConfig()
 _SOLVED = ("nominal", "backup", "no_plan", "unsupervised")
@@ -76,8 +87,11 @@ def outcome(
     goal: Sequence[float],
     success: SuccessConfig = DEFAULT_SUCCESS,
     error: str | None = None,
+    no_route: str | None = None,
 ) -> str:
     """The episode's outcome (see the module docstring) from its per-step table and final state."""
+    if no_route:
+        return "no-route"
     if error:
         return "error"
     if len(df) and float(df["clearance"].min()) < 0:
@@ -101,8 +115,12 @@ def episode_metrics(
     ts: float,
     success: SuccessConfig = DEFAULT_SUCCESS,
     error: str | None = None,
+    no_route: str | None = None,
 ) -> dict:
-    """One row of the episodes table from the per-step table ``df`` and the final state."""
+    """One row of the episodes table from the per-step table ``df`` and the final state.
+
+    ``no_route``: the planner's reason when it concluded that no route exists (outcome ``no-route``).
+    """
     goal = np.asarray(goal, dtype=float)
     x_ref = np.zeros(12)
     x_ref[:3] = goal
@@ -118,14 +136,14 @@ def episode_metrics(
         streak = streak + 1 if s == "infeasible" else 0
         best = max(best, streak)
     aborted = bool(len(df) and df["mode"].isin(["abort", "hold"]).any())
-    result = outcome(df, final_state, goal, success, error)
+    result = outcome(df, final_state, goal, success, error, no_route)
 
     def stat(f, default=float("nan")):
         return float(f(solve)) if solve.size else default
 
     return {
         "outcome": result,
-        "reason": error or "",
+        "reason": error or no_route or "",
         "success": result == "success",
         "collision": result == "collision",
         "min_clearance_m": float(df["clearance"].min()) if len(df) else float("nan"),
@@ -164,9 +182,17 @@ def aggregate(episodes: pd.DataFrame) -> dict:
         clr = clr[np.isfinite(clr)]
         ttg = rows["time_to_goal_s"].to_numpy(dtype=float)
         ttg = ttg[np.isfinite(ttg)]
+        routed = rows[rows["outcome"] != "no-route"]
+        k_ok = int((routed["outcome"] == "success").sum())
         variants[variant] = {
             "n": len(rows),
             "outcomes": _rates(rows),
+            # success among the episodes that have a route (all of them without route guidance)
+            "with_route": {
+                "n": len(routed),
+                "success": k_ok,
+                "success_rate": k_ok / len(routed) if len(routed) else 0.0,
+            },
             "min_clearance_m": {
                 "min": float(clr.min()) if clr.size else float("nan"),
                 "p5": float(np.percentile(clr, 5)) if clr.size else float("nan"),
