@@ -101,7 +101,10 @@ class GuidanceConfig(Frozen):
     box (the paper's max-volume rule).
     Replanning, from the current position: when the obstacles change and block the route, or
     when the vehicle is more than ``replan_distance`` m from the route (at most once every
-    ``replan_interval`` steps).  Time budget of a flight or episode with a route:
+    ``replan_interval`` steps).  ``lookahead``: m along the route past the vehicle's projection, the
+    reference when no route point is in the box.  ``reference_speed``: m/s, the most the reference
+    moves per second (a far jump in one real-time iteration leaves the iterate off its constraints).
+    Time budget of a flight or episode with a route:
     ``max(duration, route length / speed + settle)`` s (``scale_duration: false``: the duration).
     """
 
@@ -111,6 +114,7 @@ class GuidanceConfig(Frozen):
     replan_distance: PosReal = 0.5
     replan_interval: PosInt = 25
     lookahead: PosReal = 0.5
+    reference_speed: PosReal = 2.0
     speed: PosReal = 1.0
     settle: NonNegReal = 2.0
     scale_duration: bool = True

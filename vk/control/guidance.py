@@ -11,7 +11,8 @@ vehicle and the goal is a dead end.  :class:`RouteGuidance` wraps the safe-abort
   inside the current greedy box eroded by r + the MPC's box margin (the box the MPC uses:
   :meth:`MpcController.box` keeps its last result, so the box is computed once per step);
   when no route point is in the box, the point ``lookahead`` m along the route past the
-  vehicle's projection on it.  Attitude: the goal pose's; twist: zero.  The reference is set
+  vehicle's projection on it; it moves at most ``reference_speed`` m/s.  Attitude: the goal pose's;
+  twist: zero.  The reference is set
   through ``MpcController.set_target(..., keep_warm_start=True)`` (only when it moved);
 * replanning, from the current position: when the obstacle set changes and the route is
   blocked by it (:func:`vk.geometry.route.route_blocked`, checked only on a change), or when
@@ -53,7 +54,7 @@ class PlanRecord:
     """One planning call: the step it ran before (-1: before the flight), why, its time and result."""
 
     step: int
-    cause: str  # "initial" | "blocked" | "off-route"
+    cause: str  # "initial" | "blocked" | "off-route" | "no-route-yet"
     plan_ms: float
     found: bool
     length: float
@@ -62,11 +63,14 @@ class PlanRecord:
 
 
 def no_route_proven(route: Route) -> bool:
-    """Whether the planner *concluded* that no route exists (not: ran out of time, or refused to plan)."""
+    """Whether the planner *concluded* that no route exists (not: ran out of time, refused to plan, or found
+    no free cell next to the start, which the vehicle may leave)."""
     if route.found or not route.reason:
         return False
     r = route.reason
-    return r.startswith("no route") and "within" not in r and "re-check" not in r
+    # a refusal at the start is no proof: the vehicle, once moved, may find a route
+    at_start = "start's" in r or "from the start" in r
+    return r.startswith("no route") and "within" not in r and "re-check" not in r and not at_start
 
 
 def planning_world(world: ObstacleSet, clearance: float) -> ObstacleSet:
@@ -83,9 +87,19 @@ def plan_guided_route(
     world: ObstacleSet, start, goal, radius: float, box_margin: float, cfg: GuidanceConfig | None = None
 ) -> Route:
     """The route guidance's route from ``start`` to ``goal``: :func:`vk.geometry.route.plan_route` for a point
-    with ``cfg.route.margin`` clearance among the obstacles grown by ``radius + box_margin``."""
+    with ``cfg.route.margin`` clearance among the obstacles grown by ``radius + box_margin``.  When the start
+    or the goal is closer than that to an obstacle, planned again for the obstacles grown by ``radius``
+    alone with no margin (the set the vehicle's cube must stay out of); a refusal then is final."""
     cfg = cfg or GuidanceConfig(kind="route")
-    return plan_route(planning_world(world, radius + box_margin), np.asarray(start, float)[:3], goal, 0.0, cfg.route)
+    start = np.asarray(start, float)[:3]
+    route = plan_route(planning_world(world, radius + box_margin), start, goal, 0.0, cfg.route)
+    if not route.found and route.reason and ("start's" in route.reason or "goal's" in route.reason):
+        # the start (or goal) is admissible for the MPC but closer than the margins: plan for the cube +- r alone
+        t = route.plan_ms
+        tight = cfg.route.model_copy(update={"margin": 0.0})
+        route = plan_route(planning_world(world, radius), start, goal, 0.0, tight)
+        route = Route(route.points, route.length, route.planner, route.plan_ms + t, route.found, route.reason)
+    return route
 
 
 def route_budget(duration: float, route: Route | None, cfg: GuidanceConfig) -> float:
@@ -284,9 +298,12 @@ class RouteGuidance:
 
     def _maybe_replan(self, x: np.ndarray, world: ObstacleSet) -> bool:
         g, k = self.cfg, self._k
-        if self.route is None:
-            self.plan(x, world, "initial", k)
-            return True
+        if self.route is None:  # none found yet: the goal is the reference; try again now and then
+            if k - self._last_replan >= g.replan_interval:
+                self._last_replan = k
+                self.plan(x, world, "initial" if not self.plans else "no-route-yet", k)
+                return True
+            return False
         if world is not self._world:
             self._world = world
             if route_blocked(self.route, self.planning_world(world), 0.0, g.route.margin, g.route.resolution):
@@ -334,15 +351,24 @@ class RouteGuidance:
         return _point_at(pts, arc, s)
 
     def _set_reference(self, p: np.ndarray) -> None:
-        if self._ref is not None and np.array_equal(p, self._ref):
-            return
+        if self._ref is not None:
+            # a rate-limited reference: a far jump of the cost's reference in one real-time iteration
+            # leaves the iterate off its constraints (the terminal one first); the vehicle follows anyway
+            step = self.cfg.reference_speed * self.mpc.cfg.ts
+            d = p - self._ref
+            n = float(np.linalg.norm(d))
+            if n > step:
+                p = self._ref + d * (step / n)
+            if np.array_equal(p, self._ref):
+                return
         self._ref = p
         self.mpc.set_target(np.concatenate([p, self.goal[3:6]]), keep_warm_start=True)
 
     def prepare(self, x: np.ndarray, world: ObstacleSet):
         """Plan (when no route yet), set the first reference, then the supervisor's cold start."""
-        if self.route is None:
+        if self.route is None and not self.plans:
             self.plan(x, world, "initial", -1)
+        self._last_replan = 0 if self.route is None else self._last_replan
         self._world = world
         self._ref = None
         ref = self.reference(np.asarray(x, float), world)
@@ -360,8 +386,8 @@ class RouteGuidance:
         if replanned:
             t_plan = sum(p.plan_ms for p in self.plans[n_plans:]) / 1e3
         self._box_ms = 0.0
-        ref = self.reference(x, world)
-        self._set_reference(ref)
+        self._set_reference(self.reference(x, world))
+        ref = self._ref
         ms = (time.perf_counter() - t0 - t_plan) * 1e3 - self._box_ms
         self.log.append({"ref": ref, "guidance_ms": ms, "replanned": replanned})
         self._k += 1

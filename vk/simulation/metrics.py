@@ -199,7 +199,9 @@ def aggregate(episodes: pd.DataFrame) -> dict:
                 "median": float(np.median(clr)) if clr.size else float("nan"),
             },
             "solve_ms": {
-                "median": float(np.nanmedian(rows["solve_ms_p50"])) if len(rows) else float("nan"),
+                "median": float(np.nanmedian(rows["solve_ms_p50"]))
+                if rows["solve_ms_p50"].notna().any()
+                else float("nan"),
                 "p99": float(np.nanmax(rows["solve_ms_p99"])) if rows["solve_ms_p99"].notna().any() else float("nan"),
                 "max": float(np.nanmax(rows["solve_ms_max"])) if rows["solve_ms_max"].notna().any() else float("nan"),
             },
