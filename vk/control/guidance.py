@@ -136,6 +136,10 @@ def farthest_in_box(points: np.ndarray, arc: np.ndarray, lo: np.ndarray, hi: np.
     return float(arc[k] + t_out[k] * (arc[k + 1] - arc[k]))
 
 
+_AXIS = np.array([0, 0, 1, 1, 2, 2])
+_IS_LO = np.array([True, False, True, False, True, False])
+
+
 def route_box(
     p0: np.ndarray, ahead: np.ndarray, obstacles: ObstacleSet, half_width, clearance: float
 ) -> tuple[Box, int] | None:
@@ -164,23 +168,23 @@ def route_box(
     k = int(np.argmin(free)) - 1 if not free.all() else len(free) - 1
     core_lo, core_hi = c_lo[k], c_hi[k]
     lo, hi = initial.lo.copy(), initial.hi.copy()
+    if len(ids):
+        # cut[j, face]: the coordinate the face (x_lo, x_hi, y_lo, ...) takes to exclude obstacle j; keep: that
+        # cut keeps the core (both independent of the box, so computed once)
+        cut = np.empty((len(ids), 6))
+        cut[:, 0::2], cut[:, 1::2] = o_hi, o_lo
+        keep = np.empty((len(ids), 6), dtype=bool)
+        keep[:, 0::2], keep[:, 1::2] = o_hi <= core_lo, o_lo >= core_hi
+        if not keep.any(axis=1).all():  # cannot happen (see above); refuse rather than loop
+            return None
     while len(ids):
         over = (o_lo < hi).all(axis=1) & (lo < o_hi).all(axis=1)
         if not over.any():
             break
-        j = np.flatnonzero(over)
-        # cut[:, face]: the coordinate face (x_lo, x_hi, y_lo, ...) takes to exclude obstacle j
-        cut = np.empty((len(j), 6))
-        cut[:, 0::2], cut[:, 1::2] = o_hi[j], o_lo[j]
-        keep = np.empty((len(j), 6), dtype=bool)
-        keep[:, 0::2], keep[:, 1::2] = o_hi[j] <= core_lo, o_lo[j] >= core_hi
         size = hi - lo
-        axis = np.arange(6) // 2
-        side = np.where(np.arange(6) % 2 == 0, hi[axis] - cut, cut - lo[axis])
-        vol = np.where(keep, np.prod(size) / size[axis] * side, -np.inf)
-        a, f = np.unravel_index(int(np.argmax(vol)), vol.shape)
-        if not np.isfinite(vol[a, f]):  # cannot happen (see above); refuse rather than loop
-            return None
+        side = np.where(_IS_LO, hi[_AXIS] - cut, cut - lo[_AXIS])
+        vol = np.where(keep & over[:, None], side * (size.prod() / size[_AXIS]), -np.inf)
+        a, f = divmod(int(np.argmax(vol)), 6)
         (lo if f % 2 == 0 else hi)[f // 2] = cut[a, f]
     return Box(lo, hi), k - 1
 
