@@ -119,3 +119,46 @@ def test_per_axis_half_width_and_bad_method():
     np.testing.assert_allclose(g.b, [-1, 1, -2, 2, -3, 3])
     with pytest.raises(ValueError, match="method"):
         greedy_box([0, 0, 0], ObstacleSet(np.zeros((0, 3)), np.zeros((0, 3))), method="fast")
+
+
+def _numpy_path(monkeypatch, *args, **kw):
+    from vk.geometry import shrinking
+
+    with monkeypatch.context() as m:
+        m.setattr(shrinking, "SMALL_N", -1)
+        return greedy_box(*args, **kw)
+
+
+@pytest.mark.parametrize("method", ["robust", "paper"])
+def test_small_path_matches_numpy_path(monkeypatch, method):
+    """The scalar path for <= SMALL_N obstacles gives the numpy path's box and moves exactly."""
+    from vk.cli.bench import free_position, random_scene
+
+    rng = np.random.default_rng(16)
+    for i in range(600):
+        n = int(rng.integers(0, 31))
+        obs = random_scene(rng, n, extent=3.0 if i % 2 else 5.0, size=(0.1, 2.5))
+        p0 = free_position(rng, obs, 2.0)
+        r = float(rng.choice([0.0, 0.2, R]))
+        h = float(rng.choice([1.0, H, 3.0]))
+        fast = greedy_box(p0, obs, h, r, method)
+        ref = _numpy_path(monkeypatch, p0, obs, h, r, method)
+        np.testing.assert_allclose(fast.box.lo, ref.box.lo, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(fast.box.hi, ref.box.hi, rtol=0, atol=1e-12)
+        assert fast.box == ref.box  # in fact bit for bit
+        assert fast.moves == ref.moves
+
+
+@given(scenes(max_obstacles=30))
+def test_small_path_matches_numpy_path_hypothesis(scene):
+    from vk.geometry import shrinking
+
+    obs, p0 = scene
+    for method in ("robust", "paper"):
+        fast = greedy_box(p0, obs, H, R, method)
+        saved, shrinking.SMALL_N = shrinking.SMALL_N, -1
+        try:
+            ref = greedy_box(p0, obs, H, R, method)
+        finally:
+            shrinking.SMALL_N = saved
+        assert fast.box == ref.box and fast.moves == ref.moves

@@ -210,3 +210,37 @@ def test_the_shipped_kernel_names_no_absolute_path_and_its_commit():
     assert kernel.meta["code"]["commit"].startswith("5b212818cd81") and kernel.meta["code"]["dirty"] is True
     restamped = kernel.meta["restamped"]
     assert re.fullmatch(r"[0-9a-f]{40}", restamped["on_commit"]) and "without retraining" in restamped["note"]
+
+
+def test_float32_network_agrees_with_float64():
+    """The MPC's one-point float32 evaluator: phi within 1e-5 relative, the gradient within 1e-4 of float64."""
+    from vk.service.models import load_kernel
+
+    kernel = load_kernel("shipped")
+    net = kernel.float32()
+    assert kernel.float32() is net
+    rng = np.random.default_rng(7)
+    for _ in range(300):
+        d = rng.normal(size=6)
+        b = np.empty(6)
+        b[0::2], b[1::2] = -rng.uniform(0.05, 2.0, 3), rng.uniform(0.05, 2.0, 3)
+        x = np.concatenate([rng.uniform(-0.6, 0.6, 3), d / np.linalg.norm(d), b])
+        phi, grad = kernel.value_and_grad(x)
+        phi32, grad32 = net.value_and_grad(x)
+        assert phi32 == pytest.approx(phi, rel=1e-5)
+        assert net(x) == pytest.approx(phi32, rel=1e-12)
+        np.testing.assert_allclose(grad32, grad, rtol=0, atol=1e-4 * np.abs(grad).max())
+    with pytest.raises(ValueError, match="15"):
+        net(np.zeros(14))
+
+
+@pytest.mark.parametrize("arch", range(len(ARCHS)))
+def test_float32_network_every_architecture(arch):
+    kernel = random_net(ARCHS[arch]).to_kernel()
+    X = np.random.default_rng(arch).normal(size=(20, 15))
+    phi, grad = kernel.value_and_grad(X)
+    net = kernel.float32()
+    for i, x in enumerate(X):
+        p32, g32 = net.value_and_grad(x)
+        assert p32 == pytest.approx(phi[i], rel=1e-5)
+        np.testing.assert_allclose(g32, grad[i], rtol=0, atol=1e-4 * max(np.abs(grad[i]).max(), 1e-9))

@@ -245,9 +245,8 @@ class MpcController:
     def _check(self, X: np.ndarray, box: Box) -> tuple[str, float]:
         """First violated constraint of the rollout X (beyond tolerance), and the terminal margin."""
         pb, fc = self.problem, self.cfg.feasibility
-        e = box.eroded(pb.radius)
-        P = X[1:, 0:3]
-        over = float(max(np.max(e.lo - P), np.max(P - e.hi)))
+        P = X[1:, 0:3]  # against the box eroded by r (no Box built: the same arithmetic, fewer calls)
+        over = float(max(np.max((box.lo + pb.radius) - P), np.max(P - (box.hi - pb.radius))))
         if over > fc.position_tol:
             return f"position leaves the box by {over:.3f} m", float("nan")
         att = float(np.abs(X[1:, 3:5]).max()) - pb.attitude_max
@@ -255,7 +254,7 @@ class MpcController:
             return f"attitude exceeds its bound by {att:.3f} rad", float("nan")
         margin = float("inf")
         if pb.terminal == "kernel":
-            margin = pb.kernel.margin(X[-1], box.lo, box.hi)
+            margin = self.solver.terminal.margin(X[-1], box.lo, box.hi)  # the kernel's float32 evaluator
         elif pb.terminal == "equilibrium":
             margin = -float(np.linalg.norm(X[-1, 6:12]))
         if margin < -fc.terminal_tol:

@@ -13,7 +13,8 @@ control step, warm-started by shifting the previous plan, this is a real-time it
 
 What makes it fast (each choice measured in ``vk bench mpc``): one stage's RK4 step and its
 Jacobians generated as C and compiled once, mapped over the horizon; the kernel's value and
-gradient in numpy; the QP matrices assembled in numpy by a fixed permutation; every CasADi
+gradient in numpy (float32 hidden layers, one point: :class:`vk.viability.network.Float32Network`,
+phi within ~1e-6 relative of float64); the QP matrices assembled in numpy by a fixed permutation; every CasADi
 call through ``Function.buffer()`` on preallocated arrays (no numpy <-> DM conversions).
 A QP whose returned point is not finite or violates the QP's own constraints (an infeasible
 QP, or an interior-point run stopped at its iteration cap far from feasibility) is reported
@@ -22,6 +23,7 @@ as failed, never returned as a solution.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 
@@ -35,6 +37,13 @@ from vk.geometry.boxes import Box
 from vk.model.dynamics import NX
 
 __all__ = ["SqpResult", "SqpSolver", "compile_function"]
+
+
+def _fast_terminal(terminal):
+    """``terminal`` (a :class:`vk.control.terminal.KernelTerminal` or None) on the kernel's float32 evaluator."""
+    if not (dataclasses.is_dataclass(terminal) and hasattr(getattr(terminal, "kernel", None), "float32")):
+        return terminal
+    return dataclasses.replace(terminal, kernel=terminal.kernel.float32())
 
 
 class _Buffered:
@@ -81,6 +90,7 @@ class SqpSolver:
         self._roll = _Buffered(step.mapaccum("vk_rollout", N))
         self._shoot = _Buffered(step.map(N, "serial"))
         self.has_kernel_row = pb.terminal == "kernel"
+        self.terminal = _fast_terminal(pb.kernel)
         self._build_qp()
         self.build_seconds = time.perf_counter() - t0
 
@@ -162,6 +172,8 @@ class SqpSolver:
         """Adopt a problem that differs only in its reference (same structure, new cost gradient)."""
         if problem.nw != self.problem.nw or problem.terminal != self.problem.terminal:
             raise ValueError("set_problem: the new problem must have the same horizon and terminal kind")
+        if problem.kernel is not self.problem.kernel:
+            self.terminal = _fast_terminal(problem.kernel)
         self.problem = problem
         self._H, self._g = problem.cost_diagonal()
         self._qp.args[0][:] = self._H
@@ -179,7 +191,7 @@ class SqpSolver:
         sh.args[0][:] = X[:N].ravel()
         sh.args[1][:] = U.ravel()
         sh()
-        h = self.problem.kernel.value(X[N], box.lo, box.hi) if self.has_kernel_row else 0.0
+        h = self.terminal.value(X[N], box.lo, box.hi) if self.has_kernel_row else 0.0
         return self._violation_of(w, sh.res[0] - X[1:].ravel(), h, lbw, ubw)
 
     def _cost(self, w: np.ndarray) -> float:
@@ -222,7 +234,7 @@ class SqpSolver:
             t1 = time.perf_counter()
             h = 0.0
             if self.has_kernel_row:
-                h, G = pb.kernel.value_and_grad(X[N], lo, hi)
+                h, G = self.terminal.value_and_grad(X[N], lo, hi)
                 src[nA + nB + NX * N :] = G
                 qa[3][-1] = -h
                 qa[4][-1] = self.terminal_upper - h

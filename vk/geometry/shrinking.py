@@ -44,6 +44,9 @@ __all__ = ["GreedyBox", "Move", "PositionInObstacleError", "greedy_box"]
 
 Method = Literal["robust", "paper"]
 
+#: At most this many obstacles overlapping B_0: the scalar path (:func:`_shrink_small`, same result exactly).
+SMALL_N = 30
+
 
 class PositionInObstacleError(ValueError):
     """The reference position lies inside (or on the boundary of) an obstacle."""
@@ -82,6 +85,17 @@ class GreedyBox:
         return self.box.eroded(r)
 
 
+def _checked_box(lo: np.ndarray, hi: np.ndarray) -> Box:
+    """``Box(lo, hi)`` for float arrays (3,) already known finite (from a finite p0 and h, or obstacle
+    corners): the same box without :class:`Box`'s per-field validation (~8 us of the small path's ~30)."""
+    box = object.__new__(Box)
+    lo.setflags(write=False)
+    hi.setflags(write=False)
+    object.__setattr__(box, "lo", lo)
+    object.__setattr__(box, "hi", hi)
+    return box
+
+
 def _volume_if(lo: np.ndarray, hi: np.ndarray, face: np.ndarray, coord: np.ndarray) -> np.ndarray:
     """Volume of the box after moving each ``face[i]`` to ``coord[i]``."""
     size = hi - lo
@@ -111,7 +125,10 @@ def greedy_box(
     if method not in ("robust", "paper"):
         raise ValueError(f"method must be 'robust' or 'paper', got {method!r}")
     p0 = np.asarray(p0, dtype=float)
-    initial = Box.around(p0, half_width)
+    if isinstance(half_width, float | int) and half_width > 0 and p0.shape == (3,) and np.isfinite(p0).all():
+        initial = _checked_box(p0 - half_width, p0 + half_width)  # what Box.around gives, validated here
+    else:
+        initial = Box.around(p0, half_width)
     inside = obstacles.containing(p0)
     if inside.any():
         raise PositionInObstacleError(p0, int(np.argmax(inside)))
@@ -120,6 +137,10 @@ def greedy_box(
     ids = np.flatnonzero(obstacles.overlapping(initial))
     o_lo, o_hi = obstacles.lo[ids], obstacles.hi[ids]
     m = len(ids)
+    robust = method == "robust"
+    if m <= SMALL_N:  # the same algorithm on Python floats: no numpy call per candidate on tiny arrays
+        lo, hi, moves = _shrink_small(p0, initial, o_lo, o_hi, ids, r, robust)
+        return GreedyBox(_checked_box(lo, hi), initial, p0, tuple(moves), method)
     # cut[j, p]: coordinate face p takes to exclude obstacle j; valid: p0 stays inside.
     cut = np.empty((m, 6))
     cut[:, 0::2], cut[:, 1::2] = o_hi, o_lo
@@ -127,7 +148,6 @@ def greedy_box(
     valid[:, 0::2], valid[:, 1::2] = o_hi < p0, o_lo > p0
     keeps_core = np.empty((m, 6), dtype=bool)
     keeps_core[:, 0::2], keeps_core[:, 1::2] = o_hi <= p0 - r, o_lo >= p0 + r
-    robust = method == "robust"
 
     lo, hi = initial.lo.copy(), initial.hi.copy()
     moves: list[Move] = []
@@ -159,6 +179,96 @@ def greedy_box(
     if robust and moves:
         _regrow(lo, hi, initial, o_lo, o_hi, ids, moves)
     return GreedyBox(Box(lo, hi), initial, p0, tuple(moves), method)
+
+
+def _shrink_small(
+    p0: np.ndarray, initial: Box, o_lo: np.ndarray, o_hi: np.ndarray, ids: np.ndarray, r: float, robust: bool
+) -> tuple[np.ndarray, np.ndarray, list[Move]]:
+    """:func:`greedy_box`'s shrink and re-grow on Python floats, for a few obstacles.
+
+    Candidate by candidate the same comparisons, the same volumes (the same float operations
+    in the same order as :func:`_volume_if`) and the same first-maximum tie rule as the numpy
+    path: the same box and moves exactly (``tests/geometry/test_shrinking.py``).
+    """
+    P, L, H = p0.tolist(), initial.lo.tolist(), initial.hi.tolist()
+    OL, OH, gid = o_lo.tolist(), o_hi.tolist(), ids.tolist()
+    m = len(OL)
+    # cut[j][p], valid[j][p], keeps[j][p] as in greedy_box, face order x_lo, x_hi, ...
+    cut = [[OH[j][0], OL[j][0], OH[j][1], OL[j][1], OH[j][2], OL[j][2]] for j in range(m)]
+    valid = [[cut[j][p] < P[p // 2] if p % 2 == 0 else cut[j][p] > P[p // 2] for p in range(6)] for j in range(m)]
+    keeps = [
+        [cut[j][p] <= P[p // 2] - r if p % 2 == 0 else cut[j][p] >= P[p // 2] + r for p in range(6)] for j in range(m)
+    ]
+
+    def overlapping() -> list[int]:
+        return [
+            j
+            for j in range(m)
+            if OL[j][0] < H[0] and OL[j][1] < H[1] and OL[j][2] < H[2]
+            and L[0] < OH[j][0] and L[1] < OH[j][1] and L[2] < OH[j][2]
+        ]  # fmt: skip
+
+    def single_cuts(over: list[int], mask) -> list[tuple[int, float]]:
+        return [(p, cut[j][p]) for p in range(6) for j in over if valid[j][p] and mask(j, p)]
+
+    moves: list[Move] = []
+    while True:
+        over = overlapping()
+        if not over:
+            break
+        cands = []
+        for p in range(6):
+            a = p // 2
+            if p % 2 == 0:
+                cs = [cut[j][p] for j in over if valid[j][p] and OL[j][a] < L[a]]
+                if cs:
+                    cands.append((p, max(cs)))
+            else:
+                cs = [cut[j][p] for j in over if valid[j][p] and OH[j][a] > H[a]]
+                if cs:
+                    cands.append((p, min(cs)))
+        core = [(p, c) for p, c in cands if (c <= P[p // 2] - r if p % 2 == 0 else c >= P[p // 2] + r)]
+        if robust and core:
+            cands = core
+        elif robust and any(valid[j][p] and keeps[j][p] for j in over for p in range(6)):
+            cands = single_cuts(over, lambda j, p: keeps[j][p])
+        elif not cands:
+            cands = single_cuts(over, lambda j, p: True)
+        size = [H[0] - L[0], H[1] - L[1], H[2] - L[2]]
+        vol = size[0] * size[1] * size[2]
+        best, best_v = None, -np.inf
+        for p, c in cands:
+            a = p // 2
+            v = vol / size[a] * (H[a] - c if p % 2 == 0 else c - L[a])
+            if best is None or v > best_v:  # first maximum, like np.argmax
+                best, best_v = (p, c), v
+        if best is None:
+            raise ValueError("attempt to get argmax of an empty sequence")  # np.argmax's error, as the numpy path
+        p, c = best
+        (L if p % 2 == 0 else H)[p // 2] = c
+        still = set(overlapping())
+        moves.append(Move(FACES[p], float(c), tuple(gid[j] for j in over if j not in still), "shrink"))
+
+    if robust and moves:
+        IL, IH = initial.lo.tolist(), initial.hi.tolist()
+        for p in range(6):
+            a = p // 2
+            if (H if p % 2 else L)[a] == (IH if p % 2 else IL)[a]:
+                continue
+            b, c = [k for k in range(3) if k != a]
+            shadow = [
+                j for j in range(m) if OL[j][b] < H[b] and L[b] < OH[j][b] and OL[j][c] < H[c] and L[c] < OH[j][c]
+            ]
+            if p % 2:
+                new = min(IH[a], min((OL[j][a] for j in shadow if OL[j][a] >= H[a]), default=np.inf))
+                grows = new > H[a]
+            else:
+                new = max(IL[a], max((OH[j][a] for j in shadow if OH[j][a] <= L[a]), default=-np.inf))
+                grows = new < L[a]
+            if grows:
+                (H if p % 2 else L)[a] = new
+                moves.append(Move(FACES[p], float(new), (), "regrow"))
+    return np.array(L), np.array(H), moves
 
 
 def _regrow(

@@ -39,7 +39,7 @@ from vk.viability.features import (
     n_features,
     physics_features,
 )
-from vk.viability.network import NetworkMixin
+from vk.viability.network import Float32Network, NetworkMixin
 from vk.viability.storage import FORMAT, KernelFormatError, StorageMixin
 
 # Kernel, and the names this module offered before its split (features, activations, storage)
@@ -105,6 +105,14 @@ class Kernel(NetworkMixin, CasadiTwinMixin, StorageMixin):
         W0, c0 = layers[0]
         object.__setattr__(self, "_W0s", np.ascontiguousarray(W0 / std))
         object.__setattr__(self, "_c0s", c0 - W0 @ (mean / std))
+
+    def float32(self) -> Float32Network:
+        """The MPC's one-point evaluator (float32 hidden layers, preallocated; built once per kernel)."""
+        net = self.__dict__.get("_float32")
+        if net is None:
+            net = Float32Network(self)
+            object.__setattr__(self, "_float32", net)
+        return net
 
     # --- metadata ---------------------------------------------------------------------
 
