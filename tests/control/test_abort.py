@@ -10,7 +10,7 @@ import pytest
 from vk.config import PlantConfig, load_mpc, load_scenario
 from vk.control.abort import Mode, SafeAbort
 from vk.control.mpc import MpcController
-from vk.geometry.boxes import ObstacleSet
+from vk.geometry.boxes import Box, ObstacleSet
 from vk.service.models import load_kernel
 from vk.simulation import Plant
 from vk.simulation import fly as fly_loop
@@ -101,6 +101,11 @@ def test_n_infeasible_steps_trigger_the_abort_which_ends_at_rest(setup):
     np.testing.assert_allclose(sup.abort_plan.X[0], plans[start - 1].X[-1])
     e = sup.abort_plan.box.eroded(scenario.platform.safety_radius)
     assert np.all(sup.abort_plan.X[:, :3] >= e.lo - 1e-6) and np.all(sup.abort_plan.X[:, :3] <= e.hi + 1e-6)
+    # ... with the MPC's margin from the r-eroded faces at every step (the start lies inside the margin box)
+    P, m, tol = sup.abort_plan.X[:, :3], cfg.box_margin, 1e-6
+    inner = sup.abort_plan.box.eroded(scenario.platform.safety_radius + m)
+    assert np.all(P[0] >= inner.lo - tol) and np.all(P[0] <= inner.hi + tol)
+    assert np.min(np.minimum(P - e.lo, e.hi - P)) >= m - tol
     # ends at rest without collision
     assert np.linalg.norm(plant.x[6:12]) < 0.02
     assert min(r.clearance for r in recs) > 0
@@ -155,3 +160,32 @@ def test_feedback_backup_tracks_the_stored_plan_under_mismatch(setup):
         assert all(np.all(r.u >= 0) and np.all(r.u <= mpc.u_max) for r in recs)
     assert errors["feedback"] < 0.3 * errors["open_loop"]
     assert errors["open_loop"] > 0.05  # the mismatch is real
+
+
+def test_abort_ocp_keeps_the_margin_and_relaxes_a_face_only_where_it_starts(setup):
+    """From rest near a face: the plan keeps box_margin from the other faces; a start inside the margin
+    band relaxes that face to the start position (never beyond the r-eroded box), as the MPC's QP does."""
+    scenario, cfg, mpc, _ = setup
+    sup = SafeAbort(mpc, cfg.abort.model_copy(update={"background": False}))
+    ocp, r, m, tol = sup.abort_ocp, scenario.platform.safety_radius, cfg.box_margin, 1e-6
+    box = Box(np.array([-1.0, -1.0, 0.0]), np.array([1.0, 1.0, 2.0]))
+    e = box.eroded(r)
+    x0 = np.zeros(12)
+    x0[:3] = 0.5 * (e.lo + e.hi)
+    x0[6] = 0.3  # moving +x at 0.3 m/s toward the x face
+    x0[0] = e.hi[0] - m - 0.2
+    plan = ocp.solve(x0, box)
+    assert plan.success
+    P = plan.X[:, :3]
+    assert np.min(np.minimum(P - e.lo, e.hi - P)) >= m - tol
+    # a start inside the margin band of the x face: that face relaxes to the start, the others keep the margin
+    x0[0], x0[6] = e.hi[0] - 0.3 * m, 0.0
+    lo, hi = ocp.position_bounds(x0, box)
+    inner = box.eroded(r + m)
+    np.testing.assert_allclose(hi[0], x0[0])
+    np.testing.assert_allclose(lo, inner.lo)
+    np.testing.assert_allclose(hi[1:], inner.hi[1:])
+    plan = ocp.solve(x0, box)
+    assert plan.success
+    P = plan.X[:, :3]
+    assert np.all(P[:, 0] <= x0[0] + tol) and np.all(P <= e.hi + tol) and np.all(P >= inner.lo - tol)

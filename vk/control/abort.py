@@ -12,7 +12,8 @@ Modes and transitions, one control step at a time (N = MPC horizon):
   viable; it is solved on a background thread (IPOPT releases the GIL), so no control
   period carries its ~100 ms, and logged (``abort_ms``) at the step it is ready.
 * ``abort``: c reached N, so the vehicle is at (about) x*_N: the abort plan is played, input by
-  input, for M steps.  It solves the abort OCP: from x*_N, stay in the stored plan's box, end
+  input, for M steps.  It solves the abort OCP: from x*_N, stay in the stored plan's box
+  (eroded by r + ``box_margin``, as the MPC keeps it), end
   at rest (x_M = x_{M-1}).  The MPC is not solved again.
 * ``hold``: the abort plan has ended; its last input (an equilibrium input, since
   x_M = x_{M-1}) is held.
@@ -71,7 +72,9 @@ class AbortOcp:
     """min sum ||x_k - x_s||_Q^2 + ||u_k - u_h||_R^2  s.t. dynamics, box, attitude, inputs, x_M = x_{M-1}.
 
     x_s is rest at the start position with level attitude and the start yaw, u_h the level
-    hover input; the box is the greedy box eroded by r.  IPOPT (exact), built once.
+    hover input; the box is the greedy box eroded by r + ``box_margin`` (the MPC's margin; a face
+    whose margin band holds the start position relaxes to it, see :meth:`position_bounds`).
+    IPOPT (exact), built once.
     """
 
     def __init__(self, problem: OcpProblem, cfg: AbortConfig):
@@ -96,13 +99,27 @@ class AbortOcp:
         self._nlp = ca.nlpsol("abort", "ipopt", {"x": w, "p": ref, "f": f, "g": g}, opts)
         self._ng = g.numel()
 
+    def position_bounds(self, x0: np.ndarray, box: Box) -> tuple[np.ndarray, np.ndarray]:
+        """Position bounds (lo, hi) on x_1..x_M: the box eroded by r + margin, as the MPC's QP keeps.
+
+        Where the start position is already inside the margin band of a face (the stored plan's
+        terminal state relaxed there, or pushed there by a disturbance), that face relaxes to the
+        start position, never beyond the box eroded by r: the same rule as
+        :meth:`vk.control.ocp.OcpProblem.bounds`, so the abort OCP stays feasible from any start
+        the MPC could plan to.
+        """
+        pb = self.problem
+        inner, outer = box.eroded(pb.radius + pb.margin), box.eroded(pb.radius)
+        p0 = np.asarray(x0, dtype=float)[:3]
+        return np.minimum(inner.lo, np.maximum(p0, outer.lo)), np.maximum(inner.hi, np.minimum(p0, outer.hi))
+
     def solve(self, x0: np.ndarray, box: Box) -> AbortPlan:
         pb, M = self.problem, self.M
         nX = NX * (M + 1)
         lb, ub = np.full(nX + NU * M, -np.inf), np.full(nX + NU * M, np.inf)
         Xi = np.arange(nX).reshape(M + 1, NX)
-        e = box.eroded(pb.radius)
-        lb[Xi[1:, 0:3]], ub[Xi[1:, 0:3]] = e.lo, e.hi
+        lo, hi = self.position_bounds(x0, box)
+        lb[Xi[1:, 0:3]], ub[Xi[1:, 0:3]] = lo, hi
         lb[Xi[1:, 3:5]], ub[Xi[1:, 3:5]] = -pb.attitude_max, pb.attitude_max
         lb[Xi[0]], ub[Xi[0]] = x0, x0
         lb[nX:], ub[nX:] = 0.0, 1.0
