@@ -22,7 +22,7 @@ from vk.cli.common import (
 
 
 def _eval_config(args: argparse.Namespace):
-    """The evaluation config from --config, narrowed by --layouts, --terminal, --model, --workers."""
+    """The evaluation config from --config, narrowed by --layouts, --terminal, --horizons, --model, --workers."""
     from pathlib import Path
 
     from vk.config import load_eval
@@ -43,6 +43,8 @@ def _eval_config(args: argparse.Namespace):
         if bad or not kinds:
             raise UsageError(f"--terminal: expected a comma-separated list of kernel, equilibrium, none; got {bad}")
         options["--terminal"] = ("variants", [{"name": t, "terminal": t} for t in dict.fromkeys(kinds)])
+    if args.horizons is not None:
+        options["--horizons"] = ("horizons", _horizons(args.horizons))
     options |= {
         "--model": ("model", args.model),
         "--workers": ("workers", args.workers),
@@ -50,6 +52,18 @@ def _eval_config(args: argparse.Namespace):
     }
     cfg = configured(cfg, args)  # --set first: the options below win
     return _replace(cfg, [*layouts, *((o, p, v) for o, (p, v) in options.items() if v is not None)])
+
+
+def _horizons(text: str) -> list[int]:
+    """``--horizons 15,25,40``: a comma-separated list of integers (their range is the config's check)."""
+    items = [t.strip() for t in text.split(",")]
+    try:
+        values = [int(t) for t in items]
+    except ValueError:
+        raise UsageError(
+            f"--horizons: expected a comma-separated list of integers, e.g. 15,25,40; got {text!r}"
+        ) from None
+    return values
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
@@ -67,7 +81,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
 def _eval_table(summary: dict) -> str:
     lines = [
-        f"{'variant':<14} {'n':>4}  {'success':>22}  {'collision':>22}  {'abort':>6} {'timeout':>7} "
+        f"{'variant':<16} {'n':>4}  {'success':>22}  {'collision':>22}  {'abort':>6} {'timeout':>7} "
         f"{'no-route':>8} {'error':>5}"
     ]
 
@@ -79,7 +93,7 @@ def _eval_table(summary: dict) -> str:
         o = v["outcomes"]
         aborts = o["abort-triggered"]["count"] + o["abort-failed"]["count"]
         lines.append(
-            f"{name:<14} {v['n']:>4}  {rate(o, 'success'):>22}  {rate(o, 'collision'):>22}  {aborts:>6} "
+            f"{name:<16} {v['n']:>4}  {rate(o, 'success'):>22}  {rate(o, 'collision'):>22}  {aborts:>6} "
             f"{o['timeout']['count']:>7} {o.get('no-route', {}).get('count', 0):>8} {o['error']['count']:>5}"
         )
     if summary.get("success_criterion"):
@@ -160,6 +174,8 @@ def add_parser(sub) -> None:
     ev.add_argument("--config", default="quick", help=_presets("eval", "quick"))
     ev.add_argument("--layouts", metavar="FILE", help="a layout file (JSON) instead of the config's generated layouts")
     ev.add_argument("--terminal", help="variants, e.g. kernel,equilibrium,none (abort on; default: the config's)")
+    ev.add_argument("--horizons", metavar="N,N,...",
+                    help="run every variant at each MPC horizon N on the same layouts, e.g. 15,25,40,60")  # fmt: skip
     ev.add_argument("--model", metavar="REF", help="kernel reference (default: the config's, else the shipped kernel)")
     address_option(ev)
     workers_option(ev)

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from pydantic import BeforeValidator, Field, ValidationInfo, model_validator
+from pydantic import BeforeValidator, Field, ValidationInfo, field_validator, model_validator
 
 from vk.config.base import Frozen, Name, PosInt, PosReal, context_base
 from vk.config.platform import PlatformConfig, PlatformRef
@@ -50,6 +50,15 @@ class VariantSpec(Frozen):
     guidance: Literal["none", "route"] = "route"
 
 
+def horizon_range() -> tuple[int, int]:
+    """The smallest and largest MPC horizon an MPC config accepts (``MpcConfig.horizon``'s bounds)."""
+    from vk.config.mpc import MpcConfig
+
+    meta = MpcConfig.model_fields["horizon"].metadata
+    low = next(m.ge for m in meta if getattr(m, "ge", None) is not None)
+    return low, next(m.le for m in meta if getattr(m, "le", None) is not None)
+
+
 class EvalConfig(Frozen):
     """An evaluation: layouts (generated families and/or a layout file) x variants, as Ray work.
 
@@ -60,6 +69,10 @@ class EvalConfig(Frozen):
     Results go to ``<root>/<name>-<config hash>``; re-running the same config resumes there.
     ``duration``: the time budget of an episode, s; with route guidance it grows with the route
     (``max(duration, route length / speed + settle)``, see :class:`vk.config.mpc.GuidanceConfig`).
+    ``horizons``: MPC horizons N to run every variant at, on the same layouts (each N overrides the
+    MPC config's ``horizon`` for its cell; the cells are named ``<variant>@N<N>``, see
+    :func:`vk.service.evaluate.eval_cells`).  None (the default): every variant at its MPC config's
+    N, and the config hash is the one it had before this field existed.
     """
 
     name: Name
@@ -82,6 +95,20 @@ class EvalConfig(Frozen):
     inflight_per_worker: Annotated[int, Field(strict=True, ge=1, le=16)] = 2
     root: str = "results/eval"
     mlflow: MlflowConfig = MlflowConfig(experiment="vk-eval")
+    horizons: tuple[Annotated[int, Field(strict=True)], ...] | None = None
+
+    @field_validator("horizons")
+    @classmethod
+    def _horizons(cls, value: tuple[int, ...] | None) -> tuple[int, ...] | None:
+        if value is None:
+            return value
+        low, top = horizon_range()
+        bad = [n for n in value if not low <= n <= top]
+        if not value or bad:
+            raise ValueError(f"every N must be an integer in [{low}, {top}] (the MPC's range), got {bad or '[]'}")
+        if len(set(value)) != len(value):
+            raise ValueError(f"duplicate horizons in {list(value)}")
+        return value
 
     @model_validator(mode="after")
     def _sources(self) -> EvalConfig:

@@ -37,12 +37,12 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from vk.config import ConfigError, EvalConfig, load_mpc, load_plant
+from vk.config import ConfigError, EvalConfig, VariantSpec, load_mpc, load_plant
 from vk.files import atomic_path, atomic_write_text, json_default
 from vk.geometry.layouts import Layout, load_layouts, write_layouts
 from vk.simulation.metrics import aggregate, episode_metrics
 
-__all__ = ["EpisodeRunner", "build_layouts", "episode_id", "eval_dir", "evaluate", "fly_layout"]
+__all__ = ["EpisodeRunner", "build_layouts", "episode_id", "eval_cells", "eval_dir", "evaluate", "fly_layout"]
 
 MAX_RETRIES = 2
 _EMPTY_STEPS = ["step", "t", "clearance", "mode", "status", "solve_ms"]  # an episode that failed before its first step
@@ -50,6 +50,24 @@ _EMPTY_STEPS = ["step", "t", "clearance", "mode", "status", "solve_ms"]  # an ep
 
 def episode_id(layout: Layout, variant_name: str) -> str:
     return f"{layout.name}__{variant_name}"
+
+
+def eval_cells(cfg: EvalConfig) -> list[tuple[VariantSpec, int | None]]:
+    """The evaluation's cells: (variant, horizon N or None), horizon-major.
+
+    Without ``horizons``: the variants as given, N None (each at its MPC config's N).  With
+    ``horizons``: every variant at every N, as a copy of the variant named ``<variant>@N<N>``
+    (the name of its episodes' ``variant`` column, episode ids and summary entries).
+    """
+    if cfg.horizons is None:
+        return [(v, None) for v in cfg.variants]
+    return [(v.model_copy(update={"name": f"{v.name}@N{n}"}), n) for n in cfg.horizons for v in cfg.variants]
+
+
+def _hash_exclude(cfg: EvalConfig) -> set[str]:
+    """Fields that do not determine the results; ``horizons`` when unset (the hash it had before the field)."""
+    exclude = {"root", "workers", "inflight_per_worker", "mlflow"}
+    return exclude | ({"horizons"} if cfg.horizons is None else set())
 
 
 def build_layouts(cfg: EvalConfig) -> list[Layout]:
@@ -80,7 +98,7 @@ def eval_hash(cfg: EvalConfig, layouts: list[Layout]) -> str:
     """Hash of what determines the results (config content and the layouts, not where or how fast)."""
     from vk.service.datasets import json_digest
 
-    content = cfg.model_dump(mode="json", exclude={"root", "workers", "inflight_per_worker", "mlflow", "layout_file"})
+    content = cfg.model_dump(mode="json", exclude=_hash_exclude(cfg) | {"layout_file"})
     return json_digest({"config": content, "layouts": [lay.model_dump(mode="json") for lay in layouts]})
 
 
@@ -105,14 +123,23 @@ class EpisodeRunner:
         self._mpc_cfgs: dict[str, object] = {}
         self._controllers: dict[str, object] = {}
         self._plants: dict[tuple[str, float], object] = {}
+        self._cells = {v.name: (v, n) for v, n in eval_cells(cfg)}
+
+    def cell(self, name: str):
+        """The variant of the cell ``name`` (a variant's name, or ``<variant>@N<N>`` with ``horizons``)."""
+        return self._cells[name][0]
 
     def mpc_config(self, variant):
-        """The variant's MPC config (its own preset or the evaluation's; its terminal kind, abort on/off, guidance)."""
+        """The variant's MPC config (its own preset or the evaluation's; its terminal kind, abort on/off, guidance;
+        its cell's horizon N with ``horizons``)."""
         from vk.service.flight import with_guidance, with_terminal
 
         if variant.name not in self._mpc_cfgs:
             cfg = with_terminal(load_mpc(variant.mpc or self.cfg.mpc), variant.terminal)
             cfg = with_guidance(cfg, variant.guidance)
+            n = self._cells.get(variant.name, (None, None))[1]
+            if n is not None:
+                cfg = cfg.model_copy(update={"horizon": n})
             self._mpc_cfgs[variant.name] = cfg.model_copy(
                 update={"abort": cfg.abort.model_copy(update={"enabled": variant.abort})}
             )
@@ -174,6 +201,7 @@ class EpisodeRunner:
             "terminal": variant.terminal,
             "abort": variant.abort,
             "plant": variant.plant,
+            "horizon": mpc_cfg.horizon,
             "reachable": layout.reachable,
             "seed": seed,
             **episode_metrics(df, final, layout.goal, mpc_cfg.q, mpc_cfg.ts, s, error, no_route),
@@ -311,7 +339,7 @@ def _ray_worker():
 
         def run(self, layout_json: str, variant_name: str, seed: int) -> tuple[dict, bytes]:
             layout = Layout.model_validate_json(layout_json)
-            variant = next(v for v in self.runner.cfg.variants if v.name == variant_name)
+            variant = self.runner.cell(variant_name)
             row, df = self.runner.run(layout, variant, seed)
             return row, _parquet_bytes(df)
 
@@ -381,7 +409,8 @@ def evaluate(
         checked_tracking_uri(cfg.mlflow.tracking_uri)
     load_mpc(cfg.mpc)
     checker = EpisodeRunner(cfg)  # builds no controller; also the bookkeeper of episodes lost with their worker
-    for v in cfg.variants:
+    cells = [v for v, _ in eval_cells(cfg)]
+    for v in cells:
         load_plant(v.plant)
         checker.mpc_config(v)  # the variant's MPC preset with its terminal and abort settings
     kernel_files, kernel_info = _kernel_files(cfg)  # the model reference resolves and loads
@@ -390,7 +419,7 @@ def evaluate(
         raise FileExistsError(f"{out} is a file, not an evaluation folder (never overwritten); choose another --out")
     cfg_json = cfg.model_dump_json()
     stored = out / "config.json"
-    content = cfg.model_dump(mode="json", exclude={"root", "workers", "inflight_per_worker", "mlflow"})
+    content = cfg.model_dump(mode="json", exclude=_hash_exclude(cfg))
     from vk.service.provenance import code_version
 
     version = code_version()
@@ -413,11 +442,12 @@ def evaluate(
     for stale in (out / "steps").glob(".*.tmp"):
         stale.unlink()
 
-    episodes = [(lay, v, i) for i, lay in enumerate(layouts) for v in cfg.variants]
+    episodes = [(lay, v, i) for i, lay in enumerate(layouts) for v in cells]
     rows = {episode_id(lay, v.name): _done(out, episode_id(lay, v.name)) for lay, v, _ in episodes}
     todo = [(lay, v, i) for lay, v, i in episodes if rows[episode_id(lay, v.name)] is None]
     progress(
-        f"[eval {cfg.name}] {out}: {len(layouts)} layouts x {len(cfg.variants)} variants = {len(episodes)} episodes, "
+        f"[eval {cfg.name}] {out}: {len(layouts)} layouts x {len(cells)} variants"
+        f"{f' (x {len(cfg.horizons)} horizons)' if cfg.horizons else ''} = {len(episodes)} episodes, "
         f"{len(episodes) - len(todo)} finished, {len(todo)} to run"
     )
     t0 = time.perf_counter()
@@ -502,7 +532,12 @@ def evaluate(
 
 
 def _log_mlflow(cfg: EvalConfig, out: Path, summary: dict) -> str:
-    """One MLflow run per evaluation folder (reused on a re-run): config, model, rates, report."""
+    """One MLflow run per evaluation folder (reused on a re-run): config, model, rates, report.
+
+    With ``horizons`` it is the parent run of the study (config, model, report, no rates) and each
+    (variant, N) cell has a child run (tag ``mlflow.parentRunId``; params ``variant``, ``horizon``;
+    its rates and clearance as metrics), also reused on a re-run (``mlflow_child_runs.json``).
+    """
     from mlflow.tracking import MlflowClient
 
     from vk.service.models import experiment_id, resolve_tracking_uri
@@ -523,6 +558,7 @@ def _log_mlflow(cfg: EvalConfig, out: Path, summary: dict) -> str:
         "model": (model or {}).get("ref", "none"),
         "model_name": str((model or {}).get("name")),
         "variants": ",".join(v.name for v in cfg.variants),
+        **({"horizons": ",".join(map(str, cfg.horizons))} if cfg.horizons else {}),
         "layouts": summary["layouts"],
         "episodes": summary["episodes"],
         "duration": cfg.duration,
@@ -533,15 +569,49 @@ def _log_mlflow(cfg: EvalConfig, out: Path, summary: dict) -> str:
     for k, v in params.items():
         if k not in existing:
             client.log_param(run_id, k, v)
-    for variant, s in summary["variants"].items():
-        for name, o in s["outcomes"].items():
-            client.log_metric(run_id, f"{variant}.{name}_rate", o["rate"])
-        clr = s["min_clearance_m"]["min"]
-        if np.isfinite(clr):
-            client.log_metric(run_id, f"{variant}.min_clearance_m", clr)
+    if cfg.horizons:
+        _log_cells(client, exp_id, run_id, cfg, out, summary)
+    else:
+        for variant, s in summary["variants"].items():
+            _log_rates(client, run_id, s, f"{variant}.")
     for name in ("report.md", "report.html", "episodes.parquet", "layouts.json", "summary.json"):
         client.log_artifact(run_id, str(out / name))
     for png in sorted(out.glob("*.png")):
         client.log_artifact(run_id, str(png), "figures")
     client.set_terminated(run_id, "FINISHED")
     return run_id
+
+
+def _log_rates(client, run_id: str, s: dict, prefix: str = "") -> None:
+    """A summary entry's outcome rates and minimum clearance as metrics of ``run_id``."""
+    for name, o in s["outcomes"].items():
+        client.log_metric(run_id, f"{prefix}{name}_rate", o["rate"])
+    clr = s["min_clearance_m"]["min"]
+    if np.isfinite(clr):
+        client.log_metric(run_id, f"{prefix}min_clearance_m", clr)
+
+
+def _log_cells(client, exp_id: str, parent: str, cfg: EvalConfig, out: Path, summary: dict) -> None:
+    """One child run of ``parent`` per (variant, N) cell (reused on a re-run): its params and rates."""
+    marker = out / "mlflow_child_runs.json"
+    children = json.loads(marker.read_text()) if marker.exists() else {}
+    for v, n in eval_cells(cfg):
+        s = summary["variants"].get(v.name)
+        if s is None:
+            continue
+        if v.name not in children:
+            tags = {
+                "mlflow.parentRunId": parent,
+                "mlflow.runName": f"{cfg.name} {v.name}",
+                "vk.role": "evaluation-cell",
+            }
+            children[v.name] = client.create_run(exp_id, tags=tags).info.run_id
+            atomic_write_text(marker, json.dumps(children, indent=2) + "\n")
+        child = children[v.name]
+        existing = client.get_run(child).data.params
+        params = {"variant": v.name.rsplit("@", 1)[0], "horizon": n, "terminal": v.terminal, "n": s["n"]}
+        for k, val in params.items():
+            if k not in existing:
+                client.log_param(child, k, val)
+        _log_rates(client, child, s)
+        client.set_terminated(child, "FINISHED")
