@@ -72,7 +72,8 @@ class AbortConfig(Frozen):
     """The safe-abort procedure (paper Sec. IV-B): after N infeasible steps, stop within the last box.
 
     The abort OCP has ``horizon`` M steps of the MPC's sample time, starts at the last
-    feasible plan's terminal state, stays in that plan's box and ends at rest (x_M = x_{M-1});
+    feasible plan's terminal state, stays in that plan's box eroded by r + box_margin (as the MPC)
+    and ends at rest (x_M = x_{M-1});
     its cost tracks rest at the starting position, level attitude, same yaw.  Solved by IPOPT
     from the first infeasible step on (on a ``background`` thread, beside the control loop),
     so it is ready long before the N-th infeasible step needs it.  ``backup``: ``open_loop``
