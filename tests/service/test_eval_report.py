@@ -261,3 +261,20 @@ def test_validation(tmp_path):
     with pytest.raises(ValueError, match="no episodes"):
         write_report(tmp_path, ep.iloc[:0], _summary(ep), {}, tmp_path)
     assert not list(tmp_path.iterdir())  # nothing written before the check
+
+
+def test_report_shows_deadline_misses_per_variant(tmp_path):
+    ep, layouts = _episodes(), _layouts()
+    summary = _summary(ep)
+    summary["variants"][VARIANTS[0]]["deadline"] = {"misses": 9, "steps": 1800, "share": 0.005, "max_overrun_ms": 7.25}
+    summary["variants"][VARIANTS[1]]["deadline"] = {"misses": 0, "steps": 1800, "share": 0.0, "max_overrun_ms": 0.0}
+    md = write_report(tmp_path / "report", ep, summary, layouts, tmp_path / "no-steps", r=R)["report.md"].read_text()
+    assert "Deadline misses" in md and "worst overrun [ms]" in md
+    assert "| kernel+abort | 9 | 1800 | 0.50 | 7.25 |" in md
+    # a summary without deadline entries (older runs) has no such section
+    assert (
+        "Deadline misses"
+        not in write_report(tmp_path / "old", ep, _summary(ep), layouts, tmp_path / "no-steps", r=R)[
+            "report.md"
+        ].read_text()
+    )

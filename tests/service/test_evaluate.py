@@ -51,6 +51,12 @@ def test_tiny_batch_writes_consistent_results_and_resumes(tmp_path, ray_session)
         steps.columns
     )
     assert steps["clearance"].min() == pytest.approx(good["min_clearance_m"].iloc[0])
+    # deadline misses (issue 16): per episode columns, per variant in the summary and the report
+    assert {"deadline_misses", "max_overrun_ms"} <= set(eps.columns) and (eps["max_overrun_ms"] >= 0).all()
+    for v, rows in eps.groupby("variant"):
+        d = s["variants"][v]["deadline"]
+        assert d["misses"] == rows["deadline_misses"].sum() and d["steps"] == rows["steps"].sum()
+    assert "Deadline misses" in (out / "report.md").read_text()
     # MLflow: one run with rates and the report
     from mlflow.tracking import MlflowClient
 

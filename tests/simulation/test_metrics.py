@@ -8,7 +8,16 @@ import pytest
 
 from vk.config import ScenarioConfig, SuccessConfig
 from vk.geometry.boxes import ObstacleSet
-from vk.simulation.metrics import OUTCOMES, aggregate, at_goal, describe_success, episode_metrics, outcome, wilson
+from vk.simulation.metrics import (
+    OUTCOMES,
+    aggregate,
+    at_goal,
+    deadline_metrics,
+    describe_success,
+    episode_metrics,
+    outcome,
+    wilson,
+)
 from vk.simulation.plant import path_clearance
 
 R = 0.557
@@ -156,3 +165,46 @@ def test_a_scenario_carries_its_success_criterion():
     for bad in ({"position": 0.0}, {"speed": -1.0}, {"radius": 0.1}):
         with pytest.raises(ValueError):
             ScenarioConfig.model_validate(base | {"success": bad})
+
+
+def test_deadline_misses_and_the_longest_overrun_of_known_solve_times():
+    df = pd.DataFrame({"solve_ms": [5.0, 20.0, 21.5, np.nan, 35.0, 19.0], "mode": ["nominal"] * 6})
+    # Ts = 20 ms: 20.0 is on time, 21.5 and 35.0 miss; NaN (untimed) counts as 0
+    assert deadline_metrics(df, 0.02) == {"deadline_misses": 2, "max_overrun_ms": pytest.approx(15.0)}
+    # guidance time counts when recorded: 19 + 2 misses, 35 + 1 is the longest
+    df["guidance_ms"] = [1.0, 0.0, 0.0, np.nan, 1.0, 2.0]
+    assert deadline_metrics(df, 0.02) == {"deadline_misses": 3, "max_overrun_ms": pytest.approx(16.0)}
+    assert deadline_metrics(df, 0.05) == {"deadline_misses": 0, "max_overrun_ms": 0.0}
+    assert deadline_metrics(df.iloc[:0], 0.02) == {"deadline_misses": 0, "max_overrun_ms": 0.0}
+
+
+def test_an_episode_row_carries_its_deadline_misses():
+    df, final = flight(np.linspace([0.0, -2.0, 1.0], [0.0, 2.0, 1.0], 11))
+    m = episode_metrics(df, final, [0.0, 2.0, 1.0], Q, 0.02)
+    assert m["deadline_misses"] == 0 and m["max_overrun_ms"] == 0.0
+    df.loc[[2, 5], "solve_ms"] = [25.0, 40.0]
+    m = episode_metrics(df, final, [0.0, 2.0, 1.0], Q, 0.02)
+    assert m["deadline_misses"] == 2 and m["max_overrun_ms"] == pytest.approx(20.0)
+    # the flight summary uses the same definition
+    from vk.service.flight import summarize
+
+    target = np.zeros(12)
+    target[:3] = [0.0, 2.0, 1.0]
+    s = summarize(df.assign(counter=0), final, target, 1.0, ts=0.02)
+    assert s["deadline_misses"] == 2 and s["max_overrun_ms"] == pytest.approx(20.0)
+    assert "deadline_misses" not in summarize(df.assign(counter=0), final, target, 1.0)  # no ts: as before
+
+
+def test_aggregate_sums_deadline_misses_per_variant():
+    rows = [
+        {"variant": v, "family": "gap", "outcome": "success", "min_clearance_m": 0.1, "time_to_goal_s": 1.0,
+         "solve_ms_p50": 2.0, "solve_ms_p99": 5.0, "solve_ms_max": 6.0, "steps": 100, "deadline_misses": k,
+         "max_overrun_ms": o}
+        for v, k, o in [("a", 3, 4.0), ("a", 1, 9.5), ("b", 0, 0.0), ("b", 0, 0.0)]
+    ]  # fmt: skip
+    s = aggregate(pd.DataFrame(rows))["variants"]
+    assert s["a"]["deadline"] == {"misses": 4, "steps": 200, "share": 0.02, "max_overrun_ms": 9.5}
+    assert s["b"]["deadline"] == {"misses": 0, "steps": 200, "share": 0.0, "max_overrun_ms": 0.0}
+    # an older table without the columns: no deadline entry, the rest unchanged
+    old = aggregate(pd.DataFrame(rows).drop(columns=["deadline_misses", "max_overrun_ms"]))["variants"]
+    assert "deadline" not in old["a"] and old["a"]["n"] == 2

@@ -464,6 +464,24 @@ def write_report(
     rows = [[*row, stat(row[0], "time_to_goal_s_median", fmt=".2f")] for row in rows]
     head = ["variant", "solve median [ms]", "p99 [ms]", "max [ms]", "time to goal median [s]"]
     blocks += [("table", head, rows), *(("img", n) for n in ("clearance.png", "time_to_goal.png", "solve_times.png"))]
+    if any("deadline" in stats.get(v, {}) for v in variants):
+        rows = []
+        for v in variants:
+            d = stats.get(v, {}).get("deadline") or {}
+            share = d.get("share")
+            rows.append(
+                [
+                    v,
+                    str(d.get("misses", "–")),
+                    str(d.get("steps", "–")),
+                    _num(None if share is None else 100 * share, ".2f"),
+                    _num(d.get("max_overrun_ms"), ".2f"),
+                ]
+            )
+        blocks += [
+            ("h2", "Deadline misses (controller time over the sampling period)"),
+            ("table", ["variant", "misses", "steps", "share [%]", "worst overrun [ms]"], rows),
+        ]
     rows = []
     for _, w in worst.iterrows():
         row = [*w[["variant", "episode_id", "layout", "family", "outcome", "reason"]], _num(w["min_clearance_m"])]

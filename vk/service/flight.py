@@ -42,7 +42,7 @@ from vk.files import atomic_path, atomic_write_text
 from vk.geometry.boxes import ObstacleSet
 from vk.geometry.route import Route
 from vk.simulation import Plant, StepRecord, fly, trajectory_frame
-from vk.simulation.metrics import DEFAULT_SUCCESS, at_goal, describe_success
+from vk.simulation.metrics import DEFAULT_SUCCESS, at_goal, deadline_metrics, describe_success
 
 __all__ = [
     "FLIGHT_FILES",
@@ -180,13 +180,16 @@ def summarize(
     target: np.ndarray,
     prepare_ms: float = float("nan"),
     success: SuccessConfig = DEFAULT_SUCCESS,
+    ts: float | None = None,
 ) -> dict:
     """Outcome of a flight: target reached (:func:`vk.simulation.metrics.at_goal` with ``success``, which is
-    stated in the summary as ``success_criterion``), clearance, infeasibility, abort, solve times (ms)."""
+    stated in the summary as ``success_criterion``), clearance, infeasibility, abort, solve times (ms);
+    with the sampling period ``ts`` (s), also ``deadline_misses`` and ``max_overrun_ms``
+    (:func:`vk.simulation.metrics.deadline_metrics`)."""
     err = float(np.linalg.norm(final_state[:3] - target[:3]))
     speed = float(np.linalg.norm(final_state[6:12]))
     solved = df[df["mode"].isin(["nominal", "backup", "no_plan", "unsupervised"])]
-    return {
+    out = {
         "reached_target": at_goal(final_state, target, success),
         "success_criterion": success.model_dump(mode="json"),
         "final_position_error_m": err,
@@ -202,6 +205,9 @@ def summarize(
         "prepare_ms": float(prepare_ms),
         "solve_time_ms": _stats(solved["solve_ms"].to_numpy()),
     }
+    if ts is not None:
+        out.update(deadline_metrics(df, ts))
+    return out
 
 
 def _progress(total: int, every: int = 25) -> Callable[[int, StepRecord], None]:
@@ -277,7 +283,7 @@ def run_flight(
         "terminal": cfg.terminal.kind,
         "alpha": cfg.terminal.alpha,
         "plant": plant_cfg.name,
-        **summarize(df, episode.final_state, target, episode.prepare_ms, scenario.success),
+        **summarize(df, episode.final_state, target, episode.prepare_ms, scenario.success, cfg.ts),
         "wall_s": episode.wall_s,
         "build_s": build_s,
         "kernel": None if kernel is None else {"name": kernel.meta.get("name"), "metrics": kernel.meta.get("metrics")},
@@ -323,6 +329,8 @@ def _no_route_flight(scenario, cfg, plant_cfg, out: Path, guidance: RouteGuidanc
         "success_criterion": scenario.success.model_dump(mode="json"),
         "steps": 0,
         "solve_time_ms": {},
+        "deadline_misses": 0,
+        "max_overrun_ms": 0.0,
         "guidance": guidance_summary(guidance, scenario.duration),
         "build_s": build_s,
         "config": {"mpc": cfg.model_dump(), "plant": plant_cfg.model_dump(), "scenario": scenario.model_dump()},

@@ -30,6 +30,7 @@ __all__ = [
     "REST_SPEED",
     "aggregate",
     "at_goal",
+    "deadline_metrics",
     "describe_success",
     "episode_metrics",
     "outcome",
@@ -79,6 +80,22 @@ def at_goal(states, goal: Sequence[float], success: SuccessConfig = DEFAULT_SUCC
 def describe_success(success: SuccessConfig) -> str:
     """The criterion in words, for printed summaries and reports."""
     return f"within {success.position:g} m of the goal with twist norm <= {success.speed:g} (m/s, rad/s)"
+
+
+def deadline_metrics(df: pd.DataFrame, ts: float) -> dict:
+    """Deadline misses and the longest overrun of a flight's per-step table (issue 16).
+
+    A step's controller time is its ``solve_ms`` plus its ``guidance_ms`` where that column is recorded
+    (NaN counts as 0).  ``deadline_misses``: the steps whose controller time exceeded the sampling period
+    ``ts`` (s); ``max_overrun_ms``: the largest ``max(time - ts * 1000, 0)``, ms (0 without steps).
+    """
+    if not len(df):
+        return {"deadline_misses": 0, "max_overrun_ms": 0.0}
+    ms = np.nan_to_num(pd.to_numeric(df["solve_ms"], errors="coerce").to_numpy(dtype=float), nan=0.0)
+    if "guidance_ms" in df:
+        ms = ms + np.nan_to_num(pd.to_numeric(df["guidance_ms"], errors="coerce").to_numpy(dtype=float), nan=0.0)
+    over = ms - ts * 1e3
+    return {"deadline_misses": int((over > 0).sum()), "max_overrun_ms": float(max(over.max(), 0.0))}
 
 
 def outcome(
@@ -161,6 +178,7 @@ def episode_metrics(
         "solve_ms_p50": stat(np.median),
         "solve_ms_p99": stat(lambda a: np.percentile(a, 99)),
         "solve_ms_max": stat(np.max),
+        **deadline_metrics(df, ts),
     }
 
 
@@ -207,6 +225,17 @@ def aggregate(episodes: pd.DataFrame) -> dict:
             },
             "time_to_goal_s_median": float(np.median(ttg)) if ttg.size else float("nan"),
         }
+        if "deadline_misses" in rows:  # tables written before issue 16 lack the columns
+            misses = int(rows["deadline_misses"].fillna(0).sum())
+            steps = int(rows["steps"].fillna(0).sum()) if "steps" in rows else 0
+            over = rows["max_overrun_ms"].to_numpy(dtype=float)
+            over = over[np.isfinite(over)]
+            variants[variant]["deadline"] = {
+                "misses": misses,
+                "steps": steps,
+                "share": misses / steps if steps else 0.0,
+                "max_overrun_ms": float(over.max()) if over.size else 0.0,
+            }
         by_family[variant] = {
             family: {"n": len(fam), "outcomes": _rates(fam)} for family, fam in rows.groupby("family", sort=True)
         }
