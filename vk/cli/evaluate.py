@@ -8,6 +8,7 @@ import sys
 
 from vk.cli.common import (
     UsageError,
+    _check_free_output,
     _presets,
     _replace,
     address_option,
@@ -135,8 +136,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
     if layout_name not in layouts:
         raise UsageError(f"--episode: layout {layout_name!r} is not in {root}/layouts.json")
     out = Path(args.out) if args.out else root / f"episode-{args.episode}.png"
-    if out.exists():
-        raise FileExistsError(f"--out {out}: exists (never overwritten); choose another path")
+    _check_free_output(out, "--out", kind="file")
     r = PlatformConfig().safety_radius
     plot_episode(df, layouts[layout_name], r, out, title=args.episode)
     print(json.dumps({"png": str(out), "episode": args.episode}) if args.json else out)

@@ -22,6 +22,7 @@ from typing import Any
 from pydantic import model_validator
 
 from vk.config import ConfigError, Frozen, ObstacleSpec, Vec3, validate
+from vk.config.source import read_json_list
 from vk.files import atomic_write_text
 from vk.geometry.boxes import ObstacleSet
 
@@ -63,26 +64,9 @@ class Layout(Frozen):
         return ObstacleSet.from_specs(self.obstacles)
 
 
-def _read_json(path: str | os.PathLike) -> Any:
-    path = Path(path)
-    if not path.is_file():
-        raise ConfigError(str(path), [("", "file not found")])
-    try:
-        return json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        reason = f"not valid JSON at line {exc.lineno}, column {exc.colno}: {exc.msg}"
-        raise ConfigError(str(path), [("", reason)]) from None
-
-
-def _expect_list(data: Any, path: str | os.PathLike, what: str) -> list:
-    if not isinstance(data, list):
-        raise ConfigError(str(path), [("", f"top level must be a JSON list of {what}, got {type(data).__name__}")])
-    return data
-
-
 def read_obstacles_json(path: str | os.PathLike) -> list:
     """The raw list of an obstacles file (checked to be a list; entries validated by the caller)."""
-    return _expect_list(_read_json(path), path, "obstacles")
+    return read_json_list(path, "obstacles")
 
 
 def load_obstacles(path: str | os.PathLike) -> ObstacleSet:
@@ -108,7 +92,7 @@ def load_layouts(path: str | os.PathLike, safety_radius: float = 0.0) -> list[La
     With ``safety_radius`` r > 0 the r-sphere at every start and every goal must also be
     clear of every obstacle (an episode could not start collision-free, or never succeed).
     """
-    data = _expect_list(_read_json(path), path, "layouts")
+    data = read_json_list(path, "layouts")
     if not data:
         raise ConfigError(str(path), [("", "holds no layouts: give at least one")])
     errors: list[tuple[str, str]] = []
