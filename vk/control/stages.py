@@ -7,7 +7,7 @@ F is :func:`vk.model.dynamics.discretize` (unrolled, normalised input), the same
 for the reference IPOPT NLP (:mod:`vk.control.ocp`), the abort OCP (:mod:`vk.control.abort`)
 and the real-time SQP (:mod:`vk.control.sqp`); the SQP's stage and its Jacobians are
 generated as C and compiled once (:func:`compile_function`, through
-:func:`vk.viability.vboc.compile_library`: cached by source, compiler and flags in :func:`vk.files.cache_dir`).
+:func:`vk.compiled.compile_library`: cached by source, compiler and flags in :func:`vk.files.cache_dir`).
 """
 
 from __future__ import annotations
@@ -18,8 +18,8 @@ from pathlib import Path
 
 import casadi as ca
 
+from vk.compiled import compile_library
 from vk.model.dynamics import NX, RigidBodyModel, discretize
-from vk.viability.vboc import compile_library
 
 __all__ = ["CC_FLAGS", "compile_function", "linearised_stage", "stage_function"]
 

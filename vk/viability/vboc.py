@@ -22,21 +22,17 @@ from there: only the first build on a machine pays the compile.
 
 from __future__ import annotations
 
-import hashlib
-import os
 import subprocess
-import tempfile
 import time
 import warnings
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
+from vk.compiled import DEFAULT_FLAGS, compile_library
 from vk.config import PlatformConfig, VbocOcpConfig, VbocSamplingConfig
-from vk.files import atomic_path, cache_dir
 from vk.ipopt import ipopt_options
 from vk.model.dynamics import NX, discretize
 from vk.model.equilibria import hover_input, max_hover_tilt
@@ -122,7 +118,7 @@ class VbocResult:
 
 
 # The flags CasADi's JIT used here before the cache (the README's build and solve times).
-CC_FLAGS = ["-O1", "-fPIC", "-shared"]
+CC_FLAGS = DEFAULT_FLAGS
 
 
 def nlp_source(nlp: ca.Function) -> str:
@@ -132,31 +128,6 @@ def nlp_source(nlp: ca.Function) -> str:
     for name in nlp.get_function():
         cg.add(nlp.get_function(name))
     return cg.dump()
-
-
-def compile_library(
-    src: str, name: str, cache: Path | None = None, force: bool = False, flags: Sequence[str] = CC_FLAGS
-) -> tuple[Path, bool]:
-    """``src`` compiled to ``<cache>/<name>-<hash>.so`` (hash of source, compiler and flags); (path, cache hit).
-
-    ``$CC`` (default gcc) with ``flags``; the cache defaults to :func:`vk.files.cache_dir`.  The
-    library is written to a temp file in the cache and renamed into place, so that two
-    processes compiling at once never leave a partial file.  Raises OSError or CalledProcessError.
-    vk's one C compile step: the VBOC NLP here, the MPC's stages in :func:`vk.control.stages.compile_function`.
-    """
-    cc = os.environ.get("CC", "gcc")
-    digest = hashlib.sha256((src + cc + " ".join(flags)).encode()).hexdigest()[:16]
-    cache = cache or cache_dir()
-    so = cache / f"{name}-{digest}.so"
-    if so.exists() and not force:
-        return so, True
-    cache.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=cache, prefix=f".{name}-") as tmp:
-        c_file = Path(tmp) / f"{name}.c"
-        c_file.write_text(src)
-        with atomic_path(so) as out:
-            subprocess.run([cc, *flags, "-o", str(out), str(c_file)], check=True, capture_output=True)
-    return so, False
 
 
 class VbocSolver:
