@@ -17,18 +17,24 @@ DEFAULT_FLAGS = ["-O1", "-fPIC", "-shared"]
 
 
 def compile_library(
-    src: str, name: str, cache: Path | None = None, force: bool = False, flags: Sequence[str] = DEFAULT_FLAGS
+    src: str,
+    name: str,
+    cache: Path | None = None,
+    force: bool = False,
+    flags: Sequence[str] = DEFAULT_FLAGS,
+    libs: Sequence[str] = (),
 ) -> tuple[Path, bool]:
     """``src`` compiled to ``<cache>/<name>-<hash>.so`` (hash of source, compiler and flags); (path, cache hit).
 
-    ``$CC`` (default gcc) with ``flags``; the cache defaults to :func:`vk.files.cache_dir`.  The
+    ``$CC`` (default gcc) with ``flags`` before the source and ``libs`` (libraries to link) after
+    it; the cache defaults to :func:`vk.files.cache_dir`.  The
     library is written to a temp file in the cache and renamed into place, so that two
     processes compiling at once never leave a partial file.  Raises OSError or CalledProcessError.
     vk's one C compile step: the VBOC NLP (:mod:`vk.viability.vboc`) and the MPC's stages
     (:func:`vk.control.stages.compile_function`).
     """
     cc = os.environ.get("CC", "gcc")
-    digest = hashlib.sha256((src + cc + " ".join(flags)).encode()).hexdigest()[:16]
+    digest = hashlib.sha256((src + cc + " ".join([*flags, *libs])).encode()).hexdigest()[:16]
     cache = cache or cache_dir()
     so = cache / f"{name}-{digest}.so"
     if so.exists() and not force:
@@ -38,5 +44,5 @@ def compile_library(
         c_file = Path(tmp) / f"{name}.c"
         c_file.write_text(src)
         with atomic_path(so) as out:
-            subprocess.run([cc, *flags, "-o", str(out), str(c_file)], check=True, capture_output=True)
+            subprocess.run([cc, *flags, "-o", str(out), str(c_file), *libs], check=True, capture_output=True)
     return so, False

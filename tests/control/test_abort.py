@@ -52,7 +52,8 @@ def setup():
 
 def fly(setup, infeasible, steps):
     scenario, cfg, mpc, obstacles = setup
-    sup = SafeAbort(InfeasibleSteps(mpc, infeasible), cfg.abort)
+    # the abort OCP solved in the loop's thread: when a background solve is ready depends on the machine's speed
+    sup = SafeAbort(InfeasibleSteps(mpc, infeasible), cfg.abort.model_copy(update={"background": False}))
     plant = Plant(scenario.platform, PlantConfig(), cfg.ts, np.zeros(12))
     plans = []
 

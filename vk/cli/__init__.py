@@ -3,7 +3,8 @@
 One module per command group, its parser beside its handlers, each with ``add_parser(sub)``:
 :mod:`vk.cli.flight` (run, simulate, scene), :mod:`vk.cli.geometry` (box, platform, layouts),
 :mod:`vk.cli.vboc` (generate, vboc), :mod:`vk.cli.kernel` (train, kernel), :mod:`vk.cli.evaluate`
-(evaluate, report, pipeline) and :mod:`vk.cli.bench` (bench); what they share is in :mod:`vk.cli.common`.
+(evaluate, report, pipeline), :mod:`vk.cli.bench` (bench) and :mod:`vk.cli.setup` (setup); what they
+share is in :mod:`vk.cli.common`.
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from vk.cli import bench, evaluate, flight, geometry, kernel, vboc
+from vk.cli import bench, evaluate, flight, geometry, kernel, setup, vboc
 from vk.cli.common import JSON_HELP, UsageError, _fail
 from vk.config import ConfigError
 from vk.service.models import ModelRefError
@@ -36,6 +37,7 @@ def _parser() -> argparse.ArgumentParser:
     kernel.add_parser(sub, ("kernel",))
     vboc.add_parser(sub, ("vboc",))
     bench.add_parser(sub)
+    setup.add_parser(sub)
     return p
 
 

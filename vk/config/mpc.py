@@ -42,7 +42,14 @@ class SolverConfig(Frozen):
     Each step is shortened by backtracking (at most ``line_search_steps`` halvings) until an
     l1 merit function decreases.  ``compile``: generate and compile the stage functions with
     the system C compiler (falls back to CasADi's virtual machine, with a warning, when none
-    works).
+    works).  ``qp_solver``: ``hpipm-ocp`` calls HPIPM through its own OCP interface (Riccati
+    recursion, persistent workspace, x_0 eliminated; :mod:`vk.control.hpipm_ocp`), optionally
+    partially condensed into ``qp_condensing`` blocks (0: none); ``casadi-hpipm`` calls the same
+    HPIPM through CasADi's ``hpipm`` conic plugin (the dense-matrix transfer).  ``hpipm-ocp``
+    falls back to ``casadi-hpipm`` with a warning when its shim cannot be compiled.  ``hpipm_build``:
+    which HPIPM/BLASFEO libraries ``hpipm-ocp`` calls: ``avx2`` (BLASFEO's Haswell kernels,
+    unpacked by ``vk setup hpipm``), ``casadi`` (the CasADi wheel's generic build), ``auto``
+    (``avx2`` when unpacked and the CPU has AVX2 + FMA, else ``casadi`` with a warning).
     """
 
     iterations: PosInt = 1
@@ -52,6 +59,9 @@ class SolverConfig(Frozen):
     qp_max_iter: PosInt = 30
     qp_feasibility_tol: PosReal = 1e-6
     hpipm_mode: Literal["speed_abs", "speed", "balance", "robust"] = "speed_abs"
+    qp_solver: Literal["hpipm-ocp", "casadi-hpipm"] = "hpipm-ocp"
+    qp_condensing: Annotated[int, Field(strict=True, ge=0, le=500)] = 0
+    hpipm_build: Literal["auto", "avx2", "casadi"] = "auto"
     compile: bool = True
 
 

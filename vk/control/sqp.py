@@ -31,6 +31,8 @@ import casadi as ca
 import numpy as np
 
 from vk.config import SolverConfig
+from vk.control import hpipm_ocp
+from vk.control.hpipm_ocp import HpipmOcpQp
 from vk.control.ocp import NU, OcpProblem
 from vk.control.stages import compile_function, linearised_stage
 from vk.geometry.boxes import Box
@@ -92,7 +94,35 @@ class SqpSolver:
         self.has_kernel_row = pb.terminal == "kernel"
         self.terminal = _fast_terminal(pb.kernel)
         self._build_qp()
+        self._ocp = self._build_ocp_qp() if cfg.qp_solver == "hpipm-ocp" else None
+        self.qp_solver = "hpipm-ocp" if self._ocp is not None else "casadi-hpipm"
+        if self._ocp is None:
+            self.hpipm_build = "casadi"
         self.build_seconds = time.perf_counter() - t0
+
+    def _build_ocp_qp(self) -> HpipmOcpQp | None:
+        """The QP on HPIPM's own OCP interface (None, after its warning, when the shim cannot be built)."""
+        loaded = hpipm_ocp.load(self.cfg.hpipm_build)
+        if loaded is None:
+            return None
+        dll, self.hpipm_build = loaded
+        pb, N = self.problem, self.problem.horizon
+        probe = Box(np.full(3, -1.0), np.full(3, 1.0))  # which components are bounded is structural
+        lb, ub = pb.bounds(np.zeros(NX), probe)
+        finite = np.isfinite(lb) | np.isfinite(ub)
+        fx = finite[self._xi]
+        if N > 1 and not (fx[1:N] == fx[1]).all():
+            raise ValueError("the OCP's bounded states must be the same at stages 1..N-1")
+        qp = HpipmOcpQp(
+            dll, N, np.flatnonzero(fx[1]), np.flatnonzero(fx[N]), self.has_kernel_row,
+            self.cfg.hpipm_mode, self.cfg.qp_max_iter, self.cfg.qp_condensing,
+            arrays={"A": self._lin.res[1], "B": self._lin.res[2]},
+        )  # fmt: skip
+        qp.H[:] = self._H
+        qp.g[:] = self._g
+        qp.scal[1] = self.terminal_upper
+        qp.set_hessian()
+        return qp
 
     # --- the QP's structure -------------------------------------------------------------------
 
@@ -177,6 +207,10 @@ class SqpSolver:
         self.problem = problem
         self._H, self._g = problem.cost_diagonal()
         self._qp.args[0][:] = self._H
+        if self._ocp is not None:
+            self._ocp.H[:] = self._H
+            self._ocp.g[:] = self._g
+            self._ocp.set_hessian()
 
     def _violation_of(self, w: np.ndarray, gap: np.ndarray, h: float, lbw: np.ndarray, ubw: np.ndarray) -> float:
         """Weighted l1 violation of w from its dynamics gaps, terminal value h and the bounds."""
@@ -214,7 +248,10 @@ class SqpSolver:
         w = w.copy()
         w[self._xi[0]] = x0
         lbw, ubw = pb.bounds(x0, box)
-        qa = self._qp.args
+        qa, ocp = self._qp.args, self._ocp
+        if ocp is not None:
+            ocp.lbw[:] = lbw
+            ocp.ubw[:] = ubw
         lo, hi = box.lo, box.hi
         times = {"linearize": 0.0, "kernel": 0.0, "qp": 0.0}
         step, status, done = np.inf, "ok", 0
@@ -239,12 +276,23 @@ class SqpSolver:
                 qa[3][-1] = -h
                 qa[4][-1] = self.terminal_upper - h
             t2 = time.perf_counter()
-            qa[1][:] = self._g + self._H * w
-            qa[2][:] = src[self._perm]
-            qa[5][:] = lbw - w
-            qa[6][:] = ubw - w
-            self._qp()
-            status = self._qp_status(lin.res[1].reshape(N, NX, NX), lin.res[2].reshape(N, NU, NX), gap, qa)
+            if ocp is not None:
+                ocp.gap[:] = gap
+                ocp.w[:] = w
+                if self.has_kernel_row:
+                    ocp.G[:] = G
+                    ocp.scal[0] = h
+                ocp.solve()
+                status = self._ocp_status()
+                dw, lam = ocp.dw, abs(ocp.out[3])
+            else:
+                qa[1][:] = self._g + self._H * w
+                qa[2][:] = src[self._perm]
+                qa[5][:] = lbw - w
+                qa[6][:] = ubw - w
+                self._qp()
+                status = self._qp_status(lin.res[1].reshape(N, NX, NX), lin.res[2].reshape(N, NU, NX), gap, qa)
+                dw, lam = self._qp.res[0], float(np.abs(self._qp.res[2]).max(initial=0.0))
             t3 = time.perf_counter()
             times["linearize"] += (t1 - t0) * 1e3
             times["kernel"] += (t2 - t1) * 1e3
@@ -252,9 +300,8 @@ class SqpSolver:
             done += 1
             if status != "ok":
                 break
-            dw = self._qp.res[0]
             v0 = self._violation_of(w, gap, h, lbw, ubw)
-            w, step = self._line_search(w, dw.copy(), v0, lbw, ubw, box)
+            w, step = self._line_search(w, dw.copy(), lam, v0, lbw, ubw, box)
             times["line_search"] = times.get("line_search", 0.0) + (time.perf_counter() - t3) * 1e3
             if step < cfg.step_tol:
                 break
@@ -283,14 +330,22 @@ class SqpSolver:
             return f"qp_failed: HPIPM's point violates the QP's constraints by {worst:.2e} (infeasible or capped)"
         return "ok"
 
-    def _line_search(self, w, dw, v0, lbw, ubw, box) -> tuple[np.ndarray, float]:
+    def _ocp_status(self) -> str:
+        """ "ok", or why the OCP interface's point is not a solution of the QP (see :meth:`_qp_status`)."""
+        worst = float(self._ocp.out[2])
+        if not np.isfinite(worst):
+            return "qp_failed: HPIPM returned a non-finite point"
+        if worst > self.cfg.qp_feasibility_tol:
+            return f"qp_failed: HPIPM's point violates the QP's constraints by {worst:.2e} (infeasible or capped)"
+        return "ok"
+
+    def _line_search(self, w, dw, lam, v0, lbw, ubw, box) -> tuple[np.ndarray, float]:
         """Backtracking on the l1 merit f + mu * violation (full step when it decreases enough).
 
         Without it, full Gauss-Newton steps can cycle where the kernel bends sharply (a wall
         ahead of the terminal velocity switches phi between two regimes).
         """
-        lam = self._qp.res[2]
-        self.mu = max(self.mu, 2.0 * float(np.abs(lam).max(initial=0.0)))
+        self.mu = max(self.mu, 2.0 * lam)  # lam: the largest |multiplier| of the QP's constraint rows
         m0 = self._cost(w) + self.mu * v0
         slope = float((self._H * w + self._g) @ dw) - self.mu * v0
         a = 1.0
