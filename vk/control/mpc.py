@@ -173,10 +173,7 @@ class MpcController:
             return pb.hover_guess(x0)
         if self._prepared:  # the loop's first step, at the state prepare() solved for
             return self._w.copy()
-        X, U = pb.unpack(self._w)
-        X = np.vstack([X[1:], X[-1:]])
-        U = np.vstack([U[1:], U[-1:]])
-        return pb.pack(X, U)
+        return pb.shifted(self._w)
 
     def _take_warm_start(self, x0: np.ndarray) -> np.ndarray:
         w = self.warm_start(x0)
@@ -254,7 +251,7 @@ class MpcController:
             return f"attitude exceeds its bound by {att:.3f} rad", float("nan")
         margin = float("inf")
         if pb.terminal == "kernel":
-            margin = self.solver.terminal.margin(X[-1], box.lo, box.hi)  # the kernel's float32 evaluator
+            margin = self.solver.terminal.margin(X[-1], box.lo, box.hi)  # the kernel's compiled evaluator
         elif pb.terminal == "equilibrium":
             margin = -float(np.linalg.norm(X[-1, 6:12]))
         if margin < -fc.terminal_tol:

@@ -16,6 +16,7 @@ baseline.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 from dataclasses import dataclass
 
@@ -34,6 +35,16 @@ from vk.model.hexarotor import hexarotor_model
 __all__ = ["NU", "IpoptReference", "OcpProblem", "OcpSolution", "stage_function"]
 
 NU = 6
+
+
+@functools.lru_cache(maxsize=64)
+def _layout(horizon: int) -> tuple[np.ndarray, np.ndarray]:
+    """(x index (N+1, 12), u index (N, 6)) of w's stage-wise layout [x_0, u_0, ..., x_N], read-only."""
+    xi = np.arange(horizon + 1)[:, None] * (NX + NU) + np.arange(NX)
+    ui = np.arange(horizon)[:, None] * (NX + NU) + NX + np.arange(NU)
+    xi.setflags(write=False)
+    ui.setflags(write=False)
+    return xi, ui
 
 
 @dataclass(frozen=True, eq=False)
@@ -108,14 +119,17 @@ class OcpProblem:
         return self.horizon * (NX + NU) + NX
 
     def x_index(self) -> np.ndarray:
-        """Indices of x_0..x_N in w, shape (N+1, 12)."""
-        k = np.arange(self.horizon + 1)[:, None] * (NX + NU)
-        return k + np.arange(NX)
+        """Indices of x_0..x_N in w, shape (N+1, 12) (read-only, shared)."""
+        return _layout(self.horizon)[0]
 
     def u_index(self) -> np.ndarray:
-        """Indices of u_0..u_{N-1} in w, shape (N, 6)."""
-        k = np.arange(self.horizon)[:, None] * (NX + NU)
-        return k + NX + np.arange(NU)
+        """Indices of u_0..u_{N-1} in w, shape (N, 6) (read-only, shared)."""
+        return _layout(self.horizon)[1]
+
+    def shifted(self, w: np.ndarray) -> np.ndarray:
+        """w shifted by one stage: x_k <- x_{k+1}, u_k <- u_{k+1}, the last state and input repeated."""
+        ns = NX + NU
+        return np.concatenate([w[ns:], w[-ns:]])
 
     def pack(self, X: np.ndarray, U: np.ndarray) -> np.ndarray:
         w = np.empty(self.nw)

@@ -12,10 +12,13 @@ shortened by a backtracking line search on an l1 merit function.  With one itera
 control step, warm-started by shifting the previous plan, this is a real-time iteration.
 
 What makes it fast (each choice measured in ``vk bench mpc``): one stage's RK4 step and its
-Jacobians generated as C and compiled once, mapped over the horizon; the kernel's value and
-gradient in numpy (float32 hidden layers, one point: :class:`vk.viability.network.Float32Network`,
-phi within ~1e-6 relative of float64); the QP matrices assembled in numpy by a fixed permutation; every CasADi
-call through ``Function.buffer()`` on preallocated arrays (no numpy <-> DM conversions).
+Jacobians generated as C and compiled once, mapped over the horizon; the QP on HPIPM's own OCP
+interface (:mod:`vk.control.hpipm_ocp`: Riccati recursion, persistent workspace, one ctypes call,
+the AVX2 BLASFEO build where unpacked); the terminal constraint's value and gradient in one C
+call (:class:`vk.viability.compiled_network.CompiledNetwork`: float32 hidden layers, phi within
+~1e-6 relative of float64); every CasADi call through ``Function.buffer()`` on preallocated
+arrays (no numpy <-> DM conversions).  ``qp_solver: casadi-hpipm`` keeps the previous path (the
+QP matrices assembled in numpy by a fixed permutation for CasADi's ``hpipm`` plugin).
 A QP whose returned point is not finite or violates the QP's own constraints (an infeasible
 QP, or an interior-point run stopped at its iteration cap far from feasibility) is reported
 as failed, never returned as a solution.
@@ -42,10 +45,10 @@ __all__ = ["SqpResult", "SqpSolver", "compile_function"]
 
 
 def _fast_terminal(terminal):
-    """``terminal`` (a :class:`vk.control.terminal.KernelTerminal` or None) on the kernel's float32 evaluator."""
-    if not (dataclasses.is_dataclass(terminal) and hasattr(getattr(terminal, "kernel", None), "float32")):
+    """``terminal`` (a :class:`vk.control.terminal.KernelTerminal` or None) on the kernel's compiled evaluator."""
+    if not (dataclasses.is_dataclass(terminal) and hasattr(getattr(terminal, "kernel", None), "compiled")):
         return terminal
-    return dataclasses.replace(terminal, kernel=terminal.kernel.float32())
+    return dataclasses.replace(terminal, kernel=terminal.kernel.compiled())
 
 
 class _Buffered:

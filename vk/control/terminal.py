@@ -55,6 +55,8 @@ class KernelTerminal:
 
     def value_and_grad(self, x: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[float, np.ndarray]:
         """h and dh/dx (12,) at x with the smooth norm (the solver's linearisation)."""
+        if hasattr(self.kernel, "terminal"):  # the compiled evaluator: the whole chain in one C call
+            return self.kernel.terminal(x, lo, hi, self.alpha, self.eps, self.b_max, 1)
         nu = x[6:12]
         s = float(np.sqrt(nu @ nu + self.eps * self.eps))
         z = kernel_inputs(x, lo, hi, self.b_max, self.eps)
@@ -71,11 +73,15 @@ class KernelTerminal:
 
     def value(self, x: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
         """h at x with the smooth norm (the constraint the solver enforces)."""
+        if hasattr(self.kernel, "terminal"):
+            return self.kernel.terminal(x, lo, hi, self.alpha, self.eps, self.b_max, 0)[0]
         s = float(np.sqrt(x[6:12] @ x[6:12] + self.eps * self.eps))
         return (1.0 - self.alpha) * self.kernel(kernel_inputs(x, lo, hi, self.b_max, self.eps)) - s
 
     def margin(self, x: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
         """The exact constraint value (1 - alpha) phi(eta, nu/||nu||, b) - ||nu|| (>= 0: satisfied)."""
+        if hasattr(self.kernel, "terminal"):
+            return self.kernel.terminal(x, lo, hi, self.alpha, self.eps, self.b_max, 2)[0]
         nu = x[6:12]
         speed = float(np.linalg.norm(nu))
         if speed == 0.0:

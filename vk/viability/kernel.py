@@ -114,6 +114,26 @@ class Kernel(NetworkMixin, CasadiTwinMixin, StorageMixin):
             object.__setattr__(self, "_float32", net)
         return net
 
+    def compiled(self):
+        """The MPC's fastest one-point evaluator: :class:`vk.viability.compiled_network.CompiledNetwork` (one C
+        call for phi, its gradient and the terminal chain), or, with a warning when it cannot be built, the
+        numpy :meth:`float32` evaluator.  Built once per kernel."""
+        net = self.__dict__.get("_compiled")
+        if net is None:
+            import subprocess
+            import warnings
+
+            from vk.viability.compiled_network import CompiledNetwork
+
+            try:
+                net = CompiledNetwork(self)
+            except (OSError, ValueError, subprocess.CalledProcessError) as exc:
+                detail = exc.stderr.decode(errors="replace")[:300] if getattr(exc, "stderr", None) else exc
+                warnings.warn(f"no compiled kernel evaluator ({detail}); using the numpy one (slower)", stacklevel=2)
+                net = self.float32()
+            object.__setattr__(self, "_compiled", net)
+        return net
+
     # --- metadata ---------------------------------------------------------------------
 
     @property
