@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from collections.abc import Sequence
 
@@ -239,7 +240,9 @@ def bench_kernel(kernel, calls: int = 2000, seed: int = 0) -> dict:
     return {"architecture": kernel.arch.model_dump(), "n_params": kernel.n_params, "per_call_us": out}
 
 
-def bench_mpc(scenario, cfg, kernel=None, baseline_every: int = 10, baseline_max_iter: int = 500) -> dict:
+def bench_mpc(
+    scenario, cfg, kernel=None, baseline_every: int = 10, baseline_max_iter: int = 500, peer: bool = False
+) -> dict:
     """Time every MPC step of the scenario's closed-loop flight, against IPOPT on the same steps.
 
     The flight is the real one (MPC + safe abort, nominal plant).  At every
@@ -247,11 +250,15 @@ def bench_mpc(scenario, cfg, kernel=None, baseline_every: int = 10, baseline_max
     from the same shifted plan) is solved by IPOPT with an exact Hessian; ``speedup`` is the
     IPOPT median over the real-time median.  The cold start (many SQP iterations from hover)
     runs before the loop, as before take-off, and is reported apart as ``prepare_ms``.
+    With ``peer`` and the acados peer installed (``make bench-peer``, :mod:`vk.service.peer`),
+    acados' RTI replays the same nominal feasible steps (state, box; its own shifted warm start):
+    ``peer_median_ms``, ``peer_p99_ms``, ``peer_ratio`` (vk median / peer median on those steps).
     """
     from vk.config import PlantConfig
     from vk.control.abort import SafeAbort
     from vk.control.mpc import MpcController
     from vk.control.ocp import IpoptReference
+    from vk.service.peer import PeerStep
     from vk.simulation.loop import StepRecord, fly
     from vk.simulation.plant import Plant
 
@@ -265,8 +272,12 @@ def bench_mpc(scenario, cfg, kernel=None, baseline_every: int = 10, baseline_max
     steps = round(scenario.duration / cfg.ts)
     ms, phases, base, modes = [], [], [], []
     guess: list[np.ndarray] = []
+    warm: list[np.ndarray] = []
+    peer_steps: list = []
 
     def before_step(k: int, x: np.ndarray, _controller) -> None:
+        if peer:
+            warm[:] = [mpc.warm_start(x)]  # for the peer: the warm start vk's step starts from
         if k and k % baseline_every == 0:
             guess[:] = [mpc.warm_start(x)]  # the warm start the step will use
 
@@ -276,6 +287,9 @@ def bench_mpc(scenario, cfg, kernel=None, baseline_every: int = 10, baseline_max
         if info.mode in ("nominal", "backup"):
             ms.append(info.solve_ms)
             phases.append(info.timings)
+        if peer and info.mode == "nominal" and info.verdict == "feasible" and info.box is not None:
+            box = info.box
+            peer_steps.append(PeerStep(rec.x, box.lo, box.hi, warm[0], rec.u / mpc.u_max, info.solve_ms))
         if k and k % baseline_every == 0 and info.box is not None:
             sol = ref.solve(rec.x, info.box, guess[0])
             base.append((sol.solve_ms, sol.success))
@@ -285,6 +299,7 @@ def bench_mpc(scenario, cfg, kernel=None, baseline_every: int = 10, baseline_max
     ms_a, base_a = np.array(ms), np.array([t for t, _ in base])
     breakdown = {key: float(np.median([p.get(key, 0.0) for p in phases])) for key in phases[0]} if phases else {}
     med = float(np.median(ms_a))
+    peer_part = _peer_part(peer_steps, mpc, cfg) if peer else {}
     return {
         "scenario": scenario.name,
         "terminal": cfg.terminal.kind,
@@ -305,6 +320,43 @@ def bench_mpc(scenario, cfg, kernel=None, baseline_every: int = 10, baseline_max
         "speedup": float(np.median(base_a) / med) if base_a.size else float("nan"),
         "final_position_error_m": float(np.linalg.norm(episode.final_state[:3] - np.array(scenario.target[:3]))),
         "abort_triggered": "abort" in modes,
+        **peer_part,
+    }
+
+
+def _peer_part(steps: list, mpc, cfg) -> dict:
+    """The acados peer's numbers on the same steps for :func:`bench_mpc` (or why there are none)."""
+    from vk.service.peer import NOT_INSTALLED, PeerError, peer_python, run_peer
+
+    if peer_python() is None:
+        print(f"vk: the acados peer is {NOT_INSTALLED}; skipping it", file=sys.stderr)
+        return {"peer": NOT_INSTALLED}
+    try:
+        rep = run_peer(steps, mpc.problem, terminal_upper=cfg.terminal.upper, qp_max_iter=cfg.solver.qp_max_iter)
+    except PeerError as exc:
+        print(f"vk: {exc}", file=sys.stderr)
+        return {"peer": f"failed: {str(exc).splitlines()[0]}"}
+    if rep is None:
+        return {"peer": NOT_INSTALLED}
+    vk_ms = np.array([s.vk_ms for s in steps[: rep["steps"]]])
+    vk_med, vk_p99 = float(np.median(vk_ms)), float(np.percentile(vk_ms, 99))
+    return {
+        "peer": rep["peer"] + f", HPIPM partial condensing N_cond = {rep['qp_solver_cond_N']}",
+        "peer_steps": rep["steps"],
+        "peer_vk_median_ms": vk_med,
+        "peer_vk_p99_ms": vk_p99,
+        "peer_median_ms": rep["median_ms"],
+        "peer_p99_ms": rep["p99_ms"],
+        "peer_max_ms": rep["max_ms"],
+        "peer_solver_median_ms": rep["solver_stats_ms"]["median"],
+        "peer_solver_p99_ms": rep["solver_stats_ms"]["p99"],
+        "peer_ratio": vk_med / rep["median_ms"],
+        "peer_p99_ratio": vk_p99 / rep["p99_ms"],
+        "peer_solver_ratio": vk_med / rep["solver_stats_ms"]["median"],
+        "peer_u0_abs_diff_median": rep["u0_abs_diff_median"],
+        "peer_u0_abs_diff_max": rep["u0_abs_diff_max"],
+        "peer_status_counts": rep["status_counts"],
+        "peer_build_s": rep["build_s"],
     }
 
 
@@ -368,7 +420,7 @@ def _cmd_bench_mpc(args: argparse.Namespace) -> int:
 
     scenario, cfg, _ = flight_configs(args, plant=False)
     kernel = load_kernel(cfg.terminal.model, args.tracking_uri) if cfg.terminal.kind == "kernel" else None
-    report = bench_mpc(scenario, cfg, kernel, baseline_every=args.baseline_every)
+    report = bench_mpc(scenario, cfg, kernel, baseline_every=args.baseline_every, peer=args.peer)
     if args.json:
         print(json.dumps(report, indent=2))
     else:
@@ -378,6 +430,14 @@ def _cmd_bench_mpc(args: argparse.Namespace) -> int:
             f"{report['baseline_median_ms']:.1f} ms -> speedup {report['speedup']:.0f}x"
         )
         print("median per phase (ms): " + ", ".join(f"{k} {v:.2f}" for k, v in report["breakdown_median_ms"].items()))
+        if "peer_median_ms" in report:
+            print(
+                f"acados peer on {report['peer_steps']} of the same steps: median {report['peer_median_ms']:.2f} ms, "
+                f"p99 {report['peer_p99_ms']:.2f} -> vk / acados {report['peer_ratio']:.2f} (median), "
+                f"{report['peer_p99_ratio']:.2f} (p99)"
+            )
+        else:
+            print(f"acados peer: {report.get('peer', 'not run (--no-peer)')}")
     return 0
 
 
@@ -403,5 +463,7 @@ def add_parser(sub) -> None:
     flight_options(bm)
     bm.add_argument("--baseline-every", type=_count, default=10, metavar="K",
                     help="solve IPOPT on every k-th step (default 10)")  # fmt: skip
+    bm.add_argument("--peer", action=argparse.BooleanOptionalAction, default=True,
+                    help="replay the steps through acados when installed (make bench-peer; default on)")  # fmt: skip
     set_option(bm, "a field of the scenario or MPC config: the key starts with scenario. or mpc.", "mpc.horizon=25")
     json_option(bm)
