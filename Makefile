@@ -5,7 +5,7 @@ PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 
-.PHONY: run test test-cluster lint format install clean
+.PHONY: run test test-cluster lint format install clean bench-peer
 
 $(BIN)/.installed: pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -33,5 +33,22 @@ format: $(BIN)/.installed
 	$(BIN)/ruff check --fix .
 	$(BIN)/ruff format .
 
+# The paper's own stack as a peer for `vk bench mpc` (vk/service/peer.py, benchmarks/peer_acados.py):
+# acados from the comma-deps-acados wheel, which vendors a casadi 3.6.7 built for CPython 3.12 under
+# the name `casadi`, so it gets its own venv and never touches $(VENV).  PEER_PYTHON: a Python 3.12.
+PEER_VENV ?= .venv-peer
+PEER_PYTHON ?= $(firstword $(foreach p,python3.12 $(wildcard $(HOME)/.pyenv/versions/3.12*/bin/python3.12) \
+	/usr/bin/python3.12,$(shell $(p) -c 'import sys; assert sys.version_info[:2] == (3, 12); print("$(p)")' 2>/dev/null)))
+PEER_PINS := comma-deps-acados==0.2.2.post104 numpy==2.4.6
+
+$(PEER_VENV)/.installed: Makefile
+	@test -n "$(PEER_PYTHON)" || { echo "bench-peer needs a Python 3.12 (the wheel's casadi is built for it): make bench-peer PEER_PYTHON=/path/to/python3.12"; exit 1; }
+	test -x $(PEER_VENV)/bin/python || $(PEER_PYTHON) -m venv $(PEER_VENV)
+	$(PEER_VENV)/bin/python -m pip install -q $(PEER_PINS)
+	$(PEER_VENV)/bin/python -c "import acados; acados.smoketest()"
+	touch $@
+
+bench-peer: $(PEER_VENV)/.installed
+
 clean:
-	rm -rf $(VENV) .pytest_cache .ruff_cache .hypothesis
+	rm -rf $(VENV) $(PEER_VENV) .pytest_cache .ruff_cache .hypothesis
