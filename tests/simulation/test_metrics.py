@@ -170,12 +170,12 @@ def test_a_scenario_carries_its_success_criterion():
 def test_deadline_misses_and_the_longest_overrun_of_known_solve_times():
     df = pd.DataFrame({"solve_ms": [5.0, 20.0, 21.5, np.nan, 35.0, 19.0], "mode": ["nominal"] * 6})
     # Ts = 20 ms: 20.0 is on time, 21.5 and 35.0 miss; NaN (untimed) counts as 0
-    assert deadline_metrics(df, 0.02) == {"deadline_misses": 2, "max_overrun_ms": pytest.approx(15.0)}
+    assert deadline_metrics(df, 0.02) == {"deadline_misses": 2, "max_overrun_ms": pytest.approx(15.0), "late_steps": 0}
     # guidance time counts when recorded: 19 + 2 misses, 35 + 1 is the longest
     df["guidance_ms"] = [1.0, 0.0, 0.0, np.nan, 1.0, 2.0]
-    assert deadline_metrics(df, 0.02) == {"deadline_misses": 3, "max_overrun_ms": pytest.approx(16.0)}
-    assert deadline_metrics(df, 0.05) == {"deadline_misses": 0, "max_overrun_ms": 0.0}
-    assert deadline_metrics(df.iloc[:0], 0.02) == {"deadline_misses": 0, "max_overrun_ms": 0.0}
+    assert deadline_metrics(df, 0.02) == {"deadline_misses": 3, "max_overrun_ms": pytest.approx(16.0), "late_steps": 0}
+    assert deadline_metrics(df, 0.05) == {"deadline_misses": 0, "max_overrun_ms": 0.0, "late_steps": 0}
+    assert deadline_metrics(df.iloc[:0], 0.02) == {"deadline_misses": 0, "max_overrun_ms": 0.0, "late_steps": 0}
 
 
 def test_an_episode_row_carries_its_deadline_misses():

@@ -143,6 +143,9 @@ class MpcConfig(Frozen):
     rollout of a real-time iteration, which differs slightly from the QP's linear prediction,
     stays within the box eroded by r, where it is checked.
     ``guidance``: the reference (:class:`GuidanceConfig`; ``none``, the default, is the paper).
+    ``realtime``: a step whose controller time exceeds ``ts`` applies the stored plan's next input
+    instead of its own, as a vehicle would, and is counted (:mod:`vk.control.realtime`); off by
+    default (the simulation waits for every solve).
     """
 
     name: str = "paper"
@@ -159,3 +162,4 @@ class MpcConfig(Frozen):
     feasibility: FeasibilityConfig = FeasibilityConfig()
     abort: AbortConfig = AbortConfig()
     guidance: GuidanceConfig = GuidanceConfig()
+    realtime: bool = False

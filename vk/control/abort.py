@@ -292,7 +292,12 @@ class SafeAbort:
                     if self.cfg.backup == "feedback" and self._plan_gains is None:
                         self._plan_gains = self._tracking_gains(self.plan.X, self.plan.U)
                     u = self._tracked(self.plan.U, self.plan.X, self._plan_gains, self.counter, state)
-                    info = replace(info, box=self.plan.box, predicted=self.plan.X[self.counter :])
+                    info = replace(
+                        info,
+                        box=self.plan.box,
+                        predicted=self.plan.X[self.counter :],
+                        inputs=self.plan.U[self.counter :],
+                    )
                 else:
                     self.mode, self._abort_index = Mode.ABORT, 0
                     u = self._abort_input(state)

@@ -29,6 +29,9 @@ class StepInfo:
     the applied plan keeps to; ``predicted``: the states that plan predicts from here on.
     ``abort_ms``: the abort plan's solve time, logged once, at the step it is ready;
     ``abort_status``: ``pending``, IPOPT's return status, or "" (no abort plan).
+    ``inputs``: the applied plan's inputs from this step on (Hz^2), when the step has one;
+    ``late``: the real-time mode (:mod:`vk.control.realtime`) applied the stored plan's next input
+    because this step's controller time exceeded the sampling period.
     """
 
     verdict: str
@@ -44,6 +47,8 @@ class StepInfo:
     timings: Mapping[str, float] = field(default_factory=dict)
     abort_ms: float = NAN
     abort_status: str = ""
+    inputs: np.ndarray | None = None
+    late: bool = False
 
     @property
     def feasible(self) -> bool:

@@ -68,6 +68,7 @@ class Plan:
             predicted=self.X,
             terminal_margin=self.terminal_margin,
             timings=dict(self.timings),
+            inputs=self.U,
         )
 
 

@@ -38,6 +38,7 @@ from vk.config.platform import PlatformConfig
 from vk.control.abort import SafeAbort
 from vk.control.guidance import RouteGuidance, no_route_proven, plan_guided_route, route_budget
 from vk.control.mpc import MpcController
+from vk.control.realtime import Realtime
 from vk.files import atomic_path, atomic_write_text
 from vk.geometry.boxes import ObstacleSet
 from vk.geometry.route import Route
@@ -141,7 +142,8 @@ def build_controller(
     wrap_mpc: Callable[[MpcController], object] | None = None,
 ):
     """(controller, kernel or None): the MPC for the scenario's target inside the abort supervisor,
-    inside :class:`~vk.control.guidance.RouteGuidance` when ``cfg.guidance.kind`` is ``route``.
+    inside :class:`~vk.control.guidance.RouteGuidance` when ``cfg.guidance.kind`` is ``route``, inside
+    :class:`~vk.control.realtime.Realtime` when ``cfg.realtime``.
 
     ``wrap_mpc(mpc)``, when given, returns what the supervisor gets instead of the MPC (an object
     with the MPC's public interface, e.g. a fault-injecting test double).
@@ -152,12 +154,12 @@ def build_controller(
 
         kernel = load_kernel(cfg.terminal.model, tracking_uri)
     mpc = MpcController(cfg, scenario.platform, np.array(scenario.target), scenario.box, kernel)
-    supervisor = SafeAbort(mpc if wrap_mpc is None else wrap_mpc(mpc), cfg.abort)
+    controller = SafeAbort(mpc if wrap_mpc is None else wrap_mpc(mpc), cfg.abort)
     if cfg.guidance.kind == "route":
-        return RouteGuidance(
-            supervisor, cfg.guidance, np.array(scenario.target), scenario.platform.safety_radius
-        ), kernel
-    return supervisor, kernel
+        controller = RouteGuidance(controller, cfg.guidance, np.array(scenario.target), scenario.platform.safety_radius)
+    if cfg.realtime:
+        controller = Realtime(controller, cfg.ts)
+    return controller, kernel
 
 
 def _stats(ms: np.ndarray) -> dict:
@@ -257,7 +259,8 @@ def run_flight(
     x0 = np.zeros(12)
     x0[:3] = scenario.start
     plant = Plant(scenario.platform, plant_cfg, cfg.ts, x0)
-    guidance = supervisor if isinstance(supervisor, RouteGuidance) else None
+    inner = supervisor.inner if isinstance(supervisor, Realtime) else supervisor
+    guidance = inner if isinstance(inner, RouteGuidance) else None
     duration = scenario.duration  # a flight flies its scenario's duration (an episode's budget scales)
     if guidance is not None:
         route = guidance.plan(x0, obstacles)
@@ -330,6 +333,7 @@ def _no_route_flight(scenario, cfg, plant_cfg, out: Path, guidance: RouteGuidanc
         "steps": 0,
         "solve_time_ms": {},
         "deadline_misses": 0,
+        "late_steps": 0,
         "max_overrun_ms": 0.0,
         "guidance": guidance_summary(guidance, scenario.duration),
         "build_s": build_s,

@@ -87,15 +87,17 @@ def deadline_metrics(df: pd.DataFrame, ts: float) -> dict:
 
     A step's controller time is its ``solve_ms`` plus its ``guidance_ms`` where that column is recorded
     (NaN counts as 0).  ``deadline_misses``: the steps whose controller time exceeded the sampling period
-    ``ts`` (s); ``max_overrun_ms``: the largest ``max(time - ts * 1000, 0)``, ms (0 without steps).
+    ``ts`` (s); ``max_overrun_ms``: the largest ``max(time - ts * 1000, 0)``, ms (0 without steps);
+    ``late_steps``: the steps the real-time mode (``mpc.realtime``) flew on the stored plan's input.
     """
     if not len(df):
-        return {"deadline_misses": 0, "max_overrun_ms": 0.0}
+        return {"deadline_misses": 0, "max_overrun_ms": 0.0, "late_steps": 0}
+    late = int(df["late"].fillna(False).astype(bool).sum()) if "late" in df else 0
     ms = np.nan_to_num(pd.to_numeric(df["solve_ms"], errors="coerce").to_numpy(dtype=float), nan=0.0)
     if "guidance_ms" in df:
         ms = ms + np.nan_to_num(pd.to_numeric(df["guidance_ms"], errors="coerce").to_numpy(dtype=float), nan=0.0)
     over = ms - ts * 1e3
-    return {"deadline_misses": int((over > 0).sum()), "max_overrun_ms": float(max(over.max(), 0.0))}
+    return {"deadline_misses": int((over > 0).sum()), "max_overrun_ms": float(max(over.max(), 0.0)), "late_steps": late}
 
 
 def outcome(
