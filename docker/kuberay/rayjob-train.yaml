@@ -16,7 +16,7 @@ spec:
   # Runs on the head in the image's working directory /app (jobs/, experiments/ and vk/ are there).
   # --dataset: the folder rayjob-generate.yaml wrote on the PVC (/app/data/vboc/paper-<config hash>; its last
   # log line names it). The driver reads it on the head and hands the splits to the trials.
-  entrypoint: python jobs/train.py --config experiments/train/paper.yaml --dataset /app/data/vboc/paper-1fd572141ada
+  entrypoint: python jobs/train.py --config experiments/train/paper.yaml --dataset /app/data/vboc/paper-bd0de89765c7
   # Delete the Ray cluster ttlSecondsAfterFinished seconds after the job ends (succeeded or failed); the runs
   # stay in MLflow. Re-applying the RayJob after a failure resumes: trials with a finished run are skipped.
   shutdownAfterJobFinishes: true

@@ -166,7 +166,7 @@ def test_a_cached_library_that_does_not_load_is_compiled_again(tmp_path, monkeyp
     with pytest.warns(UserWarning, match="could not compile the VBOC NLP"):
         solver = VbocSolver(PLATFORM, JIT)
     assert len(compiles) == 2  # the cached file did not load: compiled again, once
-    assert solver.library is None and "vboc_nlp-" in solver.compile_error
+    assert solver.library is None and any(f"vboc_{n}-" in solver.compile_error for n in ("nlp", "fatrop"))
     assert solver.solve(problems(1)[0]).success
 
 

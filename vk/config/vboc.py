@@ -27,12 +27,18 @@ class VbocOcpConfig(Frozen):
     M = 25 (1.0 s to come to rest), where gamma has converged with the horizon.
     ``jit``: generate the NLP's functions as C, compile them once into the user cache
     (``VK_CACHE``, default ``~/.cache/vk``; keyed by the source) and load them from there.
+    ``solver``: the NLP solver, ``fatrop`` (default: the same NLP laid out stage-wise for
+    its Riccati recursion, 1.5x the labels per core-second of IPOPT compiled, the same
+    gammas; README "VBOC datasets") or ``ipopt`` (MUMPS; the solver of the datasets before
+    it, e.g. the shipped kernel's).  It is part of the dataset's config hash, so a dataset
+    records the solver that made it.
+    ``mu_strategy`` is IPOPT's only.
     """
 
     horizon: Annotated[int, Field(strict=True, ge=2, le=500)] = 25
     dt: Annotated[float, Field(strict=True, gt=0, le=1.0)] = 0.04
     substeps: Annotated[int, Field(strict=True, ge=1, le=100)] = 2
-    solver: Literal["ipopt"] = "ipopt"
+    solver: Literal["ipopt", "fatrop"] = "fatrop"
     tol: Annotated[float, Field(strict=True, gt=0, lt=1)] = 1e-6
     max_iter: Annotated[int, Field(strict=True, ge=1)] = 500
     retries: Annotated[int, Field(strict=True, ge=0, le=10)] = 2

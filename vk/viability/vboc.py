@@ -14,10 +14,19 @@ Writing nu_0 = gamma d with gamma >= 0 is the paper's (I - d d') nu_0 = 0,
 d' nu_0 >= 0 with d' nu_0 maximised, written without the redundant equality.
 
 The NLP is built once, with (eta0, d, b) as parameters, and reused.  Inputs are
-scaled to u / u_max in [0, 1] inside the solver.  With ``ocp.jit`` the NLP's functions
-(the oracle and every derivative IPOPT calls) are generated as C, compiled once into the
-user cache (``vk.files.cache_dir``, keyed by the source, compiler and flags) and loaded
-from there: only the first build on a machine pays the compile.
+scaled to u / u_max in [0, 1] inside the solver.  ``ocp.solver`` picks the NLP solver:
+IPOPT (MUMPS), with the variables as w = [gamma, x_1..x_M, u_0..u_{M-1}], or fatrop
+(shipped in the CasADi wheel), which needs the variables stage-wise,
+[gamma, u_0, x_1, u_1, ..., x_{M-1}, u_{M-1}, x_M] (stage 0's state is gamma, the last
+stage has no input), the constraints stage by stage (x_{k+1} - F(x_k, u_k) = 0, then the
+stage's own), and x_M = x_{M-1} written as the stage M-1 constraint F(x_{M-1}, u_{M-1})
+- x_{M-1} = 0 (the same set, given the dynamics).  Starts, bounds and solutions stay in
+IPOPT's order for both (one permutation inside :meth:`VbocSolver.solve`).  The default,
+fatrop, gives 1.5x IPOPT's labels per core-second compiled, with the same gammas
+(README "VBOC datasets").  With ``ocp.jit`` the NLP's functions (the oracle and every
+derivative the solver calls) are generated as C, compiled once into the user cache
+(``vk.files.cache_dir``, keyed by the source, compiler and flags) and loaded from there:
+only the first build on a machine pays the compile.
 """
 
 from __future__ import annotations
@@ -53,7 +62,8 @@ __all__ = [
 ]
 
 NU = 6
-SUCCESS = ("Solve_Succeeded",)
+SUCCESS = ("Solve_Succeeded",)  # the status of a label, from either solver (fatrop's success is written so too)
+SOLVERS = ("ipopt", "fatrop")  # the values of ``VbocOcpConfig.solver``
 
 # The 15 kernel inputs, in the order of VbocProblem.vector: the public column names every tool reads.
 INPUT_COLUMNS = [f"eta_{i}" for i in range(3)] + [f"d_{i}" for i in range(6)] + [f"b_{i}" for i in range(6)]
@@ -138,19 +148,37 @@ class VbocSolver:
         self.model = hexarotor_model(platform)
         M = ocp.horizon
 
+        if ocp.solver not in SOLVERS:
+            raise ValueError(f"ocp.solver must be one of {', '.join(SOLVERS)}, got {ocp.solver!r}")
         step = discretize(self.model, ocp.dt, ocp.substeps, normalised=True, unrolled=True, name="step", io_names=False)
-        X = ca.MX.sym("X", NX, M)  # x_1 .. x_M
-        U = ca.MX.sym("U", NU, M)  # u_0 .. u_{M-1}, scaled by u_max
         gamma = ca.MX.sym("gamma")
         P = ca.MX.sym("P", 15)  # eta0, d, b
         x0 = ca.vertcat(ca.MX.zeros(3), P[0:3], gamma * P[3:9])
+        self._order: np.ndarray | None = None  # fatrop's variables, as indices into IPOPT's w
+        if ocp.solver == "fatrop":
+            Xs = [ca.MX.sym(f"x_{k + 1}", NX) for k in range(M)]
+            Us = [ca.MX.sym(f"u_{k}", NU) for k in range(M)]
+            X, U = ca.horzcat(*Xs), ca.horzcat(*Us)
+        else:
+            X = ca.MX.sym("X", NX, M)  # x_1 .. x_M
+            U = ca.MX.sym("U", NU, M)  # u_0 .. u_{M-1}, scaled by u_max
         Xin = ca.horzcat(x0, X[:, : M - 1])
         Xnext = step.map(M, "serial")(Xin, U)
-        g = ca.vertcat(ca.vec(X - Xnext), X[:, M - 1] - X[:, M - 2])  # dynamics; x_M = x_{M-1}
-        w = ca.veccat(gamma, X, U)
-        opts = ipopt_options(ocp.tol, ocp.max_iter, mu_strategy=ocp.mu_strategy)
         t0 = time.perf_counter()
-        self._nlp = ca.nlpsol("vboc", "ipopt", {"x": w, "p": P, "f": -gamma, "g": g}, opts)
+        if ocp.solver == "fatrop":
+            # stage-wise: [gamma, u_0, x_1, u_1, ..., u_{M-1}, x_M]; the rows x_{k+1} - F(x_k, u_k) in order,
+            # then stage M-1's own, F(x_{M-1}, u_{M-1}) - x_{M-1} (= x_M - x_{M-1} given the dynamics).
+            w = ca.vertcat(gamma, *[v for k in range(M) for v in (Us[k], Xs[k])])
+            g = ca.vertcat(ca.vec(X - Xnext), Xnext[:, M - 1] - X[:, M - 2])
+            opts = self._fatrop_options(g.numel())
+            xi = 1 + np.arange(NX * M).reshape(M, NX)
+            ui = 1 + NX * M + np.arange(NU * M).reshape(M, NU)
+            self._order = np.concatenate([[0], *[np.concatenate([ui[k], xi[k]]) for k in range(M)]])
+        else:
+            g = ca.vertcat(ca.vec(X - Xnext), X[:, M - 1] - X[:, M - 2])  # dynamics; x_M = x_{M-1}
+            w = ca.veccat(gamma, X, U)
+            opts = ipopt_options(ocp.tol, ocp.max_iter, mu_strategy=ocp.mu_strategy)
+        self._nlp = ca.nlpsol("vboc", ocp.solver, {"x": w, "p": P, "f": -gamma, "g": g}, opts)
         self.library: Path | None = None  # the compiled NLP in use (None: CasADi's VM)
         self.cache_hit = False  # the library came from the cache (no compile in this build)
         self.compile_error: str | None = None  # why ``ocp.jit`` fell back to the VM
@@ -169,6 +197,20 @@ class VbocSolver:
         lbw[ui], ubw[ui] = 0.0, 1.0
         self._lbw, self._ubw = lbw, ubw
 
+    def _fatrop_options(self, ng: int) -> dict:
+        """fatrop with the stage structure given (manual): N = M stages; stage 0's state is gamma."""
+        M, ocp = self.ocp.horizon, self.ocp
+        return {
+            "structure_detection": "manual",
+            "N": M,
+            "nx": [1] + [NX] * M,
+            "nu": [NU] * M + [0],
+            "ng": [0] * (M - 1) + [NX, 0],  # x_M = x_{M-1}, as a constraint of stage M-1
+            "equality": [True] * ng,
+            "print_time": False,
+            "fatrop": {"print_level": 0, "tol": ocp.tol, "max_iter": ocp.max_iter},
+        }
+
     def _load_compiled(self, opts: dict) -> None:
         """Swap in the NLP compiled from its generated C (from the cache, else compiled now).
 
@@ -178,13 +220,13 @@ class VbocSolver:
         src = nlp_source(self._nlp)
         for force in (False, True):
             try:
-                so, hit = compile_library(src, "vboc_nlp", force=force)
+                so, hit = compile_library(src, "vboc_nlp" if self.ocp.solver == "ipopt" else "vboc_fatrop", force=force)
             except (OSError, subprocess.CalledProcessError) as exc:
                 stderr = getattr(exc, "stderr", None)
                 self.compile_error = stderr.decode(errors="replace").strip()[:300] if stderr else str(exc)
                 break
             try:
-                self._nlp = ca.nlpsol("vboc", "ipopt", str(so), opts)
+                self._nlp = ca.nlpsol("vboc", self.ocp.solver, str(so), opts)
             except RuntimeError as exc:
                 self.compile_error = f"{so}: {str(exc).strip().splitlines()[-1]}"
                 if hit:
@@ -231,6 +273,24 @@ class VbocSolver:
             gamma = float(rng.uniform(0.05, 1.0))
         return np.concatenate([[gamma], X.ravel(), U.ravel()])
 
+    def _call(self, w0: np.ndarray, p: np.ndarray, lbw: np.ndarray, ubw: np.ndarray) -> np.ndarray:
+        """One solver call, with w0, bounds and the solution in IPOPT's order (fatrop's permuted in and out)."""
+        order = self._order
+        if order is None:
+            return np.asarray(self._nlp(x0=w0, p=p, lbx=lbw, ubx=ubw, lbg=0.0, ubg=0.0)["x"]).ravel()
+        sol = self._nlp(x0=w0[order], p=p, lbx=lbw[order], ubx=ubw[order], lbg=0.0, ubg=0.0)
+        w = np.empty(self._nw)
+        w[order] = np.asarray(sol["x"]).ravel()
+        return w
+
+    def _status(self, stats: dict) -> str:
+        """IPOPT's return status; fatrop's success as IPOPT's ``Solve_Succeeded``, else ``fatrop_<unified status>``."""
+        if self._order is None:
+            return stats["return_status"]
+        if stats.get("success"):
+            return SUCCESS[0]
+        return f"fatrop_{stats.get('unified_return_status', stats.get('return_status'))}"
+
     def solve(
         self,
         problem: VbocProblem,
@@ -252,11 +312,10 @@ class VbocSolver:
         while True:
             attempts += 1
             t0 = time.perf_counter()
-            sol = self._nlp(x0=np.clip(start, lbw, ubw), p=p, lbx=lbw, ubx=ubw, lbg=0.0, ubg=0.0)
+            w = self._call(np.clip(start, lbw, ubw), p, lbw, ubw)
             total += time.perf_counter() - t0
             stats = self._nlp.stats()
-            status = stats["return_status"]
-            w = np.asarray(sol["x"]).ravel()
+            status = self._status(stats)
             ok = status in SUCCESS
             if ok and fixed_gamma is None and w[0] >= self.ocp.gamma_max * (1 - 1e-6):
                 ok, status = False, "gamma_at_bound"
@@ -266,7 +325,7 @@ class VbocSolver:
             start = self.initial_guess(problem, 0.5 * attempts, np.random.default_rng([*key, attempts]))
         M = self.ocp.horizon
         X = np.vstack([np.concatenate([np.zeros(3), problem.eta0, w[0] * problem.d]), w[1 : 1 + NX * M].reshape(M, NX)])
-        U = np.clip(w[1 + NX * M :].reshape(M, NU), 0.0, 1.0) * self.platform.u_max  # IPOPT may overshoot ~1e-9
+        U = np.clip(w[1 + NX * M :].reshape(M, NU), 0.0, 1.0) * self.platform.u_max  # the solver may overshoot ~1e-9
         return VbocResult(
             gamma=float(w[0]) if ok else float("nan"),
             success=ok,

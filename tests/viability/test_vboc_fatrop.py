@@ -1,0 +1,92 @@
+"""The VBOC NLP solved by fatrop (``ocp.solver: fatrop``, the default) and by IPOPT: the same labels."""
+
+import json
+
+import numpy as np
+import pytest
+from pydantic import ValidationError
+
+from vk.config import PlatformConfig, VbocDatasetConfig, VbocOcpConfig, VbocSamplingConfig
+from vk.viability.vboc import VbocSolver, replay, roll_pitch_range, sample_problem, slice_problems
+
+PLATFORM = PlatformConfig()
+R = PLATFORM.safety_radius
+OCP = VbocOcpConfig(horizon=12, dt=0.04, substeps=2, jit=False, solver="ipopt")
+FATROP = OCP.model_copy(update={"solver": "fatrop"})
+
+
+@pytest.fixture(scope="module")
+def solvers():
+    return VbocSolver(PLATFORM, OCP), VbocSolver(PLATFORM, FATROP)
+
+
+def problems(n, seed=3):
+    sampling = VbocSamplingConfig()
+    rp = roll_pitch_range(PLATFORM, sampling)
+    return [sample_problem(np.random.default_rng([seed, i]), sampling, R, rp) for i in range(n)]
+
+
+def test_fatrop_gives_ipopts_gamma_within_one_percent(solvers):
+    ipopt, fatrop = solvers
+    _, (along_y, *_) = slice_problems(2.0, R, 3)  # a fixed problem: eta0 = 0, d = +e_y, the vehicle near -y
+    for k, pr in enumerate([along_y, *problems(3)]):
+        a, b = ipopt.solve(pr, key=(k,)), fatrop.solve(pr, key=(k,))
+        assert a.success and b.success, (a.status, b.status)
+        assert b.status == "Solve_Succeeded" and b.iterations > 0
+        assert b.gamma == pytest.approx(a.gamma, rel=1e-2)
+        # the solution in IPOPT's order (the permutation back): x_0 carries gamma d, and it is a certificate
+        assert b.X.shape == a.X.shape and b.U.shape == a.U.shape
+        np.testing.assert_allclose(b.X[0, 6:], b.gamma * pr.d, atol=1e-9)
+        xs = replay(PLATFORM, FATROP, b.X[0], b.U)
+        assert np.all(xs[:, :3] >= pr.b[0::2] + R - 2e-3) and np.all(xs[:, :3] <= pr.b[1::2] - R + 2e-3)
+        assert np.linalg.norm(xs[-1, 6:]) < 5e-3  # at rest
+
+
+def test_fatrop_bounds_and_starts_are_in_ipopts_order(solvers):
+    """A fixed gamma (the bound on w[0]) and a warm start in IPOPT's order reach fatrop's own layout."""
+    ipopt, fatrop = solvers
+    pr = problems(1, seed=5)[0]
+    ref = ipopt.solve(pr)
+    assert not fatrop.solve(pr, fixed_gamma=1.03 * ref.gamma).success
+    assert fatrop.solve(pr, fixed_gamma=0.97 * ref.gamma).success
+    w0 = np.concatenate([[ref.gamma], ref.X[1:].ravel(), ref.U.ravel() / PLATFORM.u_max])
+    warm = fatrop.solve(pr, w0=w0)
+    assert warm.success and warm.gamma == pytest.approx(ref.gamma, rel=1e-3)
+
+
+def test_a_bad_solver_is_refused_naming_the_field():
+    with pytest.raises(ValidationError, match="solver") as info:
+        VbocOcpConfig(solver="snopt")
+    assert "'ipopt' or 'fatrop'" in str(info.value)
+    with pytest.raises(ValidationError) as info:
+        VbocDatasetConfig.model_validate({"name": "x", "problems": 1, "ocp": {"solver": "acados"}})
+    assert [e["loc"] for e in info.value.errors()] == [("ocp", "solver")]
+
+
+def test_the_compiled_ipopt_nlp_still_loads_and_agrees_with_fatrop(tmp_path, monkeypatch):
+    """IPOPT stays selectable, compiled too (test_vboc.py compiles the default, fatrop)."""
+    monkeypatch.setenv("VK_CACHE", str(tmp_path))
+    jit = OCP.model_copy(update={"horizon": 4, "dt": 0.1, "substeps": 1, "jit": True})
+    compiled = VbocSolver(PLATFORM, jit)
+    assert compiled.library is not None and compiled.library.name.startswith("vboc_nlp-")  # IPOPT's old cache name
+    fatrop = VbocSolver(PLATFORM, jit.model_copy(update={"jit": False, "solver": "fatrop"}))
+    for k, pr in enumerate(problems(2)):
+        a, b = compiled.solve(pr, key=(k,)), fatrop.solve(pr, key=(k,))
+        assert a.success and b.success
+        assert b.gamma == pytest.approx(a.gamma, rel=1e-2)
+
+
+def test_the_dataset_records_its_solver(ray_session, tmp_path):
+    from vk.service.datasets import config_hash, load_dataset
+    from vk.service.generate import generate
+
+    base = {"name": "solver", "problems": 2, "shard_size": 2, "root": str(tmp_path), "workers": 1}
+    cfg = VbocDatasetConfig.model_validate(base | {"ocp": FATROP.model_copy(update={"horizon": 6}).model_dump()})
+    manifest = generate(cfg, progress=lambda _: None)
+    assert manifest["complete"]
+    assert manifest["config"]["ocp"]["solver"] == "fatrop"
+    stored = json.loads((tmp_path / f"solver-{config_hash(cfg)}" / "config.json").read_text())
+    assert stored["ocp"]["solver"] == "fatrop"
+    assert len(load_dataset(manifest["path"])) == 2  # both labelled
+    other = cfg.model_copy(update={"ocp": cfg.ocp.model_copy(update={"solver": "ipopt"})})
+    assert config_hash(other) != config_hash(cfg)  # another solver, another dataset
