@@ -190,3 +190,23 @@ def test_abort_ocp_keeps_the_margin_and_relaxes_a_face_only_where_it_starts(setu
     assert plan.success
     P = plan.X[:, :3]
     assert np.all(P[:, 0] <= x0[0] + tol) and np.all(P <= e.hi + tol) and np.all(P >= inner.lo - tol)
+
+
+def test_abort_from_the_margin_face_moving_outward_uses_the_band_instead_of_failing(setup):
+    """The MPC may plan its terminal state onto the face of the box eroded by r + margin with an outward
+    velocity (the kernel's box is the one eroded by r): the abort OCP stops within the band, never past the
+    box eroded by r, and keeps the margin on the other faces."""
+    scenario, cfg, mpc, _ = setup
+    ocp, r, m, tol = SafeAbort(mpc, cfg.abort).abort_ocp, scenario.platform.safety_radius, cfg.box_margin, 1e-6
+    box = Box(np.array([-1.25, -2.0, -1.7]), np.array([1.75, 2.0, 2.3]))
+    inner, outer = box.eroded(r + m), box.eroded(r)
+    x0 = np.zeros(12)
+    x0[:3] = [inner.hi[0], 0.0, inner.hi[2]]  # on two margin faces
+    x0[6], x0[8] = 0.08, 0.02  # moving out through both
+    plan = ocp.solve(x0, box)
+    assert plan.success, plan.status
+    P = plan.X[:, :3]
+    assert np.all(P <= outer.hi + tol) and np.all(P >= outer.lo - tol)
+    assert P[:, 0].max() > inner.hi[0] + 1e-4  # it did need the band
+    assert np.all(P[:, 1] >= inner.lo[1] - tol) and np.all(P[:, 1] <= inner.hi[1] + tol)  # the margin elsewhere
+    assert np.linalg.norm(plan.X[-1, 6:12]) < 1e-3  # at rest

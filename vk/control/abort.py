@@ -72,17 +72,24 @@ class AbortOcp:
     """min sum ||x_k - x_s||_Q^2 + ||u_k - u_h||_R^2  s.t. dynamics, box, attitude, inputs, x_M = x_{M-1}.
 
     x_s is rest at the start position with level attitude and the start yaw, u_h the level
-    hover input; the box is the greedy box eroded by r + ``box_margin`` (the MPC's margin; a face
-    whose margin band holds the start position relaxes to it, see :meth:`position_bounds`).
+    hover input.  Positions keep to the greedy box eroded by r + ``box_margin`` (the MPC's margin;
+    a face whose margin band holds the start position relaxes to it, see :meth:`position_bounds`)
+    as a soft constraint with an exact (l1 + quadratic) penalty on slacks, inside the hard box
+    eroded by r.  The margin is kept whenever that is possible; where the stored plan's terminal
+    state sits on the margin face moving outward (the kernel's box is the one eroded by r, so the
+    MPC may plan to there), the stop uses the band instead of making the OCP infeasible.
     IPOPT (exact), built once.
     """
+
+    SOFT_L1, SOFT_L2 = 1e4, 1e6  # the margin's penalty per metre (exact: above the bounds' multipliers)
 
     def __init__(self, problem: OcpProblem, cfg: AbortConfig):
         self.problem, self.cfg = problem, cfg
         M = self.M = cfg.horizon
         F = stage_function(problem.model, problem.ts, problem.substeps)
         X, U = ca.SX.sym("X", NX, M + 1), ca.SX.sym("U", NU, M)
-        ref = ca.SX.sym("ref", NX)
+        S = ca.SX.sym("S", 6, M)  # slacks of the soft margin faces at x_1..x_M: lo x, y, z then hi x, y, z
+        ref, soft_lo, soft_hi = ca.SX.sym("ref", NX), ca.SX.sym("soft_lo", 3), ca.SX.sym("soft_hi", 3)
         self._uh = hover_input(problem.model) / problem.model.u_max
         Q, R = ca.DM(problem.q), ca.DM(problem.input_weight)
         f = 0
@@ -92,11 +99,16 @@ class AbortOcp:
             if k < M:
                 du = U[:, k] - self._uh
                 f += ca.dot(R * du, du)
+        f += self.SOFT_L1 * ca.sum1(ca.vec(S)) + self.SOFT_L2 * ca.sumsqr(S)
         gaps = F.map(M, "serial")(X[:, :M], U) - X[:, 1:]
-        g = ca.vertcat(ca.vec(gaps), X[:, M] - X[:, M - 1])
-        w = ca.veccat(X, U)
+        P = X[0:3, 1:]
+        soft = ca.vertcat(soft_lo - P - S[0:3, :], P - soft_hi - S[3:6, :])  # <= 0
+        g = ca.vertcat(ca.vec(gaps), X[:, M] - X[:, M - 1], ca.vec(soft))
+        w = ca.veccat(X, U, S)
         opts = ipopt_options(cfg.tol, cfg.max_iter)
-        self._nlp = ca.nlpsol("abort", "ipopt", {"x": w, "p": ref, "f": f, "g": g}, opts)
+        p = ca.vertcat(ref, soft_lo, soft_hi)
+        self._nlp = ca.nlpsol("abort", "ipopt", {"x": w, "p": p, "f": f, "g": g}, opts)
+        self._ng_eq = gaps.numel() + NX
         self._ng = g.numel()
 
     def position_bounds(self, x0: np.ndarray, box: Box) -> tuple[np.ndarray, np.ndarray]:
@@ -113,27 +125,39 @@ class AbortOcp:
         p0 = np.asarray(x0, dtype=float)[:3]
         return np.minimum(inner.lo, np.maximum(p0, outer.lo)), np.maximum(inner.hi, np.minimum(p0, outer.hi))
 
+    def hard_position_bounds(self, x0: np.ndarray, box: Box) -> tuple[np.ndarray, np.ndarray]:
+        """The hard position bounds on x_1..x_M: the box eroded by r (widened to the start if it is outside)."""
+        outer = box.eroded(self.problem.radius)
+        p0 = np.asarray(x0, dtype=float)[:3]
+        return np.minimum(outer.lo, p0), np.maximum(outer.hi, p0)
+
     def solve(self, x0: np.ndarray, box: Box) -> AbortPlan:
         pb, M = self.problem, self.M
-        nX = NX * (M + 1)
-        lb, ub = np.full(nX + NU * M, -np.inf), np.full(nX + NU * M, np.inf)
+        nX, nU = NX * (M + 1), NU * M
+        lb, ub = np.full(nX + nU + 6 * M, -np.inf), np.full(nX + nU + 6 * M, np.inf)
         Xi = np.arange(nX).reshape(M + 1, NX)
-        lo, hi = self.position_bounds(x0, box)
-        lb[Xi[1:, 0:3]], ub[Xi[1:, 0:3]] = lo, hi
+        lo, hi = self.position_bounds(x0, box)  # soft: the margin
+        hard_lo, hard_hi = self.hard_position_bounds(x0, box)
+        lb[Xi[1:, 0:3]], ub[Xi[1:, 0:3]] = hard_lo, hard_hi
         lb[Xi[1:, 3:5]], ub[Xi[1:, 3:5]] = -pb.attitude_max, pb.attitude_max
         lb[Xi[0]], ub[Xi[0]] = x0, x0
-        lb[nX:], ub[nX:] = 0.0, 1.0
+        lb[nX : nX + nU], ub[nX : nX + nU] = 0.0, 1.0
+        lb[nX + nU :] = 0.0  # slacks
         ref = np.zeros(NX)
         ref[0:3], ref[5] = x0[0:3], x0[5]
-        guess = np.concatenate([np.tile(np.concatenate([x0[:6], np.zeros(6)]), M + 1), np.tile(self._uh, M)])
+        guess = np.concatenate(
+            [np.tile(np.concatenate([x0[:6], np.zeros(6)]), M + 1), np.tile(self._uh, M), np.zeros(6 * M)]
+        )
         guess[:NX] = x0
+        lbg, ubg = np.zeros(self._ng), np.zeros(self._ng)
+        lbg[self._ng_eq :] = -np.inf
         t0 = time.perf_counter()
-        sol = self._nlp(x0=guess, p=ref, lbx=lb, ubx=ub, lbg=np.zeros(self._ng), ubg=np.zeros(self._ng))
+        sol = self._nlp(x0=guess, p=np.concatenate([ref, lo, hi]), lbx=lb, ubx=ub, lbg=lbg, ubg=ubg)
         ms = (time.perf_counter() - t0) * 1e3
         st = self._nlp.stats()
         w = np.asarray(sol["x"]).ravel()
         X = w[:nX].reshape(M + 1, NX)
-        U = np.clip(w[nX:].reshape(M, NU), 0.0, 1.0) * pb.model.u_max
+        U = np.clip(w[nX : nX + nU].reshape(M, NU), 0.0, 1.0) * pb.model.u_max
         return AbortPlan(X, U, box, bool(st["success"]), str(st["return_status"]), ms)
 
 
