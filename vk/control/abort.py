@@ -13,8 +13,8 @@ Modes and transitions, one control step at a time (N = MPC horizon):
   period carries its ~100 ms, and logged (``abort_ms``) at the step it is ready.
 * ``abort``: c reached N, so the vehicle is at (about) x*_N: the abort plan is played, input by
   input, for M steps.  It solves the abort OCP: from x*_N, stay in the stored plan's box
-  (eroded by r + ``box_margin``, as the MPC keeps it), end
-  at rest (x_M = x_{M-1}).  The MPC is not solved again.
+  (eroded by r + ``box_margin``, as the MPC keeps it, wherever possible: the margin is a soft
+  constraint inside the hard box eroded by r), end at rest (x_M = x_{M-1}).  The MPC is not solved again.
 * ``hold``: the abort plan has ended; its last input (an equilibrium input, since
   x_M = x_{M-1}) is held.
 * ``no_plan``: infeasible before any feasible solve: there is nothing safe to play, and the
