@@ -11,6 +11,7 @@ $(BIN)/.installed: pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
 	$(BIN)/python -m pip install -q -e ".[dev]"
+	$(BIN)/vk setup hpipm || echo "warning: no AVX2 HPIPM build; the MPC's QP uses CasADi's generic one"
 	touch $@
 
 install: $(BIN)/.installed
