@@ -270,7 +270,7 @@ def bench_mpc(
     x0[:3] = scenario.start
     plant = Plant(scenario.platform, PlantConfig(), cfg.ts, x0)
     steps = round(scenario.duration / cfg.ts)
-    ms, phases, base, modes = [], [], [], []
+    ms, phases, base, modes, qp_iters = [], [], [], [], []
     guess: list[np.ndarray] = []
     warm: list[np.ndarray] = []
     peer_steps: list = []
@@ -286,7 +286,12 @@ def bench_mpc(
         modes.append(info.mode)
         if info.mode in ("nominal", "backup"):
             ms.append(info.solve_ms)
-            phases.append(info.timings)
+            parts = dict(info.timings)
+            parts["other"] = max(info.solve_ms - sum(parts.values()), 0.0)  # glue, warm start, bounds, plan
+            phases.append(parts)
+            q = getattr(mpc.solver, "_ocp", None)
+            if q is not None:
+                qp_iters.append(int(q.out[1]))
         if peer and info.mode == "nominal" and info.verdict == "feasible" and info.box is not None:
             box = info.box
             peer_steps.append(PeerStep(rec.x, box.lo, box.hi, warm[0], rec.u / mpc.u_max, info.solve_ms))
@@ -312,6 +317,12 @@ def bench_mpc(
         "min_ms": float(ms_a.min()),
         "prepare_ms": prepare_ms,
         "breakdown_median_ms": breakdown,
+        "p99_over_median": float(np.percentile(ms_a, 99)) / med,
+        "horizon": cfg.horizon,
+        "qp_solver": mpc.solver.qp_solver,
+        "hpipm_build": mpc.solver.hpipm_build,
+        "qp_iterations_median": float(np.median(qp_iters)) if qp_iters else float("nan"),
+        "qp_iterations_max": int(max(qp_iters)) if qp_iters else None,
         "baseline": "IPOPT, exact Hessian, same OCP, warm-started",
         "baseline_steps": len(base_a),
         "baseline_converged": int(base_ok),
@@ -432,7 +443,11 @@ def _cmd_bench_mpc(args: argparse.Namespace) -> int:
             f"max {report['max_ms']:.2f}; IPOPT on {report['baseline_steps']} of the same steps: median "
             f"{report['baseline_median_ms']:.1f} ms -> speedup {report['speedup']:.0f}x"
         )
-        print("median per phase (ms): " + ", ".join(f"{k} {v:.2f}" for k, v in report["breakdown_median_ms"].items()))
+        print(
+            f"N = {report['horizon']}, QP: {report['qp_solver']} on the {report['hpipm_build']} HPIPM build, "
+            f"interior-point iterations median {report['qp_iterations_median']:.0f}, max {report['qp_iterations_max']}"
+        )
+        print("median per part (ms): " + ", ".join(f"{k} {v:.3f}" for k, v in report["breakdown_median_ms"].items()))
         if "peer_median_ms" in report:
             print(
                 f"acados peer on {report['peer_steps']} of the same steps: median {report['peer_median_ms']:.2f} ms, "
