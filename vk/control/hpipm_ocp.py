@@ -77,6 +77,7 @@ _SRC = r"""
     X(d_ocp_qp_ipm_arg_create) \
     X(d_ocp_qp_ipm_arg_set_default) \
     X(d_ocp_qp_ipm_arg_set_iter_max) \
+    X(d_ocp_qp_ipm_arg_set) \
     X(d_ocp_qp_ipm_ws_memsize) \
     X(d_ocp_qp_ipm_ws_create) \
     X(d_ocp_qp_set_Q) \
@@ -220,6 +221,16 @@ void vkq_set_hessian(vkq *s) {
             for (int i = 0; i < NU; i++) R[i * NU + i] = h[NX + i];
             p_d_ocp_qp_set_R(k, R, &s->qp);
         }
+    }
+}
+
+/* an HPIPM IPM option by name ("mu0", "tol_comp", "tol_stat", ..., "warm_start"): doubles, or ints for flags */
+void vkq_set_arg(vkq *s, char *field, double value) {
+    if (!strcmp(field, "warm_start") || !strcmp(field, "pred_corr") || !strcmp(field, "cond_pred_corr")) {
+        int v = (int) value;
+        p_d_ocp_qp_ipm_arg_set(field, &v, &s->arg);
+    } else {
+        p_d_ocp_qp_ipm_arg_set(field, &value, &s->arg);
     }
 }
 
@@ -394,6 +405,8 @@ def _library(build: HpipmBuild) -> ctypes.CDLL:
     dll.vkq_register.argtypes = [p] * 13
     dll.vkq_set_hessian.restype = None
     dll.vkq_set_hessian.argtypes = [p]
+    dll.vkq_set_arg.restype = None
+    dll.vkq_set_arg.argtypes = [p, ctypes.c_char_p, ctypes.c_double]
     dll.vkq_solve.restype = i
     dll.vkq_solve.argtypes = [p]
     dll.vkq_free.restype = None
@@ -493,6 +506,11 @@ class HpipmOcpQp:
         dll.vkq_register(self._h, *(self.arrays[n].ctypes.data for n in shapes))
         self._solve = dll.vkq_solve
         self._set_hessian = dll.vkq_set_hessian
+
+    def set_option(self, name: str, value: float) -> None:
+        """One of HPIPM's interior-point options by name (``mu0``, ``tol_stat``, ``tol_eq``, ``tol_ineq``,
+        ``tol_comp``, ``warm_start``, ...), on top of the mode's defaults."""
+        self._dll.vkq_set_arg(self._h, name.encode(), float(value))
 
     def set_hessian(self) -> None:
         """Copy the Hessian diagonal ``H`` into HPIPM's stage blocks (after ``H`` changed)."""
