@@ -224,9 +224,14 @@ void vkq_set_hessian(vkq *s) {
     }
 }
 
-/* an HPIPM IPM option by name ("mu0", "tol_comp", "tol_stat", ..., "warm_start"): doubles, or ints for flags */
+/* an HPIPM IPM option by name ("mu0", "tol_comp", ..., "iter_max"): a double, or an int where HPIPM takes one */
 void vkq_set_arg(vkq *s, char *field, double value) {
-    if (!strcmp(field, "warm_start") || !strcmp(field, "pred_corr") || !strcmp(field, "cond_pred_corr")) {
+    static const char *ints[] = {"iter_max", "stat_max", "warm_start", "pred_corr", "cond_pred_corr", "ric_alg",
+                                 "comp_dual_sol_eq", "comp_res_exit", "comp_res_pred", "split_step",
+                                 "var_init_scheme", "t_lam_min", "t0_init", "update_fact_exit", "abs_form", NULL};
+    int is_int = 0;
+    for (int i = 0; ints[i]; i++) is_int |= !strcmp(field, ints[i]);
+    if (is_int) {
         int v = (int) value;
         p_d_ocp_qp_ipm_arg_set(field, &v, &s->arg);
     } else {
