@@ -110,7 +110,10 @@ class OcpProblem:
             raise ValueError(f"target must be a pose (6) or a state (12), got shape {target.shape}")
         x_ref = np.zeros(NX)
         x_ref[: target.size] = target
-        return dataclasses.replace(self, x_ref=x_ref)
+        new = dataclasses.replace(self, x_ref=x_ref)
+        if "_bounds_cache" in self.__dict__:  # the static bounds do not depend on the reference
+            object.__setattr__(new, "_bounds_cache", self.__dict__["_bounds_cache"])
+        return new
 
     # --- layout of w ----------------------------------------------------------------------
 
@@ -156,22 +159,33 @@ class OcpProblem:
         A face whose margin band already holds the vehicle is relaxed to the vehicle's position
         (never past the box eroded by r).
         """
-        lb, ub = np.full(self.nw, -inf), np.full(self.nw, inf)
-        xi, ui = self.x_index(), self.u_index()
-        lb[ui], ub[ui] = 0.0, 1.0
-        lb[xi[1:, 3:5]], ub[xi[1:, 3:5]] = -self.attitude_max, self.attitude_max
+        lb, ub = self._static_bounds(inf)
+        xi = self.x_index()
         # positions in the box eroded by r + margin; where the vehicle already is inside the margin
         # band (pushed there by a disturbance), the bound on that face relaxes to where it is, never
         # beyond the box eroded by r: the QP stays feasible and the MPC keeps closed-loop control
-        inner, outer = box.eroded(self.radius + self.margin), box.eroded(self.radius)
+        # (the arithmetic of Box.eroded on the raw corners: no Box objects in the MPC's step)
+        r, rm = self.radius, self.radius + self.margin
         p0 = np.asarray(x0, dtype=float)[:3]
-        lo = np.minimum(inner.lo, np.maximum(p0, outer.lo))
-        hi = np.maximum(inner.hi, np.minimum(p0, outer.hi))
+        lo = np.minimum(box.lo + rm, np.maximum(p0, box.lo + r))
+        hi = np.maximum(box.hi - rm, np.minimum(p0, box.hi - r))
         lb[xi[1:, 0:3]], ub[xi[1:, 0:3]] = lo, hi
-        if self.terminal == "equilibrium":
-            lb[xi[-1, 6:12]], ub[xi[-1, 6:12]] = -self.rest_band, self.rest_band
         lb[xi[0]], ub[xi[0]] = x0, x0
         return lb, ub
+
+    def _static_bounds(self, inf: float) -> tuple[np.ndarray, np.ndarray]:
+        """Copies of the bounds that do not depend on the state or the box (inputs, attitude, rest band)."""
+        cache = self.__dict__.get("_bounds_cache")
+        if cache is None or cache[0] != inf:
+            lb, ub = np.full(self.nw, -inf), np.full(self.nw, inf)
+            xi, ui = self.x_index(), self.u_index()
+            lb[ui], ub[ui] = 0.0, 1.0
+            lb[xi[1:, 3:5]], ub[xi[1:, 3:5]] = -self.attitude_max, self.attitude_max
+            if self.terminal == "equilibrium":
+                lb[xi[-1, 6:12]], ub[xi[-1, 6:12]] = -self.rest_band, self.rest_band
+            cache = (inf, lb, ub)
+            object.__setattr__(self, "_bounds_cache", cache)
+        return cache[1].copy(), cache[2].copy()
 
     def hover_guess(self, x0: np.ndarray) -> np.ndarray:
         """w at rest at x0's pose with the level hover input (the cold start)."""
