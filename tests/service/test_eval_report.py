@@ -278,3 +278,75 @@ def test_report_shows_deadline_misses_per_variant(tmp_path):
             "report.md"
         ].read_text()
     )
+
+
+def _study(horizons=(15, 25), ranges=(None,)) -> pd.DataFrame:
+    """A 2-variant study: cells ``<variant>@N<N>[@R<R>]``; collisions of ``none`` fall with N."""
+    rows = []
+    for n in horizons:
+        for rr in ranges:
+            for v in ("kernel", "none"):
+                name = f"{v}@N{n}" + (f"@R{rr:g}" if rr else "")
+                for i in range(10):
+                    collide = v == "none" and i < (4 if n == horizons[0] else 1)
+                    outcome = "collision" if collide else ("abort-triggered" if i == 9 else "success")
+                    rows.append({
+                        "episode_id": f"clutter-{i}__{name}", "layout": f"clutter-{i}", "family": "clutter",
+                        "variant": name, "terminal": v, "horizon": n, "sensing_range": rr or float("nan"),
+                        "outcome": outcome, "reason": "", "min_clearance_m": -0.01 if collide else 0.01,
+                        "time_to_goal_s": 3.0 if outcome == "success" else math.nan, "final_position_error_m": 0.01,
+                    })  # fmt: skip
+    return pd.DataFrame(rows)
+
+
+def test_study_rates_are_wilson_intervals_per_variant_and_n():
+    from vk.service.eval_report import study_axes, study_rates
+    from vk.simulation.metrics import wilson
+
+    rates = study_rates(_study(), "horizon")
+    assert list(dict.fromkeys(rates["series"])) == ["kernel", "none"]
+    r = rates[(rates["series"] == "none") & (rates["x"] == 15) & (rates["outcome"] == "collision")].iloc[0]
+    assert (r["count"], r["n"], r["rate"]) == (4, 10, 0.4) and (r["lo"], r["hi"]) == wilson(4, 10)
+    assert study_axes(_study()) == ["horizon"]
+    assert study_axes(_study(horizons=(15,))) == []  # one N: no curve
+    assert study_axes(_study(ranges=(2.0, 3.0))) == ["horizon", "sensing_range"]
+    along_r = study_rates(_study(ranges=(2.0, 3.0)), "sensing_range")
+    assert list(dict.fromkeys(along_r["series"])) == ["kernel@N15", "none@N15", "kernel@N25", "none@N25"]
+
+
+def test_plot_rate_curves_has_one_line_and_band_per_variant_in_every_panel(tmp_path):
+    from vk.service.eval_report import CURVE_OUTCOMES, plot_rate_curves
+
+    fig = plot_rate_curves(_study(), "horizon", tmp_path / "c.png")
+    assert (tmp_path / "c.png").read_bytes()[:8] == PNG_MAGIC
+    axes = fig.axes
+    assert [a.get_title() for a in axes] == list(CURVE_OUTCOMES)
+    for ax in axes:
+        assert [line.get_label() for line in ax.get_lines()] == ["kernel", "none"]
+        assert len(ax.collections) == 2  # the Wilson bands
+        assert all(list(line.get_xdata()) == [15, 25] for line in ax.get_lines())
+    collision = dict(zip(["kernel", "none"], [list(li.get_ydata()) for li in axes[0].get_lines()], strict=True))
+    assert collision == {"kernel": [0.0, 0.0], "none": [40.0, 10.0]}
+    plt.close(fig)
+
+
+def test_a_study_report_has_the_curves_and_the_step_time_from_the_bench_record(tmp_path):
+    ep = _study(ranges=(2.0, 3.0))
+    summary = _summary(ep)
+    bench = {"rows": [{"terminal": t, "horizon": n, "median_ms": 1.0 + n / 10, "p99_ms": 2.0 + n / 10}
+                      for t in ("kernel", "none") for n in (15, 25)], "scenario": "paper", "mpc": "paper", "cpus": 2,
+             "load_average_1min_before": 0.1, "created": "2026-12-15T10:00:00Z"}  # fmt: skip
+    files = write_report(tmp_path / "r", ep, summary, {}, tmp_path / "no-steps", r=R, bench=bench)
+    for name in ("rates_vs_horizon.png", "rates_vs_sensing_range.png", "step_time_vs_horizon.png"):
+        assert files[name].read_bytes()[:8] == PNG_MAGIC
+    md = files["report.md"].read_text()
+    assert "## Against MPC horizon N" in md and "## Against sensing range R [m]" in md
+    assert "| none@R2 | 15 | 10 | 4 = 40.0 % [" in md
+    assert "from vk bench mpc (bench.json" in md and "| kernel | 25 | 3.50 | 4.50 | None | no |" in md
+    assert "rates_vs_horizon.png" in files["report.html"].read_text()
+    # without a bench record: the sweep's own solve times, said to be no real-time numbers
+    md = write_report(tmp_path / "s", ep, summary, {}, tmp_path / "no-steps", r=R)["report.md"].read_text()
+    assert "not real-time numbers" in md and "| kernel@R2 | 15 | 4.25 | 17.50 |" in md
+    # a plain evaluation has no study section
+    md = write_report(tmp_path / "p", _episodes(), _summary(_episodes()), {}, tmp_path / "x", r=R)["report.md"]
+    assert "Against" not in md.read_text() and not (tmp_path / "p" / "rates_vs_horizon.png").exists()

@@ -46,6 +46,8 @@ def _eval_config(args: argparse.Namespace):
         options["--terminal"] = ("variants", [{"name": t, "terminal": t} for t in dict.fromkeys(kinds)])
     if args.horizons is not None:
         options["--horizons"] = ("horizons", _horizons(args.horizons))
+    if args.sensing_ranges is not None:
+        options["--sensing-ranges"] = ("sensing_ranges", _ranges(args.sensing_ranges))
     options |= {
         "--model": ("model", args.model),
         "--workers": ("workers", args.workers),
@@ -67,12 +69,65 @@ def _horizons(text: str) -> list[int]:
     return values
 
 
+def _ranges(text: str) -> list[float]:
+    """``--sensing-ranges 1,1.5,2``: a comma-separated list of numbers (m; their range is the config's check)."""
+    try:
+        return [float(t.strip()) for t in text.split(",")]
+    except ValueError:
+        raise UsageError(
+            f"--sensing-ranges: expected a comma-separated list of numbers (m), e.g. 1.5,2,3; got {text!r}"
+        ) from None
+
+
+def bench_study(cfg, progress=print) -> dict:
+    """The MPC step time per (terminal, N) of an evaluation, for its report: ``vk bench mpc`` (the paper's
+    flight, MPC + safe abort, nominal plant, no IPOPT baseline) with the evaluation's MPC preset at each of
+    its horizons (the MPC config's N without ``horizons``), for every terminal kind its variants use."""
+    import os
+    import time
+
+    from vk.cli.bench import bench_mpc
+    from vk.config import load_mpc, load_scenario
+    from vk.service.flight import with_terminal
+    from vk.service.models import load_kernel
+    from vk.service.provenance import code_version
+
+    scenario = load_scenario("paper")
+    base = load_mpc(cfg.mpc)
+    terminals = list(dict.fromkeys(v.terminal for v in cfg.variants))
+    kernel = load_kernel(cfg.model, cfg.mlflow.tracking_uri) if "kernel" in terminals else None
+    rows = []
+    load = os.getloadavg()[0]
+    for n in cfg.horizons or (base.horizon,):
+        for terminal in terminals:
+            mpc = with_terminal(base, terminal).model_copy(update={"horizon": n})
+            t0 = time.perf_counter()
+            r = bench_mpc(scenario, mpc, kernel if terminal == "kernel" else None, baseline_every=10**9)
+            keep = ("steps", "median_ms", "mean_ms", "p99_ms", "max_ms", "min_ms", "prepare_ms", "abort_triggered")
+            rows.append({"terminal": terminal, "horizon": n, **{k: r.get(k) for k in keep}})
+            progress(f"[bench] {terminal} N = {n}: median {r['median_ms']:.2f} ms, p99 {r['p99_ms']:.2f} ms "
+                     f"({time.perf_counter() - t0:.0f} s)")  # fmt: skip
+    return {
+        "what": "vk bench mpc: MPC step time (nominal and backup steps) on the paper flight, per terminal and N",
+        "scenario": scenario.name,
+        "mpc": cfg.mpc,
+        "rows": rows,
+        "cpus": os.cpu_count(),
+        "load_average_1min_before": load,
+        "load_average_1min_after": os.getloadavg()[0],
+        "code_version": code_version(),
+        "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    }
+
+
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from vk.service.evaluate import evaluate
 
     cfg = _eval_config(args)
-    summary = evaluate(cfg, address=args.address, out_dir=args.out, tracking=not args.no_mlflow,
-                       progress=lambda m: print(m, file=sys.stderr, flush=True))  # fmt: skip
+    log = lambda m: print(m, file=sys.stderr, flush=True)  # noqa: E731
+    bench = bench_study(cfg, log) if args.bench else None  # before the sweep: on an idle machine
+    summary = evaluate(cfg, address=args.address, out_dir=args.out, tracking=not args.no_mlflow, progress=log,
+                       bench=bench)  # fmt: skip
     if args.json:
         print(json.dumps({k: v for k, v in summary.items() if k != "config"}, indent=2, default=str))
     else:
@@ -176,6 +231,12 @@ def add_parser(sub) -> None:
     ev.add_argument("--terminal", help="variants, e.g. kernel,equilibrium,none (abort on; default: the config's)")
     ev.add_argument("--horizons", metavar="N,N,...",
                     help="run every variant at each MPC horizon N on the same layouts, e.g. 15,25,40,60")  # fmt: skip
+    ev.add_argument("--sensing-ranges", metavar="R,R,...",
+                    help="run every variant at each sensing range R (m; >= box.half_width) on the same layouts, "
+                         "e.g. 2,3,4")  # fmt: skip
+    ev.add_argument("--bench", action="store_true",
+                    help="before the sweep, time the MPC step (vk bench mpc) at each horizon and terminal; stored as "
+                         "bench.json in the evaluation folder and drawn in the report")  # fmt: skip
     ev.add_argument("--model", metavar="REF", help="kernel reference (default: the config's, else the shipped kernel)")
     address_option(ev)
     workers_option(ev)

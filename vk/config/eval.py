@@ -16,7 +16,7 @@ from vk.config.platform import PlatformConfig, PlatformRef
 from vk.config.scenario import BoxConfig, SuccessConfig
 from vk.config.train import MlflowConfig
 
-__all__ = ["EvalConfig", "LayoutFamilySpec", "VariantSpec"]
+__all__ = ["EvalConfig", "LayoutFamilySpec", "SensingConfig", "VariantSpec", "sensing_problem"]
 
 
 def _relative_file(value: Any, info: ValidationInfo) -> Any:
@@ -33,6 +33,33 @@ class LayoutFamilySpec(Frozen):
     params: dict[str, Any] = {}  # noqa: RUF012 (a pydantic field: copied per instance)
 
 
+class SensingConfig(Frozen):
+    """Range-limited sensing (:mod:`vk.simulation.sensing`): only obstacles that meet the cube p +- ``range``
+    around the vehicle are known to the box and the planner, accumulated as a map while it flies.
+
+    The rule: the box's initial half-width (``box.half_width``) must be at most ``range``, so the box never
+    reaches into space that has not been sensed (:func:`sensing_problem`).
+    """
+
+    range: PosReal
+
+
+def sensing_problem(sensing_range: float | None, half_width: Any, where: str = "sensing.range") -> str | None:
+    """Why ``sensing_range`` breaks the rule (smaller than the largest ``box.half_width``), or None.
+
+    ``where``: the range's field name in the message.  None (everything known) never breaks it.
+    """
+    if sensing_range is None:
+        return None
+    h = max(half_width) if isinstance(half_width, tuple | list) else half_width
+    if float(sensing_range) >= float(h):
+        return None
+    return (
+        f"{where} = {sensing_range:g} m is smaller than box.half_width = {h:g} m: the box would reach into "
+        f"space that has not been sensed; set box.half_width <= {sensing_range:g} or {where} >= {h:g}"
+    )
+
+
 class VariantSpec(Frozen):
     """A controller to evaluate: terminal constraint, abort supervisor on/off, plant (preset or YAML).
 
@@ -40,6 +67,10 @@ class VariantSpec(Frozen):
     ``guidance``: the MPC's reference (``mpc.guidance.kind``, :class:`vk.config.mpc.GuidanceConfig`):
     ``route`` (default: a planned route, :mod:`vk.control.guidance`) or ``none`` (the paper: the goal).
     The planner and guidance parameters are the MPC config's ``guidance`` block.
+    ``sensing``: range-limited sensing (:class:`SensingConfig`); None (default): every obstacle is known.
+    ``position_weight``: aggressiveness, a factor on the MPC cost's position weights ``q[0:3]`` (stage and
+    terminal cost): > 1 pulls harder toward the reference, so the vehicle flies faster and closer to the
+    box faces.  1 (default): the MPC config's weights.
     """
 
     name: Name
@@ -48,6 +79,8 @@ class VariantSpec(Frozen):
     plant: str = "nominal"
     mpc: str | None = None
     guidance: Literal["none", "route"] = "route"
+    sensing: SensingConfig | None = None
+    position_weight: PosReal = 1.0
 
 
 def horizon_range() -> tuple[int, int]:
@@ -73,6 +106,10 @@ class EvalConfig(Frozen):
     MPC config's ``horizon`` for its cell; the cells are named ``<variant>@N<N>``, see
     :func:`vk.service.evaluate.eval_cells`).  None (the default): every variant at its MPC config's
     N, and the config hash is the one it had before this field existed.
+    ``sensing_ranges``: sensing ranges R (m) to run every variant (and horizon) at, each cell with
+    ``sensing: {range: R}`` (:class:`SensingConfig`; cells named ``<variant>@R<R>``, after ``@N<N>``).
+    Every R, and every variant's own ``sensing.range``, must be >= ``box.half_width`` (refused otherwise).
+    None (the default): the hash is the one it had before this field existed.
     """
 
     name: Name
@@ -96,6 +133,19 @@ class EvalConfig(Frozen):
     root: str = "results/eval"
     mlflow: MlflowConfig = MlflowConfig(experiment="vk-eval")
     horizons: tuple[Annotated[int, Field(strict=True)], ...] | None = None
+    sensing_ranges: tuple[Annotated[float, Field(strict=True, allow_inf_nan=False)], ...] | None = None
+
+    @field_validator("sensing_ranges")
+    @classmethod
+    def _ranges(cls, value: tuple[float, ...] | None) -> tuple[float, ...] | None:
+        if value is None:
+            return value
+        bad = [r for r in value if not r > 0]
+        if not value or bad:
+            raise ValueError(f"every sensing range must be a number > 0 (m), got {bad or '[]'}")
+        if len(set(value)) != len(value):
+            raise ValueError(f"duplicate sensing ranges in {list(value)}")
+        return value
 
     @field_validator("horizons")
     @classmethod
@@ -117,4 +167,13 @@ class EvalConfig(Frozen):
         names = [v.name for v in self.variants]
         if not names or len(set(names)) != len(names):
             raise ValueError(f"variants: names must be unique and at least one given, got {names}")
+        problems = [sensing_problem(r, self.box.half_width, "sensing_ranges") for r in self.sensing_ranges or ()]
+        problems += [
+            sensing_problem(v.sensing.range, self.box.half_width, f"variants.{i}.sensing.range")
+            for i, v in enumerate(self.variants)
+            if v.sensing is not None
+        ]
+        problems = [p for p in problems if p]
+        if problems:
+            raise ValueError("; ".join(problems))
         return self

@@ -12,6 +12,7 @@ import base64
 import html
 import itertools
 import json
+import re
 from pathlib import Path
 from typing import Any
 
@@ -26,7 +27,7 @@ from vk.geometry.boxes import SAFETY_RADIUS, Box
 from vk.geometry.layouts import Layout
 from vk.service.flight_plots import _checked, _off_nominal_spans, _sphere
 from vk.service.plotting import draw_scene  # also selects the Agg backend
-from vk.simulation.metrics import OUTCOMES, describe_success
+from vk.simulation.metrics import OUTCOMES, describe_success, wilson
 
 __all__ = [
     "OUTCOMES",
@@ -34,8 +35,12 @@ __all__ = [
     "plot_clearance",
     "plot_episode",
     "plot_outcomes",
+    "plot_rate_curves",
     "plot_solve_times",
+    "plot_step_time",
     "plot_time_to_goal",
+    "study_axes",
+    "study_rates",
     "worst_episodes",
     "write_report",
 ]
@@ -213,6 +218,116 @@ def plot_solve_times(
     return _finish(fig, ax, path, title, "MPC solve time per step [ms]", "share of steps", loc="lower right")
 
 
+#: The study axes of an evaluation (issue 17): episodes column, the cell-name suffix it adds, axis label.
+STUDY_AXES = {
+    "horizon": (r"@N\d+", "MPC horizon N"),
+    "sensing_range": (r"@R[^@]+", "sensing range R [m]"),
+}
+#: The outcomes drawn against a study axis, in panel order.
+CURVE_OUTCOMES = ("collision", "abort-failed", "abort-triggered", "success")
+
+
+def study_rates(episodes: pd.DataFrame, axis: str) -> pd.DataFrame:
+    """Per (series, value of ``axis``) and outcome of :data:`CURVE_OUTCOMES`: count, n, rate and its 95 % Wilson
+    interval (:func:`vk.simulation.metrics.wilson`, as in the tables).
+
+    A series is a cell name without the axis' suffix (``kernel@N25@R1.5`` -> ``kernel@R1.5`` along
+    ``horizon``): one line per variant when the study has only that axis.  Rows without a finite value of
+    ``axis`` are left out.
+    """
+    suffix = STUDY_AXES[axis][0]
+    if axis not in episodes.columns:
+        return pd.DataFrame(columns=["series", "x", "outcome", "count", "n", "rate", "lo", "hi"])
+    x = pd.to_numeric(episodes[axis], errors="coerce")
+    rows = episodes.assign(_x=x, _series=[re.sub(suffix, "", str(v)) for v in episodes["variant"]])
+    rows = rows[np.isfinite(rows["_x"])]
+    out = []
+    for (series, value), cell in rows.groupby(["_series", "_x"], sort=False):
+        n = len(cell)
+        for o in CURVE_OUTCOMES:
+            k = int((cell["outcome"] == o).sum())
+            lo, hi = wilson(k, n)
+            out.append({"series": series, "x": float(value), "outcome": o, "count": k, "n": n, "rate": k / n,
+                        "lo": lo, "hi": hi})  # fmt: skip
+    return pd.DataFrame(out, columns=["series", "x", "outcome", "count", "n", "rate", "lo", "hi"])
+
+
+def study_axes(episodes: pd.DataFrame) -> list[str]:
+    """The study axes along which some series has at least two values (curves are drawn for those)."""
+    axes = []
+    for axis in STUDY_AXES:
+        rates = study_rates(episodes, axis)
+        if len(rates) and rates.groupby("series")["x"].nunique().max() >= 2:
+            axes.append(axis)
+    return axes
+
+
+def plot_rate_curves(episodes: pd.DataFrame, axis: str = "horizon", path: str | Path | None = None) -> Figure:
+    """Collision, abort-failed, abort-triggered and success rate against ``axis`` (``horizon`` or
+    ``sensing_range``): one panel per outcome, one line per variant (series, :func:`study_rates`), shaded
+    95 % Wilson bands."""
+    rates = study_rates(_check(episodes), axis)
+    series = list(dict.fromkeys(rates["series"]))
+    fig, axes = plt.subplots(2, 2, figsize=(11, 7.5), sharex=True)
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for ax, outcome in zip(axes.ravel(), CURVE_OUTCOMES, strict=True):
+        for i, name in enumerate(series):
+            r = rates[(rates["series"] == name) & (rates["outcome"] == outcome)].sort_values("x")
+            c = colours[i % len(colours)]
+            ax.plot(r["x"], 100 * r["rate"], marker="o", color=c, label=name)
+            ax.fill_between(r["x"], 100 * r["lo"], 100 * r["hi"], color=c, alpha=0.15, linewidth=0)
+        values = sorted(set(rates["x"]))
+        ax.set_xticks(values, [f"{v:g}" for v in values])
+        top = 102 if outcome == "success" else max(5.0, 115 * float(rates.loc[rates["outcome"] == outcome, "hi"].max()))
+        ax.set(title=outcome, ylabel="episodes [%]", ylim=(-0.02 * top, min(top, 102)))
+        ax.grid(alpha=0.3)
+    for ax in axes[1]:
+        ax.set_xlabel(STUDY_AXES[axis][1])
+    n = int(rates["n"].min()) if len(rates) else 0
+    axes[0, 0].legend(fontsize=8, loc="upper right")
+    fig.suptitle(f"Outcome rates against {STUDY_AXES[axis][1]} (bands: 95 % Wilson interval; >= {n} episodes a point)")
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def _step_rows(bench: dict | None, summary: dict, episodes: pd.DataFrame) -> tuple[list[dict], str]:
+    """(rows of series, horizon, median_ms, p99_ms; their source): the bench record's rows when given, else
+    the sweep's own solve times per (variant, N) cell (not real-time numbers)."""
+    if bench and bench.get("rows"):
+        rows = [{"series": r["terminal"], "horizon": r["horizon"], "median_ms": r["median_ms"], "p99_ms": r["p99_ms"],
+                 "steps": r.get("steps"), "abort": r.get("abort_triggered")} for r in bench["rows"]]  # fmt: skip
+        return rows, "bench"
+    rows = []
+    stats = summary.get("variants", {})
+    first = episodes.drop_duplicates("variant")
+    for _, e in first.iterrows():
+        s = stats.get(str(e["variant"]), {}).get("solve_ms", {})
+        n = pd.to_numeric(pd.Series([e.get("horizon")]), errors="coerce").iloc[0]
+        if np.isfinite(n) and s:
+            name = re.sub(STUDY_AXES["horizon"][0], "", str(e["variant"]))
+            rows.append({"series": name, "horizon": int(n), "median_ms": s.get("median"), "p99_ms": s.get("p99")})
+    return rows, "sweep"
+
+
+def plot_step_time(rows: list[dict], source: str, path: str | Path | None = None, period_ms: float = 20.0) -> Figure:
+    """MPC step time (median: solid, p99: dashed) against N, one colour per series (terminal or variant)."""
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    frame = pd.DataFrame(rows)
+    for i, (name, r) in enumerate(frame.groupby("series", sort=False)):
+        r = r.sort_values("horizon")
+        c = colours[i % len(colours)]
+        ax.plot(r["horizon"], r["median_ms"], marker="o", color=c, label=f"{name} median")
+        ax.plot(r["horizon"], r["p99_ms"], marker="s", linestyle="--", color=c, label=f"{name} p99")
+    ax.axhline(period_ms, color="black", linestyle=":", linewidth=1.2, label=f"sampling period {period_ms:g} ms")
+    ax.set_yscale("log")
+    values = sorted(set(frame["horizon"]))
+    ax.set_xticks(values, [str(v) for v in values])
+    what = "vk bench mpc (bench.json)" if source == "bench" else "in the sweep, not real-time numbers"
+    return _finish(fig, ax, path, f"MPC step time against N ({what})", "MPC horizon N", "step time [ms]",
+                   loc="upper left")  # fmt: skip
+
+
 def plot_episode(
     steps: pd.DataFrame,
     layout: Layout,
@@ -374,6 +489,55 @@ def _render(blocks: list[tuple], images: dict[str, Path]) -> tuple[str, str]:
     return "\n\n".join(md) + "\n", page + "</head><body>\n" + "\n".join(ht) + "\n</body></html>\n"
 
 
+def _study_blocks(out: Path, episodes: pd.DataFrame, summary: dict, bench: dict | None, files: dict) -> list[tuple]:
+    """The report's study section: rate curves and tables per axis, the step time against N (figures into
+    ``files``)."""
+    blocks: list[tuple] = []
+    for axis in study_axes(episodes):
+        name, label = f"rates_vs_{axis}.png", STUDY_AXES[axis][1]
+        plt.close(plot_rate_curves(episodes, axis, out / name))
+        files[name] = out / name
+        rates = study_rates(episodes, axis)
+        head = ["variant", label, "n", *(f"{o} [95 % CI]" for o in CURVE_OUTCOMES)]
+        rows = []
+        for (series, x), cell in rates.groupby(["series", "x"], sort=False):
+            by = {r.outcome: r for r in cell.itertuples()}
+            cells = [f"{by[o].count} = {100 * by[o].rate:.1f} % [{100 * by[o].lo:.1f}, {100 * by[o].hi:.1f}]"
+                     for o in CURVE_OUTCOMES]  # fmt: skip
+            rows.append([series, f"{x:g}", int(cell["n"].iloc[0]), *cells])
+        blocks += [
+            ("h2", f"Against {label}"),
+            ("p", f"Outcome rates per variant at each {label} on the same layouts, with 95 % Wilson intervals."),
+            ("table", head, rows),
+            ("img", name),
+        ]
+        if axis == "horizon":
+            step_rows, source = _step_rows(bench, summary, episodes)
+            if step_rows:
+                plt.close(plot_step_time(step_rows, source, out / "step_time_vs_horizon.png"))
+                files["step_time_vs_horizon.png"] = out / "step_time_vs_horizon.png"
+                what = (
+                    f"from vk bench mpc (bench.json: scenario {bench.get('scenario')}, MPC {bench.get('mpc')}, "
+                    f"{bench.get('cpus')} CPUs, load average {_num(bench.get('load_average_1min_before'), '.2f')} "
+                    f"before, {bench.get('created')})"
+                    if source == "bench"
+                    else "measured inside the sweep (episodes run in parallel: not real-time numbers; "
+                    "vk evaluate --bench records vk bench mpc per N)"
+                )
+                rows = [[r["series"], r["horizon"], _num(r["median_ms"], ".2f"), _num(r["p99_ms"], ".2f")]
+                        + ([str(r.get("steps")), "yes" if r.get("abort") else "no"] if source == "bench" else [])
+                        for r in sorted(step_rows, key=lambda r: (r["series"], r["horizon"]))]  # fmt: skip
+                head = ["terminal / variant", "N", "median [ms]", "p99 [ms]"]
+                head += ["MPC steps timed", "abort in the flight"] if source == "bench" else []
+                blocks += [
+                    ("h3", "MPC step time against N"),
+                    ("p", f"Step time {what}."),
+                    ("table", head, rows),
+                    ("img", "step_time_vs_horizon.png"),
+                ]
+    return blocks
+
+
 def write_report(
     out_dir: str | Path,
     episodes: pd.DataFrame,
@@ -381,8 +545,14 @@ def write_report(
     layouts: dict[str, Layout],
     steps_dir: str | Path,
     r: float = SAFETY_RADIUS,
+    bench: dict | None = None,
 ) -> dict[str, Path]:
-    """Write the figures, ``report.md`` and ``report.html`` into ``out_dir``; returns file name -> path."""
+    """Write the figures, ``report.md`` and ``report.html`` into ``out_dir``; returns file name -> path.
+
+    A study (more than one horizon or sensing range, :func:`study_axes`) also gets the outcome rates against
+    each axis (``rates_vs_<axis>.png`` and a table) and, along N, the MPC step time: from ``bench``
+    (``bench.json``, ``vk evaluate --bench``) when given, else the sweep's own solve times.
+    """
     episodes = _check(episodes)
     out, steps_dir = Path(out_dir), Path(steps_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -452,7 +622,9 @@ def write_report(
             ),
             ("table", _PAIR_HEAD, [_pair_row(episodes, a, b) for a, b in pairs]),
         ]
-    blocks += [("img", "outcomes.png"), ("h2", "Clearance, solve times, time to goal")]
+    blocks += [("img", "outcomes.png")]
+    blocks += _study_blocks(out, episodes, summary, bench, files)
+    blocks += [("h2", "Clearance, solve times, time to goal")]
 
     def stat(v: str, key: str, q: str | None = None, fmt: str = ".3f") -> str:
         value = stats.get(v, {}).get(key)

@@ -13,6 +13,8 @@ With route guidance (a variant's ``guidance: route``, the default) an episode pl
 counted: ``plans``, ``plan_ms_total``), its time budget grows with the route (``budget_s``), an
 unreachable goal is outcome ``no-route`` (not flown), the row has the route (``route_points``, JSON)
 and the per-step table the reference (``ref_x/y/z``).  :func:`fly_layout`: one episode from Python.
+A variant with ``sensing`` (or a ``sensing_ranges`` cell) flies with a :class:`vk.simulation.sensing.Sensor`:
+the controller and its planner know only what was sensed (a map), the plant and the collision check the truth.
 At the end: ``episodes.parquet``, ``summary.json``, ``report.md``,
 ``report.html`` and figures, and one MLflow run with the config, the model and the report.
 
@@ -38,6 +40,7 @@ import numpy as np
 import pandas as pd
 
 from vk.config import ConfigError, EvalConfig, VariantSpec, load_mpc, load_plant
+from vk.config.eval import SensingConfig
 from vk.files import atomic_path, atomic_write_text, json_default
 from vk.geometry.layouts import Layout, load_layouts, write_layouts
 from vk.simulation.metrics import aggregate, episode_metrics
@@ -53,21 +56,54 @@ def episode_id(layout: Layout, variant_name: str) -> str:
 
 
 def eval_cells(cfg: EvalConfig) -> list[tuple[VariantSpec, int | None]]:
-    """The evaluation's cells: (variant, horizon N or None), horizon-major.
+    """The evaluation's cells: (variant, horizon N or None), horizon-major, then sensing range, then variant.
 
-    Without ``horizons``: the variants as given, N None (each at its MPC config's N).  With
-    ``horizons``: every variant at every N, as a copy of the variant named ``<variant>@N<N>``
-    (the name of its episodes' ``variant`` column, episode ids and summary entries).
+    Without ``horizons`` and ``sensing_ranges``: the variants as given, N None (each at its MPC config's N).
+    With ``horizons``: every variant at every N, as a copy of the variant named ``<variant>@N<N>``; with
+    ``sensing_ranges``: every variant (at every N) at every range R, as a copy with ``sensing: {range: R}``
+    named ``...@R<R>`` (e.g. ``kernel@N25@R1.5``: the name of its episodes' ``variant`` column, episode ids
+    and summary entries).
     """
-    if cfg.horizons is None:
-        return [(v, None) for v in cfg.variants]
-    return [(v.model_copy(update={"name": f"{v.name}@N{n}"}), n) for n in cfg.horizons for v in cfg.variants]
+    cells = []
+    for n in cfg.horizons or (None,):
+        for r in cfg.sensing_ranges or (None,):
+            for v in cfg.variants:
+                update: dict = {"name": v.name + (f"@N{n}" if n is not None else "") + (f"@R{r:g}" if r else "")}
+                if r is not None:
+                    update["sensing"] = SensingConfig(range=r)
+                cells.append((v.model_copy(update=update) if n is not None or r is not None else v, n))
+    return cells
 
 
 def _hash_exclude(cfg: EvalConfig) -> set[str]:
-    """Fields that do not determine the results; ``horizons`` when unset (the hash it had before the field)."""
+    """Fields that do not determine the results; ``horizons`` / ``sensing_ranges`` when unset (the hash they had
+    before the fields)."""
     exclude = {"root", "workers", "inflight_per_worker", "mlflow"}
-    return exclude | ({"horizons"} if cfg.horizons is None else set())
+    exclude |= {"horizons"} if cfg.horizons is None else set()
+    return exclude | ({"sensing_ranges"} if cfg.sensing_ranges is None else set())
+
+
+#: Variant fields added after evaluations were first stored, at their defaults: left out of the config's content
+#: (hash, stored-config check) so that an evaluation without them keeps its folder.
+_NEW_VARIANT_DEFAULTS = {"sensing": None, "position_weight": 1.0}
+
+
+def _without_new_defaults(content: dict) -> dict:
+    """The dumped config with each variant's new fields at their defaults (``sensing: null``,
+    ``position_weight: 1``) left out: the content it had before the fields."""
+    if isinstance(content.get("variants"), list):
+        content["variants"] = [
+            {k: x for k, x in v.items() if not (k in _NEW_VARIANT_DEFAULTS and x == _NEW_VARIANT_DEFAULTS[k])}
+            if isinstance(v, dict)
+            else v
+            for v in content["variants"]
+        ]
+    return content
+
+
+def config_content(cfg: EvalConfig, exclude: set[str] = frozenset()) -> dict:
+    """What of ``cfg`` determines the results (see :func:`_hash_exclude`), as JSON data."""
+    return _without_new_defaults(cfg.model_dump(mode="json", exclude=_hash_exclude(cfg) | set(exclude)))
 
 
 def build_layouts(cfg: EvalConfig) -> list[Layout]:
@@ -98,7 +134,7 @@ def eval_hash(cfg: EvalConfig, layouts: list[Layout]) -> str:
     """Hash of what determines the results (config content and the layouts, not where or how fast)."""
     from vk.service.datasets import json_digest
 
-    content = cfg.model_dump(mode="json", exclude=_hash_exclude(cfg) | {"layout_file"})
+    content = config_content(cfg, {"layout_file"})
     return json_digest({"config": content, "layouts": [lay.model_dump(mode="json") for lay in layouts]})
 
 
@@ -140,6 +176,9 @@ class EpisodeRunner:
             n = self._cells.get(variant.name, (None, None))[1]
             if n is not None:
                 cfg = cfg.model_copy(update={"horizon": n})
+            if variant.position_weight != 1.0:  # aggressiveness: the position weights of the cost scaled
+                q = tuple(w * variant.position_weight if i < 3 else w for i, w in enumerate(cfg.q))
+                cfg = cfg.model_copy(update={"q": q})
             self._mpc_cfgs[variant.name] = cfg.model_copy(
                 update={"abort": cfg.abort.model_copy(update={"enabled": variant.abort})}
             )
@@ -149,8 +188,10 @@ class EpisodeRunner:
         from vk.control.abort import SafeAbort
         from vk.control.mpc import MpcController
 
-        if variant.name not in self._controllers:
-            mpc_cfg = self.mpc_config(variant)
+        # cells that differ only in their sensing range share one controller (reset per episode)
+        mpc_cfg = self.mpc_config(variant)
+        key = mpc_cfg.model_dump_json()
+        if key not in self._controllers:
             kernel = self.kernel if variant.terminal == "kernel" else None
             mpc = MpcController(mpc_cfg, self.cfg.platform, np.zeros(6), self.cfg.box, kernel)
             ctrl = SafeAbort(mpc, mpc_cfg.abort)
@@ -158,8 +199,8 @@ class EpisodeRunner:
                 from vk.control.guidance import RouteGuidance
 
                 ctrl = RouteGuidance(ctrl, mpc_cfg.guidance, np.zeros(6), self.cfg.platform.safety_radius)
-            self._controllers[variant.name] = ctrl
-        return self._controllers[variant.name]
+            self._controllers[key] = ctrl
+        return self._controllers[key]
 
     def _plant(self, name: str, ts: float):
         from vk.simulation.plant import Plant
@@ -202,6 +243,10 @@ class EpisodeRunner:
             "abort": variant.abort,
             "plant": variant.plant,
             "horizon": mpc_cfg.horizon,
+            "sensing_range": float(variant.sensing.range) if variant.sensing is not None else float("nan"),
+            "position_weight": float(variant.position_weight),
+            "obstacles": len(layout.obstacles),
+            "sensed_obstacles": len(layout.obstacles) if variant.sensing is None else 0,
             "reachable": layout.reachable,
             "seed": seed,
             **episode_metrics(df, final, layout.goal, mpc_cfg.q, mpc_cfg.ts, s, error, no_route),
@@ -217,11 +262,13 @@ class EpisodeRunner:
         """One episode: (episodes-table row, per-step table)."""
         from vk.control.guidance import RouteGuidance, route_budget
         from vk.simulation.loop import StepRecord, fly
+        from vk.simulation.sensing import Sensor
 
         t0 = time.perf_counter()
         goal = np.array(layout.goal, dtype=float)
         records: list[StepRecord] = []
         error, final, trace, guidance, budget = None, np.zeros(12), None, None, self.cfg.duration
+        sensor: Sensor | None = None
         try:
             eid = episode_id(layout, variant.name)
             if eid in self.faults:
@@ -230,10 +277,13 @@ class EpisodeRunner:
             obstacles = layout.obstacle_set()
             x0 = np.zeros(12)
             x0[:3] = layout.start
+            if variant.sensing is not None:  # the controller gets the obstacles sensed so far (a map)
+                sensor = Sensor(obstacles, variant.sensing.range, self.cfg.box.half_width)
+            known = obstacles if sensor is None else sensor.sense(x0[:3])
             if isinstance(sup, RouteGuidance):
                 guidance = sup
                 sup.set_goal(np.concatenate([goal, np.zeros(3)]))
-                route = sup.plan(x0, obstacles)
+                route = sup.plan(x0, known)
                 budget = route_budget(self.cfg.duration, route, sup.cfg)
             else:
                 sup.mpc.set_target(np.concatenate([goal, np.zeros(3)]))
@@ -244,7 +294,7 @@ class EpisodeRunner:
                 r = self.cfg.platform.safety_radius
                 # the records go out step by step: an episode that raises keeps the steps it flew
                 on_step = lambda k, rec: records.append(rec)  # noqa: E731
-                final = fly(sup, plant, obstacles, steps, radius=r, on_step=on_step).final_state
+                final = fly(sup, plant, obstacles, steps, radius=r, on_step=on_step, sensor=sensor).final_state
             else:
                 final = x0
         except Exception as exc:  # an episode that fails is an outcome, never the end of the batch
@@ -252,6 +302,8 @@ class EpisodeRunner:
             trace = traceback.format_exc()[-2000:]
             final = records[-1].x if records else np.zeros(12)
         row, df = self.row(layout, variant, seed, records, final, error, t0, guidance, budget)
+        if sensor is not None:
+            row["sensed_obstacles"] = int(sensor.known.sum())
         if trace:
             row["traceback"] = trace
         return row, df
@@ -267,15 +319,21 @@ def fly_layout(
     duration: float = 5.0,
     model: str | None = None,
     seed: int = 0,
+    horizon: int | None = None,
+    sensing_range: float | None = None,
+    box: dict | None = None,
 ) -> tuple[dict, pd.DataFrame]:
     """One episode of ``layout`` (no Ray, nothing written): (episodes-table row, per-step table).
 
     The same episode as an evaluation's variant ``{terminal, guidance, mpc, plant}`` with ``duration``
     (the route budget applies): outcome, time to goal, route (``route_points``), planning counts.
+    ``horizon``: the MPC's N (default: the MPC config's); ``sensing_range``: range-limited sensing
+    (:mod:`vk.simulation.sensing`; refused when below the box's half-width); ``box``: the box config's fields.
     """
     from vk.config import EvalConfig, VariantSpec
 
-    variant = VariantSpec(name="flight", terminal=terminal, guidance=guidance, mpc=mpc, plant=plant)
+    sensing = None if sensing_range is None else {"range": sensing_range}
+    variant = VariantSpec(name="flight", terminal=terminal, guidance=guidance, mpc=mpc, plant=plant, sensing=sensing)
     cfg = EvalConfig(
         name="fly-layout",
         families=({"family": "clutter", "count": 0},),
@@ -283,7 +341,10 @@ def fly_layout(
         mpc=mpc,
         model=model,
         duration=duration,
+        horizons=None if horizon is None else (horizon,),
+        **({"box": box} if box is not None else {}),
     )
+    variant = eval_cells(cfg)[0][0]
     kernel = None
     if terminal == "kernel":
         from vk.service.models import load_kernel
@@ -392,10 +453,14 @@ def evaluate(
     out_dir: str | Path | None = None,
     tracking: bool = True,
     faults: Collection[str] = (),
+    bench: dict | None = None,
 ) -> dict:
     """Run (or resume) the evaluation ``cfg``; returns the summary (see the module docstring).
 
     ``faults``: episode ids that fail with an injected error (see :class:`EpisodeRunner`).
+    ``bench``: an MPC step-time record (``vk evaluate --bench``: rows of terminal, horizon, median_ms,
+    p99_ms, ...) written as ``bench.json`` into the evaluation folder once the checks passed (replacing
+    one there); the report draws the step time against N from the folder's ``bench.json`` when it has one.
     """
     import ray
 
@@ -419,13 +484,13 @@ def evaluate(
         raise FileExistsError(f"{out} is a file, not an evaluation folder (never overwritten); choose another --out")
     cfg_json = cfg.model_dump_json()
     stored = out / "config.json"
-    content = cfg.model_dump(mode="json", exclude=_hash_exclude(cfg))
+    content = config_content(cfg)
     from vk.service.provenance import code_version
 
     version = code_version()
     marker = out / "code_version.txt"
     if stored.exists():
-        old = {k: v for k, v in json.loads(stored.read_text()).items() if k in content}
+        old = {k: v for k, v in _without_new_defaults(json.loads(stored.read_text())).items() if k in content}
         if old != content:
             raise FileExistsError(f"{out} holds an evaluation of another config ({stored}); not overwriting")
         before = marker.read_text().strip() if marker.exists() else "unknown"
@@ -439,6 +504,8 @@ def evaluate(
         atomic_write_text(stored, cfg.model_dump_json(indent=2) + "\n")
         atomic_write_text(marker, version + "\n")
     write_layouts(out / "layouts.json", layouts, overwrite=True)
+    if bench is not None:
+        atomic_write_text(out / "bench.json", json.dumps(bench, indent=2, default=json_default) + "\n")
     for stale in (out / "steps").glob(".*.tmp"):
         stale.unlink()
 
@@ -447,7 +514,8 @@ def evaluate(
     todo = [(lay, v, i) for lay, v, i in episodes if rows[episode_id(lay, v.name)] is None]
     progress(
         f"[eval {cfg.name}] {out}: {len(layouts)} layouts x {len(cells)} variants"
-        f"{f' (x {len(cfg.horizons)} horizons)' if cfg.horizons else ''} = {len(episodes)} episodes, "
+        f"{f' (x {len(cfg.horizons)} horizons)' if cfg.horizons else ''}"
+        f"{f' (x {len(cfg.sensing_ranges)} sensing ranges)' if cfg.sensing_ranges else ''} = {len(episodes)} episodes, "
         f"{len(episodes) - len(todo)} finished, {len(todo)} to run"
     )
     t0 = time.perf_counter()
@@ -522,7 +590,10 @@ def evaluate(
     )
     from vk.service.eval_report import write_report
 
-    write_report(out, table, summary, {lay.name: lay for lay in layouts}, out / "steps", cfg.platform.safety_radius)
+    bench_file = out / "bench.json"
+    stored_bench = json.loads(bench_file.read_text()) if bench_file.is_file() else None
+    write_report(out, table, summary, {lay.name: lay for lay in layouts}, out / "steps", cfg.platform.safety_radius,
+                 bench=stored_bench)  # fmt: skip
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2, default=json_default) + "\n")
     if tracking:
         summary["mlflow_run_id"] = _log_mlflow(cfg, out, summary)
@@ -534,8 +605,9 @@ def evaluate(
 def _log_mlflow(cfg: EvalConfig, out: Path, summary: dict) -> str:
     """One MLflow run per evaluation folder (reused on a re-run): config, model, rates, report.
 
-    With ``horizons`` it is the parent run of the study (config, model, report, no rates) and each
-    (variant, N) cell has a child run (tag ``mlflow.parentRunId``; params ``variant``, ``horizon``;
+    With ``horizons`` (or ``sensing_ranges``) it is the parent run of the study (config, model, report, no
+    rates) and each (variant, N, R) cell has a child run (tag ``mlflow.parentRunId``; params ``variant``,
+    ``horizon``, ``sensing_range``;
     its rates and clearance as metrics), also reused on a re-run (``mlflow_child_runs.json``).
     """
     from mlflow.tracking import MlflowClient
@@ -559,6 +631,7 @@ def _log_mlflow(cfg: EvalConfig, out: Path, summary: dict) -> str:
         "model_name": str((model or {}).get("name")),
         "variants": ",".join(v.name for v in cfg.variants),
         **({"horizons": ",".join(map(str, cfg.horizons))} if cfg.horizons else {}),
+        **({"sensing_ranges": ",".join(f"{r:g}" for r in cfg.sensing_ranges)} if cfg.sensing_ranges else {}),
         "layouts": summary["layouts"],
         "episodes": summary["episodes"],
         "duration": cfg.duration,
@@ -569,13 +642,14 @@ def _log_mlflow(cfg: EvalConfig, out: Path, summary: dict) -> str:
     for k, v in params.items():
         if k not in existing:
             client.log_param(run_id, k, v)
-    if cfg.horizons:
+    if cfg.horizons or cfg.sensing_ranges:
         _log_cells(client, exp_id, run_id, cfg, out, summary)
     else:
         for variant, s in summary["variants"].items():
             _log_rates(client, run_id, s, f"{variant}.")
-    for name in ("report.md", "report.html", "episodes.parquet", "layouts.json", "summary.json"):
-        client.log_artifact(run_id, str(out / name))
+    for name in ("report.md", "report.html", "episodes.parquet", "layouts.json", "summary.json", "bench.json"):
+        if (out / name).is_file():
+            client.log_artifact(run_id, str(out / name))
     for png in sorted(out.glob("*.png")):
         client.log_artifact(run_id, str(png), "figures")
     client.set_terminated(run_id, "FINISHED")
@@ -609,7 +683,9 @@ def _log_cells(client, exp_id: str, parent: str, cfg: EvalConfig, out: Path, sum
             atomic_write_text(marker, json.dumps(children, indent=2) + "\n")
         child = children[v.name]
         existing = client.get_run(child).data.params
-        params = {"variant": v.name.rsplit("@", 1)[0], "horizon": n, "terminal": v.terminal, "n": s["n"]}
+        params = {"variant": v.name.split("@", 1)[0], "horizon": n, "terminal": v.terminal, "n": s["n"]}
+        if v.sensing is not None:
+            params["sensing_range"] = v.sensing.range
         for k, val in params.items():
             if k not in existing:
                 client.log_param(child, k, val)

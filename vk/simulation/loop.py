@@ -28,6 +28,7 @@ import pandas as pd
 from vk.control.info import StepInfo
 from vk.geometry.boxes import ObstacleSet
 from vk.simulation.plant import STATE_COLUMNS, Plant, path_clearance
+from vk.simulation.sensing import Sensor
 
 __all__ = [
     "Controller",
@@ -147,6 +148,7 @@ def fly(
     prepare: bool = True,
     before_step: Callable[[int, np.ndarray, Controller], None] | None = None,
     on_step: Callable[[int, StepRecord], None] | None = None,
+    sensor: Sensor | None = None,
 ) -> Episode:
     """Run ``steps`` control steps of ``controller`` on ``plant`` among the obstacles ``world``.
 
@@ -156,12 +158,20 @@ def fly(
     (e.g. to read the warm start the step will use); ``on_step(k, record)`` after the plant
     has flown the step.  ``radius``: the safety sphere of the clearance.  A non-finite input
     raises :class:`FloatingPointError` (the records so far went to ``on_step``).
+    ``sensor`` (:class:`vk.simulation.sensing.Sensor`, range-limited sensing): the controller's
+    ``prepare`` and every ``step`` get the obstacles sensed so far at the current position instead of
+    ``world``; the plant and the clearance always use ``world``.
     """
+
+    def known(x: np.ndarray) -> ObstacleSet:
+        return world if sensor is None else sensor.sense(x[:3])
+
     prepare_ms = NAN
     cold_start = getattr(controller, "prepare", None) if prepare else None
     if cold_start is not None:
         t0 = time.perf_counter()
-        cold_start(plant.x.copy(), world)
+        x = plant.x.copy()
+        cold_start(x, known(x))
         prepare_ms = (time.perf_counter() - t0) * 1e3
     records: list[StepRecord] = []
     t0 = time.perf_counter()
@@ -169,7 +179,7 @@ def fly(
         x = plant.x.copy()
         if before_step is not None:
             before_step(k, x, controller)
-        u, info = controller.step(x, world)
+        u, info = controller.step(x, known(x))
         if not np.all(np.isfinite(u)):
             raise FloatingPointError(f"step {k}: the controller returned a non-finite input {u}")
         plant.step(u)
