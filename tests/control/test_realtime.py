@@ -63,3 +63,21 @@ def test_a_late_first_step_plays_the_cold_starts_plan():
 def test_late_steps_are_counted_in_the_flight_metrics():
     df = pd.DataFrame({"solve_ms": [1.0, 30.0, 2.0], "late": [False, True, False]})
     assert deadline_metrics(df, 0.02)["late_steps"] == 1
+
+
+def test_an_evaluation_in_real_time_mode_counts_its_late_steps(monkeypatch):
+    from vk.config import load_eval
+    from vk.control import realtime
+    from vk.service.evaluate import EpisodeRunner, build_layouts
+
+    ticks = iter(range(10**6))
+    monkeypatch.setattr(realtime, "_clock", lambda: float(next(ticks)))  # 1 s per reading: every step is late
+    cfg = load_eval("quick").model_copy(update={"duration": 0.4})
+    runner = EpisodeRunner(cfg, kernel=None)
+    variant = next(v for v in cfg.variants if v.terminal == "none")
+    layout = build_layouts(cfg)[0]
+    mpc_cfg = runner.mpc_config(variant)
+    runner._mpc_cfgs[variant.name] = mpc_cfg.model_copy(update={"realtime": True})
+    row, df = runner.run(layout, variant, 0)
+    assert row["outcome"] != "error", row.get("error")
+    assert df["late"].all() and row["late_steps"] == len(df) > 0

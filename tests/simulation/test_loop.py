@@ -64,11 +64,12 @@ def test_fly_prepares_once_then_calls_the_hooks_around_every_step():
 def test_the_trajectory_table_has_the_documented_columns():
     df = fly(Hover(), plant(), WALL, 2, radius=0.3).to_frame()
     boxes = [f"box_{s}_{ax}" for ax in "xyz" for s in ("lo", "hi")]
-    tail = ["status", "reason", "mode", "counter", "transition", "solve_ms", "iterations", "terminal_margin"]
+    tail = ["status", "reason", "mode", "counter", "transition", "solve_ms", "late", "iterations", "terminal_margin"]
     tail += ["abort_ms", "abort_status", "clearance"]
     assert list(df.columns) == ["step", "t", *STATE_COLUMNS, *(f"u_{i}" for i in range(6)), *boxes, *tail]
     assert (df["status"] == "feasible").all() and (df["mode"] == "nominal").all() and df["abort_ms"].isna().all()
     assert df["box_lo_x"].iloc[0] == -1.0 and df["counter"].dtype.kind == "i"
+    assert df["late"].dtype == bool and not df["late"].any()
 
 
 def test_a_non_finite_input_stops_the_loop_after_the_steps_flown():

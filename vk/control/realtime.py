@@ -23,6 +23,8 @@ from vk.geometry.boxes import ObstacleSet
 
 __all__ = ["Realtime"]
 
+_clock = time.perf_counter  # the default clock (a module attribute: a test may script it)
+
 
 class Realtime:
     """``step(x, obstacles) -> (u, StepInfo)`` of ``inner`` with the sampling period ``ts`` (s) as its deadline.
@@ -30,8 +32,8 @@ class Realtime:
     ``clock``: seconds, monotonic (default :func:`time.perf_counter`; a test's scripted clock).
     """
 
-    def __init__(self, inner, ts: float, clock=time.perf_counter):
-        self.inner, self.ts_ms, self.clock = inner, ts * 1e3, clock
+    def __init__(self, inner, ts: float, clock=None):
+        self.inner, self.ts_ms, self.clock = inner, ts * 1e3, clock or _clock
         self.late_steps = 0
         self._inputs: np.ndarray | None = None
         self._j = 0

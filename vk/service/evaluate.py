@@ -261,6 +261,7 @@ class EpisodeRunner:
     def run(self, layout: Layout, variant, seed: int) -> tuple[dict, pd.DataFrame]:
         """One episode: (episodes-table row, per-step table)."""
         from vk.control.guidance import RouteGuidance, route_budget
+        from vk.control.realtime import Realtime
         from vk.simulation.loop import StepRecord, fly
         from vk.simulation.sensing import Sensor
 
@@ -294,7 +295,8 @@ class EpisodeRunner:
                 r = self.cfg.platform.safety_radius
                 # the records go out step by step: an episode that raises keeps the steps it flew
                 on_step = lambda k, rec: records.append(rec)  # noqa: E731
-                final = fly(sup, plant, obstacles, steps, radius=r, on_step=on_step, sensor=sensor).final_state
+                ctrl = Realtime(sup, sup.mpc.cfg.ts) if sup.mpc.cfg.realtime else sup  # late steps: the stored plan
+                final = fly(ctrl, plant, obstacles, steps, radius=r, on_step=on_step, sensor=sensor).final_state
             else:
                 final = x0
         except Exception as exc:  # an episode that fails is an outcome, never the end of the batch

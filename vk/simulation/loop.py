@@ -93,6 +93,7 @@ def trajectory_frame(records: Sequence[StepRecord]) -> pd.DataFrame:
             counter=int(i.counter),
             transition=i.transition,
             solve_ms=float(i.solve_ms),
+            late=bool(i.late),
             iterations=int(i.iterations),
             terminal_margin=float(i.terminal_margin),
             abort_ms=float(i.abort_ms),

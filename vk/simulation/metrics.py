@@ -237,6 +237,7 @@ def aggregate(episodes: pd.DataFrame) -> dict:
                 "steps": steps,
                 "share": misses / steps if steps else 0.0,
                 "max_overrun_ms": float(over.max()) if over.size else 0.0,
+                "late_steps": int(rows["late_steps"].fillna(0).sum()) if "late_steps" in rows else 0,
             }
         by_family[variant] = {
             family: {"n": len(fam), "outcomes": _rates(fam)} for family, fam in rows.groupby("family", sort=True)
