@@ -48,7 +48,9 @@ def test_robust_box_keeps_p0_in_eroded_box_when_possible(scene):
     # A box holding p0 in its eroded form exists exactly when the cube p0 +- r is free.
     assume(not obs.overlapping(Box.around(p0, R)).any())
     eroded = greedy_box(p0, obs, H, R).eroded(R)
-    assert eroded.contains(p0)
+    # up to rounding: p0 + R rounds to a face at R when p0 is tiny (p0_y = 7.6e-163 touches a face at
+    # y = 0.557 in the cube test but lies 7.6e-163 beyond the eroded face 0.557 - 0.557 = 0)
+    assert eroded.contains(p0, tol=1e-12)
 
 
 def test_paper_scenario_box():

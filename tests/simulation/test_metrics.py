@@ -203,8 +203,10 @@ def test_aggregate_sums_deadline_misses_per_variant():
         for v, k, o in [("a", 3, 4.0), ("a", 1, 9.5), ("b", 0, 0.0), ("b", 0, 0.0)]
     ]  # fmt: skip
     s = aggregate(pd.DataFrame(rows))["variants"]
-    assert s["a"]["deadline"] == {"misses": 4, "steps": 200, "share": 0.02, "max_overrun_ms": 9.5}
-    assert s["b"]["deadline"] == {"misses": 0, "steps": 200, "share": 0.0, "max_overrun_ms": 0.0}
+    assert s["a"]["deadline"] == {"misses": 4, "steps": 200, "share": 0.02, "max_overrun_ms": 9.5, "late_steps": 0}
+    assert s["b"]["deadline"] == {"misses": 0, "steps": 200, "share": 0.0, "max_overrun_ms": 0.0, "late_steps": 0}
+    late = aggregate(pd.DataFrame(rows).assign(late_steps=[2, 1, 0, 0]))["variants"]
+    assert late["a"]["deadline"]["late_steps"] == 3 and late["b"]["deadline"]["late_steps"] == 0
     # an older table without the columns: no deadline entry, the rest unchanged
     old = aggregate(pd.DataFrame(rows).drop(columns=["deadline_misses", "max_overrun_ms"]))["variants"]
     assert "deadline" not in old["a"] and old["a"]["n"] == 2
