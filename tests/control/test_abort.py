@@ -194,12 +194,12 @@ def test_abort_ocp_keeps_the_margin_and_relaxes_a_face_only_where_it_starts(setu
 
 def test_abort_from_the_margin_face_moving_outward_uses_the_band_instead_of_failing(setup):
     """The MPC may plan its terminal state onto the face of the box eroded by r + margin with an outward
-    velocity (the kernel's box is the one eroded by r): the abort OCP stops within the band, never past the
-    box eroded by r, and keeps the margin on the other faces."""
+    velocity (the kernel's box is the one eroded by r): the abort OCP stops within half the band, never past
+    the box eroded by r + margin / 2, and keeps the margin on the other faces."""
     scenario, cfg, mpc, _ = setup
     ocp, r, m, tol = SafeAbort(mpc, cfg.abort).abort_ocp, scenario.platform.safety_radius, cfg.box_margin, 1e-6
     box = Box(np.array([-1.25, -2.0, -1.7]), np.array([1.75, 2.0, 2.3]))
-    inner, outer = box.eroded(r + m), box.eroded(r)
+    inner, outer = box.eroded(r + m), box.eroded(r + m / 2)
     x0 = np.zeros(12)
     x0[:3] = [inner.hi[0], 0.0, inner.hi[2]]  # on two margin faces
     x0[6], x0[8] = 0.08, 0.02  # moving out through both

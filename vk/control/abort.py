@@ -14,7 +14,8 @@ Modes and transitions, one control step at a time (N = MPC horizon):
 * ``abort``: c reached N, so the vehicle is at (about) x*_N: the abort plan is played, input by
   input, for M steps.  It solves the abort OCP: from x*_N, stay in the stored plan's box
   (eroded by r + ``box_margin``, as the MPC keeps it, wherever possible: the margin is a soft
-  constraint inside the hard box eroded by r), end at rest (x_M = x_{M-1}).  The MPC is not solved again.
+  constraint inside the hard box eroded by r + margin / 2), end at rest (x_M = x_{M-1}).
+  The MPC is not solved again.
 * ``hold``: the abort plan has ended; its last input (an equilibrium input, since
   x_M = x_{M-1}) is held.
 * ``no_plan``: infeasible before any feasible solve: there is nothing safe to play, and the
@@ -75,7 +76,7 @@ class AbortOcp:
     hover input.  Positions keep to the greedy box eroded by r + ``box_margin`` (the MPC's margin;
     a face whose margin band holds the start position relaxes to it, see :meth:`position_bounds`)
     as a soft constraint with an exact (l1 + quadratic) penalty on slacks, inside the hard box
-    eroded by r.  The margin is kept whenever that is possible; where the stored plan's terminal
+    eroded by r + margin / 2.  The margin is kept whenever that is possible; where the stored plan's terminal
     state sits on the margin face moving outward (the kernel's box is the one eroded by r, so the
     MPC may plan to there), the stop uses the band instead of making the OCP infeasible.
     IPOPT (exact), built once.
@@ -126,8 +127,11 @@ class AbortOcp:
         return np.minimum(inner.lo, np.maximum(p0, outer.lo)), np.maximum(inner.hi, np.minimum(p0, outer.hi))
 
     def hard_position_bounds(self, x0: np.ndarray, box: Box) -> tuple[np.ndarray, np.ndarray]:
-        """The hard position bounds on x_1..x_M: the box eroded by r (widened to the start if it is outside)."""
-        outer = box.eroded(self.problem.radius)
+        """The hard position bounds on x_1..x_M: the box eroded by r + margin / 2 (widened to the start if it is
+        outside): the stop may use half of the margin band, the other half stays a reserve for the plant's
+        drift from the plan while it is flown."""
+        pb = self.problem
+        outer = box.eroded(pb.radius + 0.5 * pb.margin)
         p0 = np.asarray(x0, dtype=float)[:3]
         return np.minimum(outer.lo, p0), np.maximum(outer.hi, p0)
 
