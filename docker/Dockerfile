@@ -40,11 +40,13 @@ RUN python -c "import tomllib; print('\n'.join(tomllib.load(open('pyproject.toml
 COPY vk ./vk
 COPY jobs ./jobs
 COPY experiments ./experiments
-# vk itself (editable: /app/vk is the code the job entrypoints import). The code stays root-owned and
+# vk itself (editable: /app/vk is the code the job entrypoints import), and the AVX2 HPIPM build for the
+# MPC's QP in $VK_CACHE (vk setup hpipm; best-effort). The code stays root-owned and
 # read-only to vk; /app itself, data/, results/ and the compile cache belong to vk. Named volumes mounted
 # on /app/data and /app/results take this ownership when they are first created.
 RUN pip install --no-deps -e . \
     && mkdir -p /app/data /app/results "$VK_CACHE" \
+    && (vk setup hpipm || echo "warning: no AVX2 HPIPM build; the MPC's QP uses CasADi's generic one") \
     && chown vk:vk /app /app/data /app/results \
     && chown -R vk:vk /home/vk
 
