@@ -29,3 +29,20 @@ def absolute_paths(doc, *extra: str) -> list[str]:
 
     walk(doc)
     return found
+
+
+def tiny_eval(tmp_path, name: str, **over):
+    """A one-layout, one-variant evaluation config (kernel, no guidance, 0.3 s) with its root and MLflow in tmp_path."""
+    from vk.config import EvalConfig
+
+    data = {
+        "name": name,
+        "seed": 1,
+        "families": [{"family": "clutter", "count": 1}],
+        "variants": [{"name": "kernel", "terminal": "kernel", "guidance": "none"}],
+        "duration": 0.3,
+        "workers": 2,
+        "root": str(tmp_path / "eval"),
+        "mlflow": {"tracking_uri": f"sqlite:///{tmp_path}/mlflow.db", "experiment": "vk-eval-test"},
+    }
+    return EvalConfig.model_validate(data | over)

@@ -11,9 +11,18 @@ from pathlib import Path
 
 from vk.files import atomic_path, cache_dir
 
-__all__ = ["DEFAULT_FLAGS", "compile_library"]
+__all__ = ["DEFAULT_FLAGS", "compile_library", "cpu_has_avx2"]
 
 DEFAULT_FLAGS = ["-O1", "-fPIC", "-shared"]
+
+
+def cpu_has_avx2() -> bool:
+    """Whether this CPU has AVX2 and FMA (BLASFEO's Haswell kernels, ``-mavx2 -mfma`` code)."""
+    try:
+        words = set(Path("/proc/cpuinfo").read_text().split())
+    except OSError:
+        return False
+    return {"avx2", "fma"} <= words
 
 
 def compile_library(

@@ -28,6 +28,18 @@ def controller(paper, horizon=60, **solver):
     return MpcController(cfg, scenario.platform, np.array(scenario.target), scenario.box, kernel)
 
 
+def first_qp(paper):
+    """(controller, its OCP-interface QP) after the cold start and the first step of the paper flight."""
+    scenario, _, _ = paper
+    c = controller(paper)
+    obstacles = ObstacleSet.from_specs(scenario.obstacles)
+    x = np.zeros(12)
+    x[:3] = scenario.start
+    c.prepare(x, obstacles)
+    c.solve(x, obstacles)
+    return c, c.solver._ocp
+
+
 def fill_plugin(solver, q):
     """The CasADi plugin's arguments from the OCP interface's registered arrays (the same QP)."""
     N, qa = solver.problem.horizon, solver._qp.args
@@ -80,14 +92,7 @@ def test_both_backends_fly_the_same_plan(paper):
 
 
 def test_an_infeasible_qp_is_reported_not_returned(paper):
-    scenario, _, _ = paper
-    c = controller(paper)
-    obstacles = ObstacleSet.from_specs(scenario.obstacles)
-    x = np.zeros(12)
-    x[:3] = scenario.start
-    c.prepare(x, obstacles)
-    c.solve(x, obstacles)
-    q = c.solver._ocp
+    c, q = first_qp(paper)
     q.ubw[q.ubw.size - 12 + 2] = q.lbw[q.lbw.size - 12 + 2] - 1.0  # x_N's z: upper bound below the lower
     q.solve()
     assert c.solver._ocp_status().startswith("qp_failed")
@@ -115,14 +120,7 @@ def test_setup_refuses_a_wheel_with_another_checksum_and_writes_nothing(monkeypa
 
 
 def test_options_reach_hpipm(paper):
-    scenario, _, _ = paper
-    c = controller(paper)
-    obstacles = ObstacleSet.from_specs(scenario.obstacles)
-    x = np.zeros(12)
-    x[:3] = scenario.start
-    c.prepare(x, obstacles)
-    c.solve(x, obstacles)
-    q = c.solver._ocp
+    _, q = first_qp(paper)
     assert q.out[1] > 2
     q.set_option("iter_max", 2)
     q.solve()

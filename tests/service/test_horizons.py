@@ -6,6 +6,7 @@ import json
 
 import pandas as pd
 import pytest
+from helpers import tiny_eval
 
 from vk.cli import main
 from vk.config import ConfigError, EvalConfig, load_eval
@@ -13,17 +14,7 @@ from vk.service.evaluate import EpisodeRunner, eval_cells, eval_hash, evaluate
 
 
 def tiny(tmp_path, **over) -> EvalConfig:
-    data = {
-        "name": "tiny-n",
-        "seed": 1,
-        "families": [{"family": "clutter", "count": 1}],
-        "variants": [{"name": "kernel", "terminal": "kernel", "guidance": "none"}],
-        "duration": 0.3,
-        "workers": 2,
-        "root": str(tmp_path / "eval"),
-        "mlflow": {"tracking_uri": f"sqlite:///{tmp_path}/mlflow.db", "experiment": "vk-eval-test"},
-    }
-    return EvalConfig.model_validate(data | over)
+    return tiny_eval(tmp_path, "tiny-n", **over)
 
 
 def test_without_horizons_the_config_hash_is_unchanged(tmp_path):

@@ -7,6 +7,7 @@ import json
 import numpy as np
 import pandas as pd
 import pytest
+from helpers import tiny_eval
 
 from vk.cli import main
 from vk.config import ConfigError, EvalConfig, load_eval
@@ -15,17 +16,7 @@ from vk.service.evaluate import eval_cells, evaluate, fly_layout
 
 
 def tiny(tmp_path, **over) -> EvalConfig:
-    data = {
-        "name": "tiny-r",
-        "seed": 1,
-        "families": [{"family": "clutter", "count": 1}],
-        "variants": [{"name": "kernel", "terminal": "kernel", "guidance": "none"}],
-        "duration": 0.3,
-        "workers": 2,
-        "root": str(tmp_path / "eval"),
-        "mlflow": {"tracking_uri": f"sqlite:///{tmp_path}/mlflow.db", "experiment": "vk-eval-test"},
-    }
-    return EvalConfig.model_validate(data | over)
+    return tiny_eval(tmp_path, "tiny-r", **over)
 
 
 def write(tmp_path, text: str) -> str:

@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vk.compiled import compile_library
+from vk.compiled import compile_library, cpu_has_avx2
 from vk.files import cache_dir
 
 __all__ = ["AVX2_WHEEL", "HpipmBuild", "HpipmOcpQp", "avx2_dir", "builds", "choose_build", "load"]
@@ -380,16 +380,6 @@ def builds() -> dict[str, HpipmBuild]:
             ("-DVK_HPIPM_EXPAND_OLD",),
         ),
     }
-
-
-def cpu_has_avx2() -> bool:
-    """Whether this CPU runs BLASFEO's Haswell kernels (AVX2 and FMA)."""
-    try:
-        flags = Path("/proc/cpuinfo").read_text()
-    except OSError:
-        return False
-    words = set(flags.split())
-    return {"avx2", "fma"} <= words
 
 
 def _library(build: HpipmBuild) -> ctypes.CDLL:

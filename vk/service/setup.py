@@ -21,7 +21,8 @@ import tempfile
 import zipfile
 from pathlib import Path
 
-from vk.control.hpipm_ocp import AVX2_WHEEL, AVX2_WHEEL_SHA256, avx2_dir, builds, cpu_has_avx2
+from vk.compiled import cpu_has_avx2
+from vk.control.hpipm_ocp import AVX2_WHEEL, AVX2_WHEEL_SHA256, avx2_dir, builds
 
 __all__ = ["SetupError", "fetch_hpipm", "hpipm_status"]
 
@@ -62,7 +63,6 @@ def _unpack(wheel: Path, dest: Path) -> None:
         if not names:
             raise SetupError(f"{wheel.name}: no acados/install folder in the wheel")
         prefix = names[0][: names[0].index("/acados/install/") + len("/acados/")]
-        taken = 0
         for n in z.namelist():
             rel = n[len(prefix) :] if n.startswith(prefix) else None
             if rel is None or n.endswith("/") or not any(rel.startswith(m) for m in _MEMBERS):
@@ -71,7 +71,6 @@ def _unpack(wheel: Path, dest: Path) -> None:
             out.parent.mkdir(parents=True, exist_ok=True)
             with z.open(n) as src, open(out, "wb") as fh:
                 shutil.copyfileobj(src, fh)
-            taken += 1
     if not (dest / "lib" / "libhpipm.so").exists() or not (dest / "lib" / "libblasfeo.so").exists():
         raise SetupError(f"{wheel.name}: the wheel lacks libhpipm.so or libblasfeo.so")
 

@@ -21,11 +21,10 @@ failure to build falls back to the numpy evaluator with a warning (:meth:`vk.via
 from __future__ import annotations
 
 import ctypes
-from pathlib import Path
 
 import numpy as np
 
-from vk.compiled import compile_library
+from vk.compiled import compile_library, cpu_has_avx2
 from vk.viability.features import N_INPUTS, casadi_features
 
 __all__ = ["SUPPORTED_ACTIVATIONS", "CompiledNetwork"]
@@ -199,14 +198,6 @@ double vk_terminal(vk_net *s, const double *x, const double *lo, const double *h
 """
 
 
-def _cpu_flags() -> list[str]:
-    try:
-        words = set(Path("/proc/cpuinfo").read_text().split())
-    except OSError:
-        words = set()
-    return ["-mavx2", "-mfma"] if {"avx2", "fma"} <= words else []
-
-
 def _features_source(features: dict) -> tuple[str, str]:
     """(CasADi-generated C of the features and their Jacobian, the function's C name); empty for raw."""
     if features["kind"] == "raw":
@@ -241,7 +232,7 @@ class CompiledNetwork:
         src = feat_src + "\n#define VK_FEATURES " + (feat_name or "(void)") + "\n" + _NET_SRC
         if raw:
             src = src.replace("VK_FEATURES(s->farg, s->fres, (void *) s->fiw, s->fw, 0);", "")
-        flags = ["-O3", "-fPIC", "-shared", "-fopenmp-simd", *_cpu_flags()]
+        flags = ["-O3", "-fPIC", "-shared", "-fopenmp-simd", *(["-mavx2", "-mfma"] if cpu_has_avx2() else [])]
         so, _ = compile_library(src, "vk_kernel_net", flags=flags, libs=["-lm"])
         self._dll = dll = ctypes.CDLL(str(so))
         fiw_n = fw_n = 0
