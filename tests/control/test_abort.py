@@ -8,9 +8,11 @@ import numpy as np
 import pytest
 
 from vk.config import PlantConfig, load_mpc, load_scenario
-from vk.control.abort import Mode, SafeAbort
+from vk.control.abort import RF_COLUMNS, Mode, SafeAbort
 from vk.control.mpc import MpcController
+from vk.control.terminal import kernel_inputs
 from vk.geometry.boxes import Box, ObstacleSet
+from vk.service.flight import with_terminal
 from vk.service.models import load_kernel
 from vk.simulation import Plant
 from vk.simulation import fly as fly_loop
@@ -28,7 +30,7 @@ class InfeasibleSteps:
 
     def _verdict(self, plan):
         if self._infeasible(self._mpc.steps - 1):
-            return replace(plan, feasible=False, reason="forced infeasible (test double)")
+            return self._mpc.move_stage(replace(plan, feasible=False, reason="forced infeasible (test double)"))
         return plan
 
     def solve(self, *args, **kwargs):
@@ -111,6 +113,18 @@ def test_n_infeasible_steps_trigger_the_abort_which_ends_at_rest(setup):
     assert np.linalg.norm(plant.x[6:12]) < 0.02
     assert min(r.clearance for r in recs) > 0
     assert sup.mode is Mode.HOLD
+    # counted: one abort, its plan ends at rest, and the vehicle was at rest after its M steps
+    assert sup.aborts == 1 and sup.aborts_at_rest == 1 and sup.resumes == 0
+    (a,) = sup.abort_log
+    assert a.step == start + N - 1 and a.stage == N and a.plan_success and a.at_rest
+    assert a.final_speed == pytest.approx(np.linalg.norm(recs[start + N - 1 + M].x[6:12]))
+    assert a.resumed_step is None
+    assert [r.info.transition for r in recs if r.info.transition] == [
+        "nominal->backup", "backup->abort", "abort->hold"
+    ]  # fmt: skip
+    # the safe state's index in the predicted states counts down in backup, none in abort
+    assert [r.info.safe_index for r in recs[start - 1 : start + 2]] == [N, N - 1, N - 2]
+    assert recs[start + N].info.safe_index == -1
 
 
 def test_infeasible_before_any_plan_is_reported(setup):
@@ -210,3 +224,152 @@ def test_abort_from_the_margin_face_moving_outward_uses_the_band_instead_of_fail
     assert P[:, 0].max() > inner.hi[0] + 1e-4  # it did need the band
     assert np.all(P[:, 1] >= inner.lo[1] - tol) and np.all(P[:, 1] <= inner.hi[1] + tol)  # the margin elsewhere
     assert np.linalg.norm(plan.X[-1, 6:12]) < 1e-3  # at rest
+
+
+def test_a_failed_step_right_after_a_feasible_one_is_a_recorded_rf_failure(setup):
+    scenario, cfg, mpc, _ = setup
+    N = mpc.horizon
+    sup, _, recs, plans = fly(setup, lambda k: k in (10, 11), 14)
+    assert [k for k, r in enumerate(recs) if r.info.rf_failure] == [10]  # 11: already in backup
+    (f,) = sup.rf_failures
+    prev = plans[9]  # the plan the kernel accepted at step 9
+    assert f.step == 10 and f.stage == N and prev.terminal_accepted
+    np.testing.assert_array_equal(f.x, prev.X[N])
+    np.testing.assert_array_equal(f.lo, prev.box.lo)
+    np.testing.assert_array_equal(f.hi, prev.box.hi)
+    np.testing.assert_allclose(f.z, kernel_inputs(prev.X[N], prev.box.lo, prev.box.hi, mpc.problem.kernel.b_max))
+    np.testing.assert_array_equal(f.state, recs[10].x)
+    assert f.margin == prev.terminal_margin >= -cfg.feasibility.terminal_tol and f.reason.startswith("forced")
+    row = f.as_row()
+    assert list(row) == [*RF_COLUMNS, "reason"] and row["x_8"] == prev.X[N, 8] and row["z_14"] == f.z[14]
+    # the plain MPC (supervisor off) records them the same way
+    off = SafeAbort(InfeasibleSteps(mpc, lambda k: k == 5), cfg.abort.model_copy(update={"enabled": False}))
+    plant = Plant(scenario.platform, PlantConfig(), cfg.ts, np.zeros(12))
+    recs = fly_loop(off, plant, setup[3], 7, radius=scenario.platform.safety_radius).records
+    assert [r.info.rf_failure for r in recs] == [False] * 5 + [True, False]
+    assert [f.step for f in off.rf_failures] == [5]
+    # a new flight starts a new record
+    off.reset()
+    assert off.rf_failures == [] and off.aborts == 0
+
+
+def test_rest_is_no_kernel_terminal_and_gives_no_rf_failures(setup):
+    scenario, cfg, _, obstacles = setup
+    eq_cfg = with_terminal(cfg, "equilibrium")
+    eq = MpcController(eq_cfg, scenario.platform, np.array(scenario.target), scenario.box)
+    sup = SafeAbort(InfeasibleSteps(eq, lambda k: k == 5), eq_cfg.abort.model_copy(update={"background": False}))
+    plant = Plant(scenario.platform, PlantConfig(), cfg.ts, np.zeros(12))
+    recs = fly_loop(sup, plant, obstacles, 7, radius=scenario.platform.safety_radius).records
+    assert recs[5].info.mode == "backup" and not any(r.info.rf_failure for r in recs) and sup.rf_failures == []
+
+
+@pytest.fixture(scope="module")
+def receding(setup):
+    """A receding-constraint MPC on an aggressive cost (position weights x30, N = 20): its row moves.  Its abort
+    OCPs start fast and may have no solution: IPOPT's iterations are capped to keep the test quick."""
+    scenario, cfg, _, obstacles = setup
+    rc_cfg = with_terminal(cfg, "receding").model_copy(
+        update={
+            "horizon": 20,
+            "q": tuple(w * 30.0 if i < 3 else w for i, w in enumerate(cfg.q)),
+            "abort": cfg.abort.model_copy(update={"max_iter": 60}),
+            # plain real-time iterations: the rollout misses the row often, so the row moves (what is tested)
+            "solver": cfg.solver.model_copy(update={"recover_iterations": 0}),
+        }
+    )
+    mpc = MpcController(rc_cfg, scenario.platform, np.array(scenario.target), scenario.box, load_kernel("shipped"))
+    return scenario, rc_cfg, mpc, obstacles
+
+
+def test_receding_backup_counts_down_to_the_plans_safe_stage_and_aborts_from_it(receding):
+    mpc = receding[2]
+    N, start = mpc.horizon, 7
+    sup, _, recs, plans = fly(receding, lambda k: k >= start, start + N + 3)
+    stored = plans[start - 1]
+    s = stored.safe_stage
+    assert recs[start - 1].info.mode == "nominal" and s < N - 2  # a safe stage short of N
+    modes = [r.info.mode for r in recs]
+    assert modes[start : start + s - 1] == ["backup"] * (s - 1)
+    assert [r.info.counter for r in recs[start : start + s - 1]] == list(range(1, s))
+    assert [r.info.safe_index for r in recs[start : start + s - 1]] == list(range(s - 1, 0, -1))
+    assert modes[start + s - 1] == "abort" and recs[start + s - 1].info.counter == s  # c = s, not N
+    # the abort plan starts at the stored plan's safe state X[s], not at X[N]
+    np.testing.assert_allclose(sup.abort_plan.X[0], stored.X[s])
+    assert sup.abort_log[0].stage == s and sup.abort_log[0].step == start + s - 1
+    # the MPC's row counted down with the backup: the solve at counter c imposed it at s - c
+    assert [r.info.row_stage for r in recs[start : start + s - 1]] == list(range(s - 1, 0, -1))
+
+
+class Scripted:
+    """The MPC with its j-th loop solve (its own count: cold starts and a step's retry not counted) reported
+    infeasible when ``infeasible(j)``, and its i-th cold start (the flight's own is i = 0) when ``cold(i)``."""
+
+    def __init__(self, mpc: MpcController, infeasible, cold=lambda i: False):
+        self._mpc, self._infeasible, self._cold = mpc, infeasible, cold
+        self.solves = self.colds = 0
+
+    def __getattr__(self, name):
+        return getattr(self._mpc, name)
+
+    def solve(self, state, obstacles, guess=None, retry=False):
+        plan = self._mpc.solve(state, obstacles, guess, retry)
+        j = self.solves - 1 if retry else self.solves
+        self.solves += 0 if retry else 1
+        if self._infeasible(j):
+            return self._mpc.move_stage(replace(plan, feasible=False, reason="forced infeasible"))
+        return plan
+
+    def prepare(self, state, obstacles):
+        i, self.colds = self.colds, self.colds + 1
+        plan = self._mpc.prepare(state, obstacles)
+        return replace(plan, feasible=False, reason="forced infeasible cold start") if self._cold(i) else plan
+
+
+def fly_scripted(setup, double, steps, **abort):
+    scenario, cfg, _, obstacles = setup
+    sup = SafeAbort(double, cfg.abort.model_copy(update={"background": False, **abort}))
+    plant = Plant(scenario.platform, PlantConfig(), cfg.ts, np.zeros(12))
+    recs = fly_loop(sup, plant, obstacles, steps, radius=scenario.platform.safety_radius).records
+    return sup, plant, recs
+
+
+def test_resume_after_an_abort_at_rest_flies_on_to_the_goal(setup):
+    scenario, cfg, mpc, _ = setup
+    N, M, start = mpc.horizon, cfg.abort.horizon, 10
+    sup, plant, recs = fly_scripted(setup, Scripted(mpc, lambda j: start <= j < start + N), 450, resume=True)
+    transitions = [(k, r.info.transition) for k, r in enumerate(recs) if r.info.transition]
+    hold = start + N - 1 + M  # the first hold step
+    assert transitions == [
+        (start, "nominal->backup"), (start + N - 1, "backup->abort"), (hold, "abort->hold"), (hold + 1, "hold->nominal")
+    ]  # fmt: skip
+    # resumed at rest, from a cold start there (timed in the step), and counted
+    resumed = recs[hold + 1]
+    assert np.linalg.norm(resumed.x[6:12]) <= cfg.abort.resume_speed
+    assert resumed.info.verdict == "feasible" and resumed.info.timings["resume"] == resumed.info.solve_ms
+    assert sup.resumes == 1 and sup.aborts == 1 and sup.aborts_at_rest == 1
+    assert sup.abort_log[0].resumed_step == hold + 1
+    assert all(r.info.mode == "nominal" for r in recs[hold + 1 :])
+    # ... and the mission goes on: the goal reached, at rest, without a collision
+    assert np.linalg.norm(plant.x[:3] - np.array(scenario.target[:3])) < 0.05
+    assert np.linalg.norm(plant.x[6:12]) < 0.05
+    assert min(r.clearance for r in recs) > 0
+
+
+def test_an_infeasible_cold_start_keeps_holding_and_is_retried_every_interval(setup):
+    _, cfg, mpc, _ = setup
+    N, M, start, every = mpc.horizon, cfg.abort.horizon, 10, 4
+    double = Scripted(mpc, lambda j: start <= j < start + N, cold=lambda i: i in (1, 2))
+    sup, _, recs = fly_scripted(setup, double, start + N + M + 2 * every + 5, resume=True, resume_interval=every)
+    hold = start + N - 1 + M
+    tries = [k for k, r in enumerate(recs) if r.info.reason.startswith("resume:")]
+    assert tries == [hold + 1, hold + 1 + every]  # the two refused cold starts, every `every` steps
+    assert all(recs[k].info.mode == "hold" for k in tries)
+    assert recs[hold + 1 + 2 * every].info.transition == "hold->nominal" and sup.resumes == 1
+    assert double.colds == 4  # the flight's own cold start and three tries
+
+
+def test_resume_off_keeps_holding(setup):
+    _, cfg, mpc, _ = setup
+    N, M, start = mpc.horizon, cfg.abort.horizon, 10
+    sup, _, recs = fly_scripted(setup, Scripted(mpc, lambda j: start <= j < start + N), start + N + M + 5)
+    assert [r.info.mode for r in recs[start + N - 1 + M :]] == ["hold"] * 6 and sup.resumes == 0

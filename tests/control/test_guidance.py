@@ -9,9 +9,18 @@ from pydantic import ValidationError
 
 from vk.config import MpcConfig, PlantConfig, ScenarioConfig, load_mpc
 from vk.config.mpc import GuidanceConfig
-from vk.control.guidance import RouteGuidance, farthest_in_box, no_route_proven, route_box, route_budget
+from vk.config.scenario import BoxConfig
+from vk.control.guidance import (
+    RouteGuidance,
+    farthest_in_box,
+    no_route_proven,
+    plan_guided_route,
+    planning_world,
+    route_box,
+    route_budget,
+)
 from vk.geometry.boxes import Box, ObstacleSet
-from vk.geometry.route import route_blocked
+from vk.geometry.route import RouteStatus, plan_route, route_blocked
 from vk.service.flight import build_controller, with_guidance
 from vk.simulation import Plant, fly
 from vk.simulation.metrics import at_goal
@@ -69,7 +78,8 @@ def test_enclosed_goal_has_no_route(paper_cfg):
     ctrl, _ = build_controller(scenario, with_guidance(paper_cfg, "route"))
     route = ctrl.plan(np.zeros(3), ObstacleSet.from_specs(scenario.obstacles))
     assert not route.found and no_route_proven(route), route.reason
-    assert ctrl.plans[-1].cause == "initial" and ctrl.plan_ms_total > 0
+    assert route.status is RouteStatus.NO_ROUTE and ctrl.plans[-1].status is RouteStatus.NO_ROUTE
+    assert ctrl.plans[-1].cause == "initial" and ctrl.plan_ms_total > 0 and ctrl.plans[-1].no_route
 
 
 def test_replans_when_a_new_obstacle_blocks_the_route(paper_cfg):
@@ -137,3 +147,62 @@ def test_set_target_can_keep_the_warm_start(paper_cfg):
     box = Box(np.array([-1.0, -1, -1]), np.array([1.0, 1, 1]))
     mpc.use_box(np.zeros(3), empty, box)
     assert mpc.box(np.zeros(3), empty) is box
+
+
+class _Mpc:
+    """The MPC interface the guidance's planning uses (no solver: planning and the budget only)."""
+
+    cfg = MpcConfig()
+    box_cfg = BoxConfig(shape="cube")
+
+    def set_target(self, target, keep_warm_start=False) -> None:
+        self.target = np.asarray(target, float)
+
+
+class _Supervisor:
+    mpc = _Mpc()
+
+
+def test_a_longer_replanned_route_grows_the_budget():
+    cfg = GuidanceConfig(kind="route", speed=1.0, settle=2.0)
+    ctrl = RouteGuidance(_Supervisor(), cfg, np.array([4.0, 0, 0, 0, 0, 0]), 0.3)
+    empty = ObstacleSet.from_specs([])
+    first = ctrl.plan(np.zeros(3), empty)
+    assert first.found and first.length == pytest.approx(4.0)
+    assert ctrl.budget_s(7.0) == 7.0  # 4 m / 1 m/s + 2 s < 7 s
+    assert ctrl.budget_s(5.0) == pytest.approx(6.0) == route_budget(5.0, first, cfg)
+    # at step 100 (t = 2 s) a wall between the vehicle and the goal: the new route goes around it
+    wall = ObstacleSet.from_specs([{"center": [2.5, 0.0, 0.0], "size": [0.3, 2.0, 2.0]}])
+    again = ctrl.plan(np.array([1.0, 0, 0]), wall, "blocked", 100)
+    assert again.found and again.length > 3.5
+    t = 100 * ctrl.mpc.cfg.ts
+    assert ctrl.budget_s(5.0) == pytest.approx(t + again.length / cfg.speed + cfg.settle)
+    assert ctrl.budget_s(5.0) > route_budget(5.0, first, cfg)  # the fixed budget of the first route
+    # a plan that finds nothing adds nothing; scale_duration: false keeps the duration
+    ctrl.plan(np.array([2.5, 0, 0]), wall, "off-route", 200)
+    assert not ctrl.plans[-1].found and ctrl.plans[-1].status is RouteStatus.REFUSED_START
+    assert ctrl.budget_s(5.0) == pytest.approx(t + again.length + 2.0)
+    ctrl.cfg = cfg.model_copy(update={"scale_duration": False})
+    assert ctrl.budget_s(5.0) == 5.0
+
+
+def test_guided_planning_branches_on_the_status():
+    g = GuidanceConfig(kind="route")
+    world = ObstacleSet.from_specs([{"center": [0.0, 0.0, 2.0], "size": [3.0, 3.0, 0.3]}])
+    r, margin = 0.3, 0.05
+    # a start closer than r + box margin + route margin (admissible for the cube): planned without the margins
+    start = [0.0, 0.0, 1.85 - r - 0.07]
+    with_margins = plan_route(planning_world(world, r + margin), start, [0.0, 0.0, 4.0], 0.0, g.route)
+    assert with_margins.status is RouteStatus.REFUSED_START
+    route = plan_guided_route(world, start, [0.0, 0.0, 4.0], r, margin, g)
+    assert route.found and route.status is RouteStatus.FOUND and route.plan_ms > 0
+    # a goal inside the plate: refused (also without the margins), and final
+    goal = plan_guided_route(world, [0.0, 0.0, 0.0], [0.0, 0.0, 2.0], r, margin, g)
+    assert goal.status is RouteStatus.REFUSED_GOAL and no_route_proven(goal)
+    # a start inside it: refused, no proof (the vehicle may move)
+    inside = plan_guided_route(world, [0.0, 0.0, 2.0], [0.0, 0.0, 4.0], r, margin, g)
+    assert inside.status is RouteStatus.REFUSED_START and not no_route_proven(inside)
+    # a search that runs out of its budget is no proof either
+    tight = g.model_copy(update={"route": g.route.model_copy(update={"max_expansions": 1})})
+    cut = plan_guided_route(world, [0.0, 0.0, 0.0], [0.0, 0.0, 4.0], r, margin, tight)
+    assert cut.status is RouteStatus.BUDGET_EXHAUSTED and not no_route_proven(cut)

@@ -146,3 +146,24 @@ def test_prepare_runs_the_cold_start_before_the_loop(scenario, kernel):
     first = c.solve(x0, OPEN)  # the loop's first step: one real-time iteration from the cold start, unshifted
     assert first.feasible and first.iterations == 1
     assert np.abs(first.U[0] - cold.U[0]).max() < 0.05 * c.u_max
+
+
+def test_the_box_follows_the_box_config_shape(scenario, kernel):
+    """``BoxConfig.shape`` picks the greedy box; ``use_box`` checks a given box by the same shape's rule."""
+    from vk.config import BoxConfig
+    from vk.geometry.shrinking import greedy_box
+
+    r = scenario.platform.safety_radius
+    a = (r + 0.1) / np.sqrt(2)  # an edge diagonally 0.1 m sphere-clear of the origin, not cube-clear
+    edge = ObstacleSet([[a, a, -1.0]], [[a + 1.0, a + 1.0, 1.0]])
+    cfg = with_terminal(load_mpc("paper"), "kernel")
+    for shape in ("sphere", "cube"):
+        c = MpcController(cfg, scenario.platform, TARGET, BoxConfig(shape=shape), kernel)
+        assert c.box(np.zeros(3), edge) == greedy_box(np.zeros(3), edge, 2.0, r, "robust", shape).box
+        other = greedy_box(np.zeros(3), edge, 2.0, r, "robust", "cube" if shape == "sphere" else "sphere").box
+        if shape == "sphere":
+            c.use_box(np.zeros(3), edge, other)  # a cube box is free for the sphere too
+        else:
+            with pytest.raises(ValueError, match="overlaps"):
+                c.use_box(np.zeros(3), edge, other)  # the sphere's implied box overlaps the edge
+    assert MpcController(cfg, scenario.platform, TARGET, None, kernel).box_cfg.shape == "sphere"

@@ -6,7 +6,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from vk.control.terminal import KernelTerminal, kernel_inputs
+from vk.control.terminal import KernelTerminal, RecedingConstraint, SoftTerminal, kernel_inputs
 from vk.service.models import load_kernel
 
 LO, HI = np.array([-1.5, -1.2, -1.0]), np.array([1.7, 1.1, 3.4])
@@ -73,3 +73,29 @@ def test_margin_is_the_exact_constraint(term):
     wall[0:3] = [HI[0] - 0.6, 0.0, 0.3]
     wall[6:12] = [4.0, 0, 0, 0, 0, 0]
     assert term.margin(wall, LO, HI) < 0
+
+
+def test_soft_penalty_is_zero_where_h_holds_and_grows_with_the_violation():
+    soft = SoftTerminal(l1=10.0, l2=3.0)
+    assert soft.slack(0.2) == 0.0 and soft.penalty(0.2) == 0.0 and soft.penalty_slope(0.2) == 0.0
+    assert soft.slack(-0.5) == 0.5
+    assert soft.penalty(-0.5) == pytest.approx(10.0 * 0.5 + 3.0 * 0.25)
+    values = [soft.penalty(-v) for v in (0.1, 0.2, 0.4, 0.8)]
+    assert values == sorted(values) and len(set(values)) == len(values)
+    e = 1e-6  # the slope is the derivative in h
+    assert soft.penalty_slope(-0.5) == pytest.approx((soft.penalty(-0.5 + e) - soft.penalty(-0.5 - e)) / (2 * e))
+
+
+def test_receding_index_moves_as_defined():
+    rc = RecedingConstraint(horizon=10)
+    # the safe stage: the last stage past r that passes the check, else r (its row was imposed)
+    assert rc.safe_stage(4, lambda i: i in (6, 8)) == 8
+    assert rc.safe_stage(4, lambda i: i == 3) == 4
+    assert rc.safe_stage(10, lambda i: False) == 10
+    checked = []
+    assert rc.safe_stage(4, lambda i: checked.append(i) or i == 9) == 9
+    assert checked == [10, 9]  # searched from the end: the first hit is the last safe stage
+    # next solve, one step later: s - 1 (unshifted right after the cold start: s)
+    assert rc.next_stage(8) == 7 and rc.next_stage(8, shifted=False) == 8 and rc.next_stage(1) == 1
+    # after an infeasible solve the stored plan's safe state is one step nearer; reached at r = 1: back to N
+    assert rc.after_infeasible(5) == 4 and rc.after_infeasible(1) == 10

@@ -77,3 +77,21 @@ def test_boxes_are_immutable():
         box.lo[0] = 5.0
     with pytest.raises(AttributeError):
         box.lo = np.zeros(3)
+
+
+def test_box_distance_and_admits():
+    obs = ObstacleSet([[1.0, 1.0, -1.0], [-3.0, -3.0, -3.0]], [[2.0, 2.0, 1.0], [-2.5, -2.5, -2.5]])
+    box = Box([-0.5, -0.5, -0.5], [0.6, 0.2, 0.5])
+    np.testing.assert_allclose(obs.box_distance(box), [np.hypot(0.4, 0.8), np.sqrt(3 * 2.0**2)])
+    assert obs.box_distance(Box([0.0, 0.0, 0.0], [1.5, 1.5, 0.1]))[0] == 0.0  # overlapping
+    r = 0.3
+    # near obstacle 0's edge: the box overlaps it (the cube rule refuses), its erosion by r is
+    # 0.25 sqrt(2) = 0.354 >= r from it (the sphere rule admits)
+    edge = Box([-0.5, -0.5, -0.5], [1.05, 1.05, 0.5])
+    assert not obs.admits(edge, r, "cube") and obs.admits(edge, r, "sphere")
+    closer = Box([-0.5, -0.5, -0.5], [1.2, 1.2, 0.5])  # erosion 0.1 sqrt(2) < r from it
+    assert not obs.admits(closer, r, "sphere")
+    assert obs.admits(Box([0.9, 0.9, -0.1], [1.1, 1.1, 0.1]), r, "sphere")  # sides < 2r: no centre at all
+    assert obs.admits(box, r, "cube") and obs.admits(box, r, "sphere")
+    with pytest.raises(ValueError, match="shape"):
+        obs.admits(box, r, "ball")

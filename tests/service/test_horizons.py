@@ -23,13 +23,14 @@ def test_without_horizons_the_config_hash_is_unchanged(tmp_path):
 
     cfg = tiny(tmp_path)
     layouts = generate_family_set([{"family": "clutter", "count": 1}], cfg.seed, cfg.platform.safety_radius, cfg.margin)
-    # the hash as it was computed before ``horizons``, ``sensing_ranges`` and a variant's ``sensing`` existed
+    # the hash as it was computed before the study axes (``horizons``, ``sensing_ranges``, ``speeds``), the oracle
+    # and a variant's ``sensing``, ``position_weight``, ``speed`` and ``resume`` existed
     content = cfg.model_dump(mode="json", exclude={"root", "workers", "inflight_per_worker", "mlflow", "layout_file"})
-    content.pop("horizons")
-    content.pop("sensing_ranges")
+    for field in ("horizons", "sensing_ranges", "speeds", "oracle"):
+        content.pop(field)
     for v in content["variants"]:
-        v.pop("sensing")
-        v.pop("position_weight")
+        for field in ("sensing", "position_weight", "speed", "resume"):
+            v.pop(field)
     old = json_digest({"config": content, "layouts": [lay.model_dump(mode="json") for lay in layouts]})
     assert eval_hash(cfg, layouts) == old
     assert eval_hash(tiny(tmp_path, horizons=[8, 10]), layouts) != old

@@ -65,7 +65,7 @@ def test_the_trajectory_table_has_the_documented_columns():
     df = fly(Hover(), plant(), WALL, 2, radius=0.3).to_frame()
     boxes = [f"box_{s}_{ax}" for ax in "xyz" for s in ("lo", "hi")]
     tail = ["status", "reason", "mode", "counter", "transition", "solve_ms", "late", "iterations", "terminal_margin"]
-    tail += ["abort_ms", "abort_status", "clearance"]
+    tail += ["abort_ms", "abort_status", "safe_index", "row_stage", "rf_failure", "clearance"]
     assert list(df.columns) == ["step", "t", *STATE_COLUMNS, *(f"u_{i}" for i in range(6)), *boxes, *tail]
     assert (df["status"] == "feasible").all() and (df["mode"] == "nominal").all() and df["abort_ms"].isna().all()
     assert df["box_lo_x"].iloc[0] == -1.0 and df["counter"].dtype.kind == "i"
@@ -83,3 +83,19 @@ def test_closed_loop_is_a_deprecated_wrapper_with_flat_records():
     with pytest.deprecated_call():
         recs = closed_loop(Hover(), plant(), WALL, 2, None, 0.3)
     assert recs[0]["status"] == "feasible" and recs[0]["mode"] == "nominal" and recs[1]["step"] == 1
+
+
+def test_a_growing_budget_extends_the_flight_and_never_shortens_it():
+    reads: list[int] = []
+
+    def growing() -> int:
+        # 3 steps at first; after step 1 (a replan found a longer route) 5
+        reads.append(len(reads))
+        return 3 if len(reads) <= 2 else 5
+
+    ep = fly(Hover(), plant(), WALL, 2, budget=growing)
+    assert [r.step for r in ep] == [0, 1, 2, 3, 4] and len(reads) == 6  # after the cold start and every step
+    assert len(fly(Hover(), plant(), WALL, 3, budget=lambda: 1)) == 3  # below steps: steps
+    values = iter([4, 6, 2, 2, 2, 2, 2])
+    assert len(fly(Hover(), plant(), WALL, 1, budget=lambda: next(values))) == 6  # a later smaller value: kept
+    assert len(fly(Hover(), plant(), WALL, 2)) == 2

@@ -27,6 +27,7 @@ from vk.cli.common import (
     model_options,
     set_option,
 )
+from vk.control.terminal import uses_kernel
 from vk.geometry.boxes import SAFETY_RADIUS, Box, ObstacleSet
 from vk.geometry.shrinking import greedy_box
 
@@ -433,7 +434,7 @@ def _cmd_bench_mpc(args: argparse.Namespace) -> int:
     from vk.service.models import load_kernel
 
     scenario, cfg, _ = flight_configs(args, plant=False)
-    kernel = load_kernel(cfg.terminal.model, args.tracking_uri) if cfg.terminal.kind == "kernel" else None
+    kernel = load_kernel(cfg.terminal.model, args.tracking_uri) if uses_kernel(cfg.terminal.kind) else None
     report = bench_mpc(scenario, cfg, kernel, baseline_every=args.baseline_every, peer=args.peer)
     if args.json:
         print(json.dumps(report, indent=2))

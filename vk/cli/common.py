@@ -266,10 +266,14 @@ def workers_option(c: argparse.ArgumentParser) -> None:
     c.add_argument("--workers", type=_count, metavar="N", help="Ray workers (default: the config's, else all CPUs)")
 
 
+#: every terminal kind (``TerminalConfig.kind``)
+TERMINAL_KINDS = ("kernel", "equilibrium", "none", "soft", "receding")
+
+
 def flight_options(c: argparse.ArgumentParser) -> None:
     c.add_argument("--scenario", default="paper", help=_presets("scenario", "paper"))
     c.add_argument("--mpc", default="paper", help=_presets("mpc", "paper"))
-    c.add_argument("--terminal", choices=("kernel", "equilibrium", "none"), help="override the MPC's terminal.kind")
+    c.add_argument("--terminal", choices=TERMINAL_KINDS, help="override the MPC's terminal.kind")
     model_options(c)
 
 

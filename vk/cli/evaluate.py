@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 
 from vk.cli.common import (
+    TERMINAL_KINDS,
     UsageError,
     _check_free_output,
     _presets,
@@ -23,7 +25,8 @@ from vk.cli.common import (
 
 
 def _eval_config(args: argparse.Namespace):
-    """The evaluation config from --config, narrowed by --layouts, --terminal, --horizons, --model, --workers."""
+    """The evaluation config from --config, narrowed by --layouts, --terminal, --horizons, --speeds, --model,
+    --workers."""
     from pathlib import Path
 
     from vk.config import load_eval
@@ -40,14 +43,16 @@ def _eval_config(args: argparse.Namespace):
                    ("--layouts", "name", name)]  # fmt: skip
     if args.terminal:
         kinds = [t.strip() for t in args.terminal.split(",") if t.strip()]
-        bad = [t for t in kinds if t not in ("kernel", "equilibrium", "none")]
+        bad = [t for t in kinds if t not in TERMINAL_KINDS]
         if bad or not kinds:
-            raise UsageError(f"--terminal: expected a comma-separated list of kernel, equilibrium, none; got {bad}")
+            raise UsageError(f"--terminal: expected a comma-separated list of {', '.join(TERMINAL_KINDS)}; got {bad}")
         options["--terminal"] = ("variants", [{"name": t, "terminal": t} for t in dict.fromkeys(kinds)])
     if args.horizons is not None:
         options["--horizons"] = ("horizons", _horizons(args.horizons))
     if args.sensing_ranges is not None:
         options["--sensing-ranges"] = ("sensing_ranges", _ranges(args.sensing_ranges))
+    if args.speeds is not None:
+        options["--speeds"] = ("speeds", _speeds(args.speeds))
     options |= {
         "--model": ("model", args.model),
         "--workers": ("workers", args.workers),
@@ -79,6 +84,23 @@ def _ranges(text: str) -> list[float]:
         ) from None
 
 
+def _speeds(text: str) -> list[float]:
+    """``--speeds 1,2,4,6``: a comma-separated list of cruise speeds (m/s), each finite and > 0, no duplicates."""
+    items = [t.strip() for t in text.split(",")]
+    try:
+        values = [float(t) for t in items]
+    except ValueError:
+        raise UsageError(
+            f"--speeds: expected a comma-separated list of numbers (m/s), e.g. 1,2,4,6; got {text!r}"
+        ) from None
+    bad = [t for t, v in zip(items, values, strict=True) if not (math.isfinite(v) and v > 0)]
+    if bad:
+        raise UsageError(f"--speeds: every speed must be a finite number > 0 (m/s); got {', '.join(bad)} in {text!r}")
+    if len(set(values)) != len(values):
+        raise UsageError(f"--speeds: duplicate speeds in {text!r}")
+    return values
+
+
 def bench_study(cfg, progress=print) -> dict:
     """The MPC step time per (terminal, N) of an evaluation, for its report: ``vk bench mpc`` (the paper's
     flight, MPC + safe abort, nominal plant, no IPOPT baseline) with the evaluation's MPC preset at each of
@@ -88,6 +110,7 @@ def bench_study(cfg, progress=print) -> dict:
 
     from vk.cli.bench import bench_mpc
     from vk.config import load_mpc, load_scenario
+    from vk.control.terminal import uses_kernel
     from vk.service.flight import with_terminal
     from vk.service.models import load_kernel
     from vk.service.provenance import code_version
@@ -95,14 +118,14 @@ def bench_study(cfg, progress=print) -> dict:
     scenario = load_scenario("paper")
     base = load_mpc(cfg.mpc)
     terminals = list(dict.fromkeys(v.terminal for v in cfg.variants))
-    kernel = load_kernel(cfg.model, cfg.mlflow.tracking_uri) if "kernel" in terminals else None
+    kernel = load_kernel(cfg.model, cfg.mlflow.tracking_uri) if any(map(uses_kernel, terminals)) else None
     rows = []
     load = os.getloadavg()[0]
     for n in cfg.horizons or (base.horizon,):
         for terminal in terminals:
             mpc = with_terminal(base, terminal).model_copy(update={"horizon": n})
             t0 = time.perf_counter()
-            r = bench_mpc(scenario, mpc, kernel if terminal == "kernel" else None, baseline_every=10**9)
+            r = bench_mpc(scenario, mpc, kernel if uses_kernel(terminal) else None, baseline_every=10**9)
             keep = ("steps", "median_ms", "mean_ms", "p99_ms", "max_ms", "min_ms", "prepare_ms", "abort_triggered")
             rows.append({"terminal": terminal, "horizon": n, **{k: r.get(k) for k in keep}})
             progress(f"[bench] {terminal} N = {n}: median {r['median_ms']:.2f} ms, p99 {r['p99_ms']:.2f} ms "
@@ -234,6 +257,9 @@ def add_parser(sub) -> None:
     ev.add_argument("--sensing-ranges", metavar="R,R,...",
                     help="run every variant at each sensing range R (m; >= box.half_width) on the same layouts, "
                          "e.g. 2,3,4")  # fmt: skip
+    ev.add_argument("--speeds", metavar="V,V,...",
+                    help="run every variant at each requested cruise speed v (m/s; route guidance) on the same "
+                         "layouts, e.g. 1,2,4,6")  # fmt: skip
     ev.add_argument("--bench", action="store_true",
                     help="before the sweep, time the MPC step (vk bench mpc) at each horizon and terminal; stored as "
                          "bench.json in the evaluation folder and drawn in the report")  # fmt: skip

@@ -16,7 +16,10 @@ from vk.config.platform import PlatformConfig, PlatformRef
 from vk.config.scenario import BoxConfig, SuccessConfig
 from vk.config.train import MlflowConfig
 
-__all__ = ["EvalConfig", "LayoutFamilySpec", "SensingConfig", "VariantSpec", "sensing_problem"]
+__all__ = ["SPEED_MAX", "EvalConfig", "LayoutFamilySpec", "SensingConfig", "VariantSpec", "sensing_problem"]
+
+#: m/s: the fastest cruise speed a cell may request (the hexarotor's thrust limits it well below this)
+SPEED_MAX = 20.0
 
 
 def _relative_file(value: Any, info: ValidationInfo) -> Any:
@@ -71,16 +74,23 @@ class VariantSpec(Frozen):
     ``position_weight``: aggressiveness, a factor on the MPC cost's position weights ``q[0:3]`` (stage and
     terminal cost): > 1 pulls harder toward the reference, so the vehicle flies faster and closer to the
     box faces.  1 (default): the MPC config's weights.
+    ``speed``: the requested cruise speed, m/s, with route guidance (:func:`cruise_guidance`): the reference
+    moves along the route at this speed and carries it as its velocity, and the episode budget is sized for
+    it.  None (default): the MPC config's guidance as it is.
+    ``resume``: after an abort has brought the vehicle to rest, the mission resumes from rest
+    (``mpc.abort.resume``); None (default): the MPC config's setting.
     """
 
     name: Name
-    terminal: Literal["kernel", "equilibrium", "none"]
+    terminal: Literal["kernel", "equilibrium", "none", "soft", "receding"]
     abort: bool = True
     plant: str = "nominal"
     mpc: str | None = None
     guidance: Literal["none", "route"] = "route"
     sensing: SensingConfig | None = None
     position_weight: PosReal = 1.0
+    speed: Annotated[float | None, Field(strict=True, gt=0, le=SPEED_MAX, allow_inf_nan=False)] = None
+    resume: bool | None = None
 
 
 def horizon_range() -> tuple[int, int]:
@@ -110,6 +120,10 @@ class EvalConfig(Frozen):
     ``sensing: {range: R}`` (:class:`SensingConfig`; cells named ``<variant>@R<R>``, after ``@N<N>``).
     Every R, and every variant's own ``sensing.range``, must be >= ``box.half_width`` (refused otherwise).
     None (the default): the hash is the one it had before this field existed.
+    ``speeds``: requested cruise speeds v (m/s) to run every variant (and horizon, range) at, each cell with
+    ``speed: v`` (:class:`VariantSpec`; cells named ``<variant>@N<N>@v<v>``); route guidance only.
+    ``oracle``: solve the full-knowledge whole-flight OCP once per (layout, speed) after the episodes
+    (:mod:`vk.control.oracle`) for the ``cost_ratio`` column J / J*; off by default (it costs a solve each).
     """
 
     name: Name
@@ -134,6 +148,20 @@ class EvalConfig(Frozen):
     mlflow: MlflowConfig = MlflowConfig(experiment="vk-eval")
     horizons: tuple[Annotated[int, Field(strict=True)], ...] | None = None
     sensing_ranges: tuple[Annotated[float, Field(strict=True, allow_inf_nan=False)], ...] | None = None
+    speeds: tuple[Annotated[float, Field(strict=True, allow_inf_nan=False)], ...] | None = None
+    oracle: bool = False
+
+    @field_validator("speeds")
+    @classmethod
+    def _speeds(cls, value: tuple[float, ...] | None) -> tuple[float, ...] | None:
+        if value is None:
+            return value
+        bad = [v for v in value if not 0 < v <= SPEED_MAX]
+        if not value or bad:
+            raise ValueError(f"every speed must be a number in (0, {SPEED_MAX:g}] (m/s), got {bad or '[]'}")
+        if len(set(value)) != len(value):
+            raise ValueError(f"duplicate speeds in {list(value)}")
+        return value
 
     @field_validator("sensing_ranges")
     @classmethod
@@ -173,6 +201,11 @@ class EvalConfig(Frozen):
             for i, v in enumerate(self.variants)
             if v.sensing is not None
         ]
+        if self.speeds or any(v.speed is not None for v in self.variants):
+            unguided = [v.name for v in self.variants if v.guidance != "route"]
+            if unguided:
+                problems.append(f"speeds need route guidance (the reference moves along a route); variants {unguided} "
+                                "have guidance: none")  # fmt: skip
         problems = [p for p in problems if p]
         if problems:
             raise ValueError("; ".join(problems))

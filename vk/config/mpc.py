@@ -12,23 +12,34 @@ from pydantic import AliasChoices, Field
 from vk.config.base import Fraction, Frozen, NonNegReal, PosInt, PosReal, Weights12
 from vk.config.route import RouteConfig
 
+#: s: how far ahead (in time at the cruise speed) the reference leads the vehicle when no route point is in the box
+LEAD_TIME = 0.25
+
 __all__ = ["AbortConfig", "FeasibilityConfig", "GuidanceConfig", "MpcConfig", "SolverConfig", "TerminalConfig"]
 
 
 class TerminalConfig(Frozen):
-    """The terminal set X_N (paper eq. 10).
+    """The terminal set X_N (paper eq. 10) and its variants (the safe-MPC lab's baselines).
 
     ``kernel``: (1 - alpha) phi(eta_N, d_N, b*(p_N)) >= ||nu_N|| with the learned kernel
     (``model``: a kernel reference, see ``vk kernel info``; None = the shipped kernel);
     ``equilibrium``: nu_N = 0; ``none``.  ``norm_eps`` smooths ||nu|| inside the solver;
     ``upper`` is the finite upper bound given to the QP for the one-sided kernel row.
+    ``soft``: the kernel row as a penalty, h(x_N) >= -s, s >= 0, cost + ``soft_weight_l1`` s +
+    ``soft_weight_l2`` s^2 (the terminal state is no longer guaranteed viable; the lab's weights, 1e4 per
+    m/s and 1e2 per (m/s)^2; the quadratic one must be positive: HPIPM's interior point does not converge
+    on a slack priced only linearly);
+    ``receding``: the kernel row at one stage r of the horizon, moved after every solve (RC-MPC,
+    :mod:`vk.control.mpc`).  Both use the same kernel as ``kernel``.
     """
 
-    kind: Literal["kernel", "equilibrium", "none"] = "kernel"
+    kind: Literal["kernel", "equilibrium", "none", "soft", "receding"] = "kernel"
     alpha: Fraction = 0.05
     model: str | None = None
     norm_eps: PosReal = 1e-3
     upper: PosReal = 100.0
+    soft_weight_l1: NonNegReal = 1e4
+    soft_weight_l2: PosReal = 1e2
 
 
 class SolverConfig(Frozen):
@@ -50,6 +61,10 @@ class SolverConfig(Frozen):
     which HPIPM/BLASFEO libraries ``hpipm-ocp`` calls: ``avx2`` (BLASFEO's Haswell kernels,
     unpacked by ``vk setup hpipm``), ``casadi`` (the CasADi wheel's generic build), ``auto``
     (``avx2`` when unpacked and the CPU has AVX2 + FMA, else ``casadi`` with a warning).
+    ``recover_iterations``: when a real-time iteration's QP is solved but its rollout fails the feasibility
+    check (a nonlinear constraint such as the kernel's missed by the linearisation), up to this many more
+    SQP iterations from that iterate before the step is called infeasible (0: the verdict of the first, as
+    in a plain real-time iteration).
     """
 
     iterations: PosInt = 1
@@ -63,6 +78,7 @@ class SolverConfig(Frozen):
     qp_condensing: Annotated[int, Field(strict=True, ge=0, le=500)] = 0
     hpipm_build: Literal["auto", "avx2", "casadi"] = "auto"
     compile: bool = True
+    recover_iterations: Annotated[int, Field(strict=True, ge=0, le=20)] = 3
 
 
 class FeasibilityConfig(Frozen):
@@ -90,6 +106,12 @@ class AbortConfig(Frozen):
     replays the stored inputs (the paper); ``feedback`` adds time-varying LQR feedback
     (the MPC's Q and R, along the plan's linearisation) toward the stored states, for the
     backup plan, the abort plan and the hold (our extension, for model mismatch).
+    ``rest_speed`` (m/s, twist norm): an abort plan succeeds when it ends below it, and a flown
+    abort is counted at rest when the vehicle is below it after the M abort steps.
+    ``resume`` (our extension; the paper ends the mission at the abort): once the vehicle holds
+    at rest (twist norm <= ``resume_speed``) inside the abort's box, the MPC is cold-started
+    from there and, if feasible, nominal flight resumes; an infeasible cold start is retried every
+    ``resume_interval`` steps while holding.
     """
 
     enabled: bool = True
@@ -98,6 +120,10 @@ class AbortConfig(Frozen):
     horizon: Annotated[int, Field(strict=True, ge=2, le=1000)] = 50
     tol: Annotated[float, Field(strict=True, gt=0, lt=1)] = 1e-6
     max_iter: PosInt = 500
+    rest_speed: PosReal = 0.05
+    resume: bool = False
+    resume_speed: PosReal = 0.05
+    resume_interval: PosInt = 10
 
 
 class GuidanceConfig(Frozen):
@@ -117,6 +143,8 @@ class GuidanceConfig(Frozen):
     moves per second (a far jump in one real-time iteration leaves the iterate off its constraints).
     Time budget of a flight or episode with a route:
     ``max(duration, route length / speed + settle)`` s (``scale_duration: false``: the duration).
+    ``velocity_feedforward``: the reference state's velocity is the reference point's own velocity (its
+    motion over the last step) instead of zero, so that the vehicle cruises with it (:meth:`at_speed`).
     """
 
     kind: Literal["none", "route"] = "none"
@@ -129,6 +157,20 @@ class GuidanceConfig(Frozen):
     speed: PosReal = 1.0
     settle: NonNegReal = 2.0
     scale_duration: bool = True
+    velocity_feedforward: bool = False
+
+    def at_speed(self, v: float) -> GuidanceConfig:
+        """This guidance asked to cruise at ``v`` m/s: the reference moves along the route at v
+        (``reference_speed``), leads the vehicle by at least the distance it covers in ``lead_time`` at v
+        (``lookahead``), and the budget is sized for v (``speed``: route length / v + settle)."""
+        return self.model_copy(
+            update={
+                "reference_speed": float(v),
+                "speed": float(v),
+                "lookahead": max(self.lookahead, v * LEAD_TIME),
+                "velocity_feedforward": True,
+            }
+        )
 
 
 class MpcConfig(Frozen):

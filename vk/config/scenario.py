@@ -42,14 +42,20 @@ Obstacles = Annotated[tuple[ObstacleSpec, ...], BeforeValidator(_obstacles_file)
 
 
 class BoxConfig(Frozen):
-    """Greedy obstacle-free box settings.
+    """Greedy obstacle-free box settings (:mod:`vk.geometry.shrinking`).
 
     ``half_width``: the initial box is p0 +- half_width (scalar or per axis), m.
     ``method``: ``robust`` (default, vk's fixes) or ``paper`` (Sec. IV-A as written).
+    ``shape``: what the box keeps free.  ``sphere`` (default): every centre in the box eroded by r
+    keeps the vehicle's r-sphere clear of obstacles (exact near edges and corners, where the cube is
+    stricter: a start 0.1 m sphere-clear of an edge can take off); the box itself may then overlap an
+    obstacle's edge or corner.  ``cube`` (the paper): the box itself is obstacle-free, so the cube p +- r
+    of every centre is.
     """
 
     half_width: PosReal | PosVec3 = 2.0
     method: Literal["robust", "paper"] = "robust"
+    shape: Literal["sphere", "cube"] = "sphere"
 
 
 class SuccessConfig(Frozen):

@@ -25,6 +25,27 @@ With ``abort.enabled: false`` the supervisor is bypassed (the plain MPC of the b
 With ``abort.backup: feedback`` (our extension; the paper replays open loop) the stored and
 abort plans are tracked: u = U_k + u_max K_k (X_k - x), with time-varying LQR gains along
 the plan's linearisation (the MPC's Q and R), computed once when the plan is first played.
+
+The safe state is the stored plan's ``X[s]``, s = :attr:`~vk.control.mpc.Plan.safe_index`: N for the
+paper's terminal constraint (and ``equilibrium``, ``none``, ``soft``), the receding constraint's safe stage
+for ``receding`` (RC-MPC): the backup counts down to c = s instead of N, and the abort plan starts at X[s].
+With ``soft`` the terminal state is not guaranteed viable (the kernel row is only penalised): the abort
+still starts from x*_N, and may fail to stop in the box; that is the baseline's weakness, counted.
+
+Counted per flight (since :meth:`SafeAbort.reset`): :attr:`SafeAbort.aborts` (``abort_log``, one
+:class:`AbortRecord` per abort: whether its plan ends at rest and whether the vehicle was below
+``rest_speed`` after the M abort steps, ``aborts_at_rest``); :attr:`SafeAbort.resumes`; and the
+recursive-feasibility failures, :attr:`SafeAbort.rf_failures` (:class:`RfFailure`): steps whose problem
+was infeasible right after a feasible plan whose safe state the kernel accepted (kernel-type terminals),
+kept with that state, its box and the kernel's inputs, as training data for the kernel (states the
+kernel called viable from which the next problem had no solution).
+
+``abort.resume`` (our extension; the paper ends the mission): in ``hold``, once the vehicle is at rest
+(twist norm <= ``resume_speed``) inside the abort's box eroded by r, the MPC is cold-started there
+(``prepare``, then the first real-time iteration at the same state, as before a flight) and, if that is
+feasible, the supervisor returns to ``nominal`` (transition ``hold->nominal``); otherwise it keeps holding
+and tries again every ``resume_interval`` steps.  A state at rest is viable (it can hold there), so every
+stored plan is still one whose safe state is viable: the guarantee is the paper's, per mission leg.
 """
 
 from __future__ import annotations
@@ -41,12 +62,13 @@ from vk.config import AbortConfig
 from vk.control.info import StepInfo
 from vk.control.mpc import MpcController, Plan
 from vk.control.ocp import NU, OcpProblem, stage_function
+from vk.control.terminal import kernel_inputs
 from vk.geometry.boxes import Box, ObstacleSet
 from vk.ipopt import ipopt_options
 from vk.model.dynamics import NX
 from vk.model.equilibria import hover_input
 
-__all__ = ["AbortOcp", "AbortPlan", "Mode", "SafeAbort"]
+__all__ = ["RF_COLUMNS", "AbortOcp", "AbortPlan", "AbortRecord", "Mode", "RfFailure", "SafeAbort"]
 
 
 class Mode(StrEnum):
@@ -59,7 +81,11 @@ class Mode(StrEnum):
 
 @dataclass
 class AbortPlan:
-    """A solve of the abort OCP: states (M+1, 12), inputs (M, 6, Hz^2), the box it keeps to."""
+    """A solve of the abort OCP: states (M+1, 12), inputs (M, 6, Hz^2), the box it keeps to.
+
+    ``success``: IPOPT solved it and its last state is at rest (twist norm <= ``abort.rest_speed``);
+    ``status``: IPOPT's return status.
+    """
 
     X: np.ndarray
     U: np.ndarray
@@ -162,16 +188,73 @@ class AbortOcp:
         w = np.asarray(sol["x"]).ravel()
         X = w[:nX].reshape(M + 1, NX)
         U = np.clip(w[nX : nX + nU].reshape(M, NU), 0.0, 1.0) * pb.model.u_max
-        return AbortPlan(X, U, box, bool(st["success"]), str(st["return_status"]), ms)
+        at_rest = float(np.linalg.norm(X[-1, 6:12])) <= self.cfg.rest_speed
+        return AbortPlan(X, U, box, bool(st["success"]) and at_rest, str(st["return_status"]), ms)
+
+
+@dataclass
+class AbortRecord:
+    """One abort of a flight: the step it began, the stored plan's safe stage it started from, its plan's
+    success and status, and, once its M steps are flown, the vehicle's twist norm then and whether it was
+    at rest (<= ``rest_speed``; None while the abort is still flying)."""
+
+    step: int
+    stage: int
+    plan_success: bool
+    status: str
+    at_rest: bool | None = None
+    final_speed: float = float("nan")
+    resumed_step: int | None = None  # the step nominal flight resumed (``abort.resume``), if it did
+
+
+#: the columns of :meth:`RfFailure.as_row`: step, stage, margin, x_0..x_11, box lo/hi, kernel inputs z_0..z_14,
+#: the state at the failed step s_0..s_11
+RF_COLUMNS = (
+    "step",
+    "stage",
+    "margin",
+    *(f"x_{i}" for i in range(12)),
+    *(f"box_{e}_{a}" for e in ("lo", "hi") for a in "xyz"),
+    *(f"z_{i}" for i in range(15)),
+    *(f"s_{i}" for i in range(12)),
+)
+
+
+@dataclass(frozen=True, eq=False)
+class RfFailure:
+    """A recursive-feasibility failure: the problem at ``step`` was infeasible, the step before gave a feasible
+    plan whose safe state ``x`` = X[``stage``] (12) the kernel accepted (``margin`` >= -terminal_tol) in the box
+    [``lo``, ``hi``] (3 + 3).  ``z`` (15): the kernel's inputs [eta, d, b] at x in that box (exact norm, b
+    clipped to the kernel's b_max); ``state`` (12): the state at ``step``; ``reason``: why its plan failed."""
+
+    step: int
+    stage: int
+    x: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+    z: np.ndarray
+    margin: float
+    state: np.ndarray
+    reason: str
+
+    def as_row(self) -> dict:
+        """One flat row with the names of :data:`RF_COLUMNS` (and ``reason``)."""
+        values = [self.step, self.stage, self.margin, *self.x, *self.lo, *self.hi, *self.z, *self.state]
+        row = {c: (int(v) if c in ("step", "stage") else float(v)) for c, v in zip(RF_COLUMNS, values, strict=True)}
+        row["reason"] = self.reason
+        return row
 
 
 class SafeAbort:
     """The supervisor: ``step(state, obstacles) -> (u, StepInfo)`` with the MPC inside (see module docstring).
 
-    It uses the MPC's public interface only (``solve``, ``prepare``, ``step``, ``reset``,
+    It uses the MPC's public interface only (``solve``, ``prepare``, ``reset``,
     ``guess_from``, ``save_guess`` / ``restore_guess``, ``problem``, ``solver``, ``horizon``,
-    ``u_max``), so any object with that interface (e.g. a test double around an
+    ``u_max``, ``cfg``), so any object with that interface (e.g. a test double around an
     :class:`MpcController`) can stand in for it.
+
+    Per flight (reset by :meth:`reset` / :meth:`prepare`): ``abort_log`` (:class:`AbortRecord` per abort),
+    ``aborts``, ``aborts_at_rest``, ``resumes`` and ``rf_failures`` (:class:`RfFailure` per failure).
     """
 
     def __init__(self, controller: MpcController, cfg: AbortConfig):
@@ -186,8 +269,24 @@ class SafeAbort:
         self.mode = Mode.NOMINAL
         self.counter = 0
         self.plan: Plan | None = None
+        self._plan_step: int | None = None  # the step whose solve gave ``plan`` (None: a cold start)
+        self._previous: tuple[int, Plan] | None = None  # the supervisor off: the last step's feasible plan
+        self._k = 0  # steps since the reset
+        self.abort_log: list[AbortRecord] = []
+        self.resumes = 0
+        self.rf_failures: list[RfFailure] = []
         self._forget_abort()
         self.mpc.reset()
+
+    @property
+    def aborts(self) -> int:
+        """Aborts triggered since the reset."""
+        return len(self.abort_log)
+
+    @property
+    def aborts_at_rest(self) -> int:
+        """Aborts after whose M steps the vehicle was at rest (twist norm <= ``rest_speed``)."""
+        return sum(1 for a in self.abort_log if a.at_rest)
 
     def _forget_abort(self) -> None:
         """Drop the abort plan (a solve still running on the thread is discarded) and the tracking gains."""
@@ -197,6 +296,8 @@ class SafeAbort:
         self._abort_index = 0
         self._plan_gains: np.ndarray | None = None
         self._abort_gains: np.ndarray | None = None
+        self._hold_steps = 0  # hold inputs applied
+        self._resume_at = 1  # the hold step of the next resume try
 
     def close(self) -> None:
         """Stop the background solver thread (an abort OCP being solved is left to finish)."""
@@ -204,8 +305,9 @@ class SafeAbort:
             self._pool.shutdown(wait=False)
 
     def _request_abort_plan(self) -> None:
-        """Start solving the abort OCP from the stored plan's terminal state, within its box."""
-        x, box = self.plan.X[-1].copy(), self.plan.box
+        """Start solving the abort OCP from the stored plan's safe state (its terminal state, or the receding
+        constraint's safe stage), within its box."""
+        x, box = self.plan.X[self.plan.safe_stage].copy(), self.plan.box
         if self._pool is None:
             done: Future = Future()
             done.set_result(self.abort_ocp.solve(x, box))
@@ -219,7 +321,7 @@ class SafeAbort:
             try:
                 self.abort_plan = self._abort_future.result()
             except Exception as exc:  # a failed abort solve is an outcome to log, not a crash of the loop
-                x, M = self.plan.X[-1], self.cfg.horizon
+                x, M = self.plan.X[self.plan.safe_stage], self.cfg.horizon
                 uh = hover_input(self.mpc.problem.model)
                 self.abort_plan = AbortPlan(
                     np.tile(x, (M + 1, 1)), np.tile(uh, (M, 1)), self.plan.box, False, f"error: {exc}", float("nan")
@@ -236,6 +338,51 @@ class SafeAbort:
         if plan.feasible:
             self.plan = plan
         return plan
+
+    def _rf_failure(self, prev: Plan | None, prev_step: int | None, plan: Plan, state: np.ndarray, k: int) -> bool:
+        """Record a recursive-feasibility failure at step k (see :class:`RfFailure`) if it is one."""
+        if prev is None or prev_step != k - 1 or plan.feasible or not getattr(prev, "terminal_accepted", False):
+            return False
+        s = prev.safe_stage
+        x, box = prev.X[s].copy(), prev.box
+        kernel = self.mpc.problem.kernel
+        z = kernel_inputs(x, box.lo, box.hi, kernel.b_max) if kernel is not None else np.full(15, np.nan)
+        self.rf_failures.append(
+            RfFailure(k, s, x, box.lo.copy(), box.hi.copy(), z, float(prev.terminal_margin), state.copy(), plan.reason)
+        )
+        return True
+
+    def _at_rest_in(self, state: np.ndarray, box: Box) -> bool:
+        """Twist norm <= ``resume_speed`` and the position in the box eroded by r (to the position tolerance)."""
+        if float(np.linalg.norm(state[6:12])) > self.cfg.resume_speed:
+            return False
+        r, tol = self.mpc.problem.radius, self.mpc.cfg.feasibility.position_tol
+        p = state[0:3]
+        return bool(np.all(p >= box.lo + r - tol) and np.all(p <= box.hi - r + tol))
+
+    def _resume(self, state: np.ndarray, obstacles: ObstacleSet, k: int) -> tuple[np.ndarray | None, StepInfo | None]:
+        """In hold, at rest in the box: the MPC's cold start here (and its first real-time iteration at the same
+        state); (u, info) of the resumed nominal step, or (None, info of the failed try), or (None, None) when
+        no try is due."""
+        if self._hold_steps < self._resume_at or not self._at_rest_in(state, self.abort_plan.box):
+            return None, None
+        t0 = time.perf_counter()
+        cold = plan = self.mpc.prepare(state, obstacles)
+        if cold.feasible:
+            w = self.mpc.save_guess()
+            plan = self.mpc.solve(state, obstacles)
+            if not plan.feasible:  # the cold start's own plan, at this very state, is as good
+                self.mpc.restore_guess(w)
+                plan = cold
+        ms = (time.perf_counter() - t0) * 1e3
+        if not plan.feasible:
+            self._resume_at = self._hold_steps + self.cfg.resume_interval
+            return None, StepInfo(verdict="hold", reason=f"resume: {plan.reason}", solve_ms=ms, timings={"resume": ms})
+        self.abort_log[-1].resumed_step = k
+        self.resumes += 1
+        self.plan, self.counter, self.mode, self._plan_step = plan, 0, Mode.NOMINAL, k
+        self._forget_abort()
+        return plan.U[0], replace(plan.step_info(), solve_ms=ms, timings={**plan.timings, "resume": ms})
 
     def _tracking_gains(self, X: np.ndarray, U: np.ndarray) -> np.ndarray:
         """Time-varying LQR gains K_k (k, 6, 12) along (X, U [Hz^2]): u = U_k + u_max K_k (X_k - x)."""
@@ -265,7 +412,11 @@ class SafeAbort:
         K = self._abort_gains if feedback else None
         if j < len(self.abort_plan.U):
             return self._tracked(self.abort_plan.U, self.abort_plan.X, K, j, state)
+        if self.mode is not Mode.HOLD and self.abort_log:  # the M abort steps are flown: where is the vehicle?
+            speed = float(np.linalg.norm(state[6:12]))
+            self.abort_log[-1].final_speed, self.abort_log[-1].at_rest = speed, speed <= self.cfg.rest_speed
         self.mode = Mode.HOLD
+        self._hold_steps += 1
         # hold: the last input toward the final (rest) state, with the last stage's gain
         U, X = self.abort_plan.U, self.abort_plan.X
         return self._tracked(U[-1:], X[-1:], None if K is None else K[-1:], 0, state)
@@ -273,25 +424,41 @@ class SafeAbort:
     def step(self, state: np.ndarray, obstacles: ObstacleSet) -> tuple[np.ndarray, StepInfo]:
         before = self.mode
         abort_ms = float("nan")
+        k = self._k
+        self._k += 1
         if self.abort_ocp is None:  # supervisor off: the plain MPC
-            u, info = self.mpc.step(state, obstacles)
+            plan = self.mpc.solve(state, obstacles)
+            prev_step, prev = self._previous or (None, None)
+            rf = self._rf_failure(prev, prev_step, plan, np.asarray(state, dtype=float), k)
+            self._previous = (k, plan) if plan.feasible else None
+            u, info = plan.U[0], plan.step_info()
             mode = "nominal" if info.feasible else "unsupervised"
-            return u, replace(info, mode=mode, counter=0, transition="", abort_ms=float("nan"), abort_status="")
-        if self.mode in (Mode.ABORT, Mode.HOLD):
+            info = replace(info, mode=mode, counter=0, transition="", abort_ms=float("nan"), abort_status="")
+            return u, replace(info, rf_failure=rf) if rf else info
+        rf = False
+        u = info = None
+        if self.mode is Mode.HOLD and self.cfg.resume:
+            u, info = self._resume(state, obstacles, k)
+        if u is not None:
+            pass  # resumed: the cold start's plan is this step's
+        elif self.mode in (Mode.ABORT, Mode.HOLD):
             t0 = time.perf_counter()
+            tried = info
             u = self._abort_input(state)
             info = StepInfo(
                 verdict="abort" if self.mode is Mode.ABORT else "hold",
-                reason="",
-                solve_ms=(time.perf_counter() - t0) * 1e3,
+                reason="" if tried is None else tried.reason,
+                solve_ms=(time.perf_counter() - t0) * 1e3 + (0.0 if tried is None else tried.solve_ms),
                 iterations=0,
                 box=self.abort_plan.box,
                 predicted=self.abort_plan.X,
                 terminal_margin=float("nan"),
-                timings={},
+                timings={} if tried is None else dict(tried.timings),
             )
         else:
             plan = self.mpc.solve(state, obstacles)
+            if before is Mode.NOMINAL:
+                rf = self._rf_failure(self.plan, self._plan_step, plan, np.asarray(state, dtype=float), k)
             if not plan.feasible and self.mode is Mode.BACKUP:
                 # the vehicle follows the stored plan, not the MPC's last iterate: retry from the plan's rest
                 w_own = self.mpc.save_guess()
@@ -304,7 +471,7 @@ class SafeAbort:
                     plan.solve_ms = alt.solve_ms
             info = plan.step_info()
             if plan.feasible:
-                self.plan, self.counter, self.mode = plan, 0, Mode.NOMINAL
+                self.plan, self.counter, self.mode, self._plan_step = plan, 0, Mode.NOMINAL, k
                 self._forget_abort()
                 u = plan.U[0]
             elif self.plan is None:
@@ -312,10 +479,11 @@ class SafeAbort:
                 u = plan.U[0] if np.all(np.isfinite(plan.U[0])) else hover_input(self.mpc.problem.model)
             else:
                 self.counter += 1
+                safe = self.plan.safe_stage  # the backup counts down to the stored plan's safe state
                 if self._abort_future is None:
                     self._request_abort_plan()
-                abort_ms = self._abort_plan_record(wait=self.counter >= self.N)
-                if self.counter < self.N:
+                abort_ms = self._abort_plan_record(wait=self.counter >= safe)
+                if self.counter < safe:
                     self.mode = Mode.BACKUP
                     if self.cfg.backup == "feedback" and self._plan_gains is None:
                         self._plan_gains = self._tracking_gains(self.plan.X, self.plan.U)
@@ -325,11 +493,13 @@ class SafeAbort:
                         box=self.plan.box,
                         predicted=self.plan.X[self.counter :],
                         inputs=self.plan.U[self.counter :],
+                        safe_index=safe - self.counter,
                     )
                 else:
                     self.mode, self._abort_index = Mode.ABORT, 0
+                    self.abort_log.append(AbortRecord(k, safe, self.abort_plan.success, self.abort_plan.status))
                     u = self._abort_input(state)
-                    info = replace(info, box=self.abort_plan.box, predicted=self.abort_plan.X)
+                    info = replace(info, box=self.abort_plan.box, predicted=self.abort_plan.X, safe_index=-1)
         pending = self._abort_future is not None and self.abort_plan is None
         info = replace(
             info,
@@ -338,5 +508,6 @@ class SafeAbort:
             transition=f"{before}->{self.mode}" if self.mode is not before else "",
             abort_ms=abort_ms,
             abort_status="pending" if pending else ("" if self.abort_plan is None else self.abort_plan.status),
+            rf_failure=rf,
         )
         return np.asarray(u, dtype=float), info

@@ -19,6 +19,9 @@ vehicle and the goal is a dead end.  :class:`RouteGuidance` wraps the safe-abort
   the vehicle is more than ``replan_distance`` m from the route (at most once every
   ``replan_interval`` steps).  A replan that finds nothing keeps the old route.
 
+Time budget: :meth:`RouteGuidance.budget_s` grows with every route found, from the time it was planned
+(a replan that finds a longer route extends the episode; ``vk.simulation.fly``'s ``budget``).
+
 The safety layer is the paper's and is untouched: box state constraint, terminal constraint
 and safe abort live in the wrapped supervisor.  Per step, :attr:`RouteGuidance.log` holds the
 reference, the guidance time (ms, without planning) and whether the step replanned.
@@ -27,6 +30,7 @@ reference, the guidance time (ms, without planning) and whether the step replann
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -34,8 +38,8 @@ import numpy as np
 from vk.config.mpc import GuidanceConfig
 from vk.control.info import StepInfo
 from vk.geometry.boxes import Box, ObstacleSet
-from vk.geometry.route import Route, distance_to_route, plan_route, route_blocked
-from vk.geometry.shrinking import PositionInObstacleError
+from vk.geometry.route import Route, RouteStatus, distance_to_route, plan_route, route_blocked
+from vk.geometry.shrinking import PositionInObstacleError, sphere_core_box, sphere_free_boxes
 
 __all__ = [
     "PlanRecord",
@@ -51,7 +55,8 @@ __all__ = [
 
 @dataclass(frozen=True)
 class PlanRecord:
-    """One planning call: the step it ran before (-1: before the flight), why, its time and result."""
+    """One planning call: the step it ran before (-1: before the flight), why, its time and result
+    (``status``: the route's :class:`~vk.geometry.route.RouteStatus`; ``reason``: the same in words)."""
 
     step: int
     cause: str  # "initial" | "blocked" | "off-route" | "no-route-yet"
@@ -60,50 +65,73 @@ class PlanRecord:
     length: float
     reason: str | None
     no_route: bool = False  # the planner concluded that no route exists (:func:`no_route_proven`)
+    status: RouteStatus | None = None  # None only for records made without a route
+
+
+#: The statuses that settle an episode: a proof that no route exists, or a goal that is not admissible
+#: (the goal does not move, and :func:`plan_guided_route` has already tried it without the margins).
+_FINAL = frozenset({RouteStatus.NO_ROUTE, RouteStatus.REFUSED_GOAL})
 
 
 def no_route_proven(route: Route) -> bool:
-    """Whether the planner *concluded* that no route exists (not: ran out of time, refused to plan, or found
-    no free cell next to the start, which the vehicle may leave)."""
-    if route.found or not route.reason:
-        return False
-    r = route.reason
-    # a refusal at the start is no proof: the vehicle, once moved, may find a route
-    at_start = "start's" in r or "from the start" in r
-    return r.startswith("no route") and "within" not in r and "re-check" not in r and not at_start
+    """Whether the planner *concluded* that no route exists: ``route.status`` is ``no_route`` (the grid's
+    connectivity proof) or ``refused_goal`` (the goal is not admissible).  Not: the budget ran out, the
+    grid was not built, the re-check failed, or the start was refused (the vehicle may leave it)."""
+    return route.status in _FINAL
 
 
-def planning_world(world: ObstacleSet, clearance: float) -> ObstacleSet:
-    """The obstacles grown by ``clearance`` on every face (their Minkowski sum with the cube +- clearance).
+def planning_world(world: ObstacleSet, clearance: float, shape: str = "cube") -> ObstacleSet:
+    """The obstacles routes are planned among, for the MPC's box ``shape`` (``BoxConfig.shape``).
 
-    A position p is admissible in some eroded box of the MPC exactly when the cube p +- (r + box margin)
-    is free of obstacles, i.e. when p lies outside every grown obstacle: routes are planned among these
-    for a point (the planner's sphere of radius r would clear an edge where the cube does not).
+    ``cube``: the obstacles grown by ``clearance`` on every face (their Minkowski sum with the cube
+    +- clearance).  A position p is admissible in some eroded box of the cube MPC exactly when the cube
+    p +- (r + box margin) is free of obstacles, i.e. when p lies outside every grown obstacle: routes are
+    planned among these for a point (the planner's sphere of radius r would clear an edge where the cube
+    does not).  ``sphere``: the obstacles themselves, and routes are planned and checked for the sphere of
+    radius ``clearance`` (the planner is Euclidean-exact; growing boxes as boxes would be the cube's rule).
     """
+    if shape == "sphere":
+        return world
     return ObstacleSet(world.lo - clearance, world.hi + clearance)
 
 
 def plan_guided_route(
-    world: ObstacleSet, start, goal, radius: float, box_margin: float, cfg: GuidanceConfig | None = None
+    world: ObstacleSet,
+    start,
+    goal,
+    radius: float,
+    box_margin: float,
+    cfg: GuidanceConfig | None = None,
+    *,
+    clock: Callable[[], float] = time.perf_counter,
+    shape: str = "cube",
 ) -> Route:
     """The route guidance's route from ``start`` to ``goal``: :func:`vk.geometry.route.plan_route` for a point
     with ``cfg.route.margin`` clearance among the obstacles grown by ``radius + box_margin``.  When the start
-    or the goal is closer than that to an obstacle, planned again for the obstacles grown by ``radius``
-    alone with no margin (the set the vehicle's cube must stay out of); a refusal then is final."""
+    or the goal is refused (``refused_start`` / ``refused_goal``: closer than that to an obstacle, or no free
+    grid cell next to it), planned again for the obstacles grown by ``radius`` alone with no margin (the set
+    the vehicle's cube must stay out of); its result is final.  ``plan_ms`` is the sum of both calls;
+    ``clock``: :func:`~vk.geometry.route.plan_route`'s.  ``shape``: the MPC's box shape; ``sphere`` plans
+    the same two tries for the sphere of radius ``radius + box_margin`` (then ``radius``) among ``world``
+    (:func:`planning_world`)."""
     cfg = cfg or GuidanceConfig(kind="route")
     start = np.asarray(start, float)[:3]
-    route = plan_route(planning_world(world, radius + box_margin), start, goal, 0.0, cfg.route)
-    if not route.found and route.reason and ("start's" in route.reason or "goal's" in route.reason):
-        # the start (or goal) is admissible for the MPC but closer than the margins: plan for the cube +- r alone
+    sphere = shape == "sphere"  # the clearance goes to the planner's sphere instead of growing the boxes
+    c = radius + box_margin
+    route = plan_route(planning_world(world, c, shape), start, goal, c if sphere else 0.0, cfg.route, clock=clock)
+    if route.status in (RouteStatus.REFUSED_START, RouteStatus.REFUSED_GOAL):
+        # the start (or goal) is admissible for the MPC but closer than the margins: plan for r alone
         t = route.plan_ms
         tight = cfg.route.model_copy(update={"margin": 0.0})
-        route = plan_route(planning_world(world, radius), start, goal, 0.0, tight)
-        route = Route(route.points, route.length, route.planner, route.plan_ms + t, route.found, route.reason)
+        c = radius
+        route = plan_route(planning_world(world, c, shape), start, goal, c if sphere else 0.0, tight, clock=clock)
+        route = replace(route, plan_ms=route.plan_ms + t)
     return route
 
 
 def route_budget(duration: float, route: Route | None, cfg: GuidanceConfig) -> float:
-    """The time budget (s) of a flight with ``route``: ``max(duration, length / speed + settle)``."""
+    """The time budget (s) of a flight with ``route`` planned before it: ``max(duration, length / speed +
+    settle)`` (the budget that also grows with later plans: :meth:`RouteGuidance.budget_s`)."""
     if route is None or not route.found or not cfg.scale_duration:
         return float(duration)
     return max(float(duration), route.length / cfg.speed + cfg.settle)
@@ -141,7 +169,13 @@ _IS_LO = np.array([True, False, True, False, True, False])
 
 
 def route_box(
-    p0: np.ndarray, ahead: np.ndarray, obstacles: ObstacleSet, half_width, clearance: float
+    p0: np.ndarray,
+    ahead: np.ndarray,
+    obstacles: ObstacleSet,
+    half_width,
+    clearance: float,
+    shape: str = "cube",
+    radius: float = 0.0,
 ) -> tuple[Box, int] | None:
     """An obstacle-free box around ``p0`` that keeps the route ahead inside it, eroded by ``clearance``.
 
@@ -152,11 +186,30 @@ def route_box(
     some axis separates them), the largest volume first.  Returns (box, index in ``ahead`` of that point,
     -1 for p0 alone), or None
     when even p0 +- clearance is not free (the caller falls back to the MPC's greedy box).
+
+    ``shape="sphere"`` (the MPC's ``BoxConfig.shape``; ``radius``: the vehicle's r <= ``clearance``): the
+    same for the sphere (:mod:`vk.geometry.shrinking`): the core is the *centre box* of p0 and the point,
+    grown by the box margin ``clearance - radius``, free when it is inside B_0 eroded by r and at least r
+    from every obstacle; the cuts are against the obstacles rounded by r (or the corner move when no cut
+    keeps the core: :func:`~vk.geometry.shrinking.sphere_core_box`); the result is the implied box (the
+    centre box grown by r), so its erosion by ``clearance`` holds the point, as for the cube.
     """
     initial = Box.around(p0, half_width)
+    pts = np.vstack([p0[None], ahead])
+    if shape == "sphere":
+        margin = clearance - radius
+        c_lo, c_hi = np.minimum(pts, p0) - margin, np.maximum(pts, p0) + margin
+        inner = initial.eroded(radius)
+        free = np.all(c_lo >= inner.lo, axis=1) & np.all(c_hi <= inner.hi, axis=1)
+        near = obstacles.overlapping(initial)  # the others are farther than r from B_0 eroded by r
+        world = ObstacleSet(obstacles.lo[near], obstacles.hi[near])
+        free &= sphere_free_boxes(c_lo, c_hi, world, radius)
+        if not free[0]:
+            return None
+        k = int(np.argmin(free)) - 1 if not free.all() else len(free) - 1
+        return sphere_core_box(c_lo[k], c_hi[k], initial, world, radius), k - 1
     ids = np.flatnonzero(obstacles.overlapping(initial))
     o_lo, o_hi = obstacles.lo[ids], obstacles.hi[ids]
-    pts = np.vstack([p0[None], ahead])
     c_lo = np.minimum(pts, p0) - clearance
     c_hi = np.maximum(pts, p0) + clearance
     free = np.all(c_lo >= initial.lo, axis=1) & np.all(c_hi <= initial.hi, axis=1)
@@ -265,13 +318,17 @@ class RouteGuidance:
 
     @property
     def clearance(self) -> float:
-        """The L-infinity clearance the MPC needs: a position p is admissible in some eroded box exactly
-        when the cube p +- (r + box margin) is free of obstacles."""
+        """r + the MPC's box margin: the MPC keeps positions in the box eroded by this much.  With the cube
+        box (``BoxConfig.shape``) it is the L-infinity clearance: a position p is admissible in some eroded box
+        exactly when the cube p +- clearance is free of obstacles; with the sphere box, the route keeps the
+        sphere of this radius free (:func:`plan_guided_route`)."""
         return self.radius + self.mpc.cfg.box_margin
 
     def planning_world(self, world: ObstacleSet) -> ObstacleSet:
-        """The obstacles grown by :attr:`clearance` (:func:`planning_world`)."""
-        return planning_world(world, self.clearance)
+        """The obstacles routes are planned among (:func:`planning_world` for the MPC's box shape): grown by
+        :attr:`clearance` for the cube; for the sphere, ``world`` itself, routes keeping :attr:`clearance`
+        from it."""
+        return planning_world(world, self.clearance, self.mpc.box_cfg.shape)
 
     def plan(self, start: np.ndarray, world: ObstacleSet, cause: str = "initial", step: int = -1) -> Route:
         """Plan from ``start`` to the goal among ``world`` (timed, recorded in :attr:`plans`); a found
@@ -282,13 +339,31 @@ class RouteGuidance:
         clearance among the obstacles grown by r + the box margin (:meth:`planning_world`).
         """
         t0 = time.perf_counter()
-        route = plan_guided_route(world, start, self.goal[:3], self.radius, self.mpc.cfg.box_margin, self.cfg)
+        route = plan_guided_route(
+            world, start, self.goal[:3], self.radius, self.mpc.cfg.box_margin, self.cfg, shape=self.mpc.box_cfg.shape
+        )
         ms = (time.perf_counter() - t0) * 1e3
-        self.plans.append(PlanRecord(step, cause, ms, route.found, route.length, route.reason, no_route_proven(route)))
+        rec = PlanRecord(step, cause, ms, route.found, route.length, route.reason, no_route_proven(route), route.status)
+        self.plans.append(rec)
         if route.found:
             self._adopt(route)
         self._world = world
         return route
+
+    def budget_s(self, duration: float) -> float:
+        """The episode's time budget (s) after the plans so far: at least ``duration``, and for every plan
+        that found a route, ``t + length / speed + settle`` with t = max(step, 0) * ts the time the plan
+        ran at (0 for the plan before the flight) and ``length`` that route's, which starts at the vehicle's
+        position then.  With ``scale_duration: false``: ``duration``.  It never decreases during a
+        flight (plans are only added); with only the initial plan it is :func:`route_budget`."""
+        budget = float(duration)
+        if not self.cfg.scale_duration:
+            return budget
+        ts = self.mpc.cfg.ts
+        for p in self.plans:
+            if p.found:
+                budget = max(budget, max(p.step, 0) * ts + p.length / self.cfg.speed + self.cfg.settle)
+        return budget
 
     @property
     def plan_count(self) -> int:
@@ -310,7 +385,9 @@ class RouteGuidance:
             return False
         if world is not self._world:
             self._world = world
-            if route_blocked(self.route, self.planning_world(world), 0.0, g.route.margin, g.route.resolution):
+            # the sphere's routes keep r + box margin from the raw world; the cube's keep the margin from grown boxes
+            radius = self.clearance if self.mpc.box_cfg.shape == "sphere" else 0.0
+            if route_blocked(self.route, self.planning_world(world), radius, g.route.margin, g.route.resolution):
                 self._last_replan = k
                 self.plan(x, world, "blocked", k)
                 return True
@@ -333,7 +410,7 @@ class RouteGuidance:
             half = np.asarray(self.mpc.box_cfg.half_width, dtype=float)
             end = min(s0 + 2 * float(np.max(half)) * np.sqrt(3), arc[-1])
             ahead = _points_at(pts, arc, np.append(np.arange(s0 + 0.1, end, 0.1), end))
-            chosen = route_box(x[:3], ahead.reshape(-1, 3), world, half, clearance)
+            chosen = route_box(x[:3], ahead.reshape(-1, 3), world, half, clearance, self.mpc.box_cfg.shape, self.radius)
             if chosen is not None:
                 box = chosen[0]
                 self.mpc.use_box(x[:3], world, box)
@@ -363,10 +440,16 @@ class RouteGuidance:
             n = float(np.linalg.norm(d))
             if n > step:
                 p = self._ref + d * (step / n)
-            if np.array_equal(p, self._ref):
+            if np.array_equal(p, self._ref) and not self.cfg.velocity_feedforward:
                 return
+        # with velocity feedforward the reference state carries the reference point's own velocity (its motion
+        # over the last step, so at most reference_speed): the cost pulls the vehicle to move with it, not to
+        # stop at it; a held reference point asks for rest
+        v = np.zeros(3)
+        if self.cfg.velocity_feedforward and self._ref is not None:
+            v = (p - self._ref) / self.mpc.cfg.ts
         self._ref = p
-        self.mpc.set_target(np.concatenate([p, self.goal[3:6]]), keep_warm_start=True)
+        self.mpc.set_target(np.concatenate([p, self.goal[3:6], v, np.zeros(3)]), keep_warm_start=True)
 
     def prepare(self, x: np.ndarray, world: ObstacleSet):
         """Plan (when no route yet), set the first reference, then the supervisor's cold start."""

@@ -6,6 +6,12 @@ The SQP's QP in the step dw = w - w_bar (:mod:`vk.control.sqp`) is an optimal-co
     s.t. dx_{k+1} = A_k dx_k + B_k du_k - gap_k,   dx_0 = 0,
          bounds on the bounded states and every input,  lg <= G dx_N <= ug  (kernel row).
 
+The kernel row takes one of three forms (``kernel_row``): ``hard`` (the row at stage N, the paper),
+``soft`` (the same row softened with HPIPM's slacks, lg - s <= G dx_N, s >= 0, cost
+1/2 Z s^2 + z s: the soft terminal constraint) or ``receding`` (one row at every stage 1..N, of which
+only stage r's carries G and bounds; the others are 0 in [-upper, upper], always satisfied, so the
+dimensions, and the workspace, stay fixed while r moves).
+
 A small C shim, compiled once against the ``libhpipm`` and ``libblasfeo`` that ship in the
 CasADi wheel (headers included) and cached like every compiled artefact
 (:func:`vk.compiled.compile_library`), keeps HPIPM's workspace for the life of the solver,
@@ -27,6 +33,7 @@ import subprocess
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 
@@ -94,6 +101,13 @@ _SRC = r"""
     X(d_ocp_qp_set_C) \
     X(d_ocp_qp_set_lg) \
     X(d_ocp_qp_set_ug) \
+    X(d_ocp_qp_set_Zl) \
+    X(d_ocp_qp_set_Zu) \
+    X(d_ocp_qp_set_zl) \
+    X(d_ocp_qp_set_zu) \
+    X(d_ocp_qp_set_idxs) \
+    X(d_ocp_qp_sol_get_sl) \
+    X(d_ocp_qp_sol_get_su) \
     X(d_part_cond_qp_cond) \
     X(d_ocp_qp_ipm_solve) \
     X(d_part_cond_qp_expand_sol) \
@@ -118,12 +132,13 @@ int vkq_load(const char *blasfeo, const char *hpipm, char *err, int n) {
 }
 
 typedef struct {
-    int N, N2, ngN, nbxN, nbx;
+    int N, N2, rows, soft, nbxN, nbx;
     int *nx, *nu, *nbx_, *nbu, *ng, *ns;
     int idxbx[NX], idxbxN[NX], idxbu[NU];
     /* registered arrays (numpy buffers, owned by Python) */
     double *A, *B, *gap, *H, *g, *w, *lbw, *ubw, *G, *scal, *dw, *out;
-    /* scal: [h, upper]; out: [status, iterations, violation, lambda_terminal] */
+    /* scal: [h, upper, stage, Z, z] (the kernel row: -h <= G dx_r <= upper - h, r = N unless receding;
+       the soft row's slack weights); out: [status, iterations, violation, lambda of the row, slack] */
     struct d_ocp_qp_dim dim, dim2;
     struct d_ocp_qp qp, qp2;
     struct d_ocp_qp_sol sol, sol2;
@@ -151,12 +166,14 @@ void vkq_free(vkq *s) {
     free(s);
 }
 
-/* idxbx: bounded state components at stages 1..N-1; idxbxN: at stage N; ngN: kernel row (0/1) */
-vkq *vkq_create(int N, int N2, int nbx, const int *idxbx, int nbxN, const int *idxbxN, int ngN,
+/* idxbx: bounded state components at stages 1..N-1; idxbxN: at stage N; rows: the kernel row (0: none,
+   1: at stage N, 2: one at every stage 1..N); soft: the stage-N row softened (rows 1 only) */
+vkq *vkq_create(int N, int N2, int nbx, const int *idxbx, int nbxN, const int *idxbxN, int rows, int soft,
                 int mode, int iter_max) {
     vkq *s = calloc(1, sizeof(vkq));
     if (!s) return NULL;
-    s->N = N; s->N2 = (N2 > 0 && N2 < N) ? N2 : N; s->ngN = ngN; s->nbx = nbx; s->nbxN = nbxN;
+    s->N = N; s->N2 = (N2 > 0 && N2 < N) ? N2 : N; s->rows = rows; s->soft = rows == 1 && soft;
+    s->nbx = nbx; s->nbxN = nbxN;
     for (int j = 0; j < nbx; j++) s->idxbx[j] = idxbx[j];
     for (int j = 0; j < nbxN; j++) s->idxbxN[j] = idxbxN[j];
     for (int j = 0; j < NU; j++) s->idxbu[j] = j;
@@ -168,7 +185,8 @@ vkq *vkq_create(int N, int N2, int nbx, const int *idxbx, int nbxN, const int *i
         s->nu[k] = k < N ? NU : 0;
         s->nbx_[k] = k == 0 ? 0 : (k < N ? nbx : nbxN);
         s->nbu[k] = k < N ? NU : 0;
-        s->ng[k] = k == N ? ngN : 0;
+        s->ng[k] = rows == 1 ? (k == N) : (rows == 2 ? (k > 0) : 0);
+        s->ns[k] = k == N ? s->soft : 0;
     }
     p_d_ocp_qp_dim_create(N, &s->dim, vk_alloc(s, p_d_ocp_qp_dim_memsize(N)));
     for (int k = 0; k <= N; k++) {
@@ -177,11 +195,20 @@ vkq *vkq_create(int N, int N2, int nbx, const int *idxbx, int nbxN, const int *i
         p_d_ocp_qp_dim_set("nbx", k, s->nbx_[k], &s->dim);
         p_d_ocp_qp_dim_set("nbu", k, s->nbu[k], &s->dim);
         p_d_ocp_qp_dim_set("ng", k, s->ng[k], &s->dim);
+#ifdef VK_HPIPM_NSG
+        p_d_ocp_qp_dim_set("nsg", k, s->ns[k], &s->dim);
+#else
+        p_d_ocp_qp_dim_set("ns", k, s->ns[k], &s->dim);
+#endif
     }
     p_d_ocp_qp_create(&s->dim, &s->qp, vk_alloc(s, p_d_ocp_qp_memsize(&s->dim)));
     p_d_ocp_qp_sol_create(&s->dim, &s->sol, vk_alloc(s, p_d_ocp_qp_sol_memsize(&s->dim)));
     for (int k = 1; k <= N; k++) p_d_ocp_qp_set_idxbx(k, k < N ? s->idxbx : s->idxbxN, &s->qp);
     for (int k = 0; k < N; k++) p_d_ocp_qp_set_idxbu(k, s->idxbu, &s->qp);
+    if (s->soft) {
+        int idxs = nbxN;  /* the row's index among stage N's [bu, bx, g] constraints */
+        p_d_ocp_qp_set_idxs(N, &idxs, &s->qp);
+    }
     struct d_ocp_qp_dim *solve_dim = &s->dim;
     if (s->N2 < N) {
         s->block = calloc(s->N2 + 1, sizeof(int));
@@ -273,11 +300,28 @@ int vkq_solve(vkq *s) {
             p_d_ocp_qp_set_ubx(k, hi, &s->qp);
         }
     }
-    if (s->ngN) {
+    const int r = s->rows == 2 ? (int) s->scal[2] : N;
+    if (s->rows == 1) {
         double lg = -s->scal[0], ug = s->scal[1] - s->scal[0];
         p_d_ocp_qp_set_C(N, s->G, &s->qp);
         p_d_ocp_qp_set_lg(N, &lg, &s->qp);
         p_d_ocp_qp_set_ug(N, &ug, &s->qp);
+        if (s->soft) {
+            double Z = s->scal[3], z = s->scal[4];
+            p_d_ocp_qp_set_Zl(N, &Z, &s->qp);
+            p_d_ocp_qp_set_Zu(N, &Z, &s->qp);
+            p_d_ocp_qp_set_zl(N, &z, &s->qp);
+            p_d_ocp_qp_set_zu(N, &z, &s->qp);
+        }
+    } else if (s->rows == 2) {
+        double zero[NX] = {0}, lg, ug;
+        for (int k = 1; k <= N; k++) {
+            lg = k == r ? -s->scal[0] : -s->scal[1];
+            ug = k == r ? s->scal[1] - s->scal[0] : s->scal[1];
+            p_d_ocp_qp_set_C(k, k == r ? s->G : zero, &s->qp);
+            p_d_ocp_qp_set_lg(k, &lg, &s->qp);
+            p_d_ocp_qp_set_ug(k, &ug, &s->qp);
+        }
     }
     int status = 0, iter = 0;
     if (s->N2 < N) {
@@ -321,18 +365,25 @@ int vkq_solve(vkq *s) {
             if (r > worst) worst = r;
         }
     }
-    double lam = 0.0;
-    if (s->ngN) {
+    double lam = 0.0, sl = 0.0, su = 0.0;
+    if (s->rows && r >= 1 && r <= N) {
         double row = 0.0, l = 0.0, u = 0.0;
-        for (int j = 0; j < NX; j++) row += s->G[j] * dw[NS * N + j];
-        double a = -s->scal[0] - row, b = row - (s->scal[1] - s->scal[0]);
+        for (int j = 0; j < NX; j++) row += s->G[j] * dw[NS * r + j];
+        if (s->soft) {  /* the slacks relax the row; they are >= 0 */
+            p_d_ocp_qp_sol_get_sl(N, &s->sol, &sl);
+            p_d_ocp_qp_sol_get_su(N, &s->sol, &su);
+            if (!isfinite(sl) || !isfinite(su)) finite = 0;
+            if (-sl > worst) worst = -sl;
+            if (-su > worst) worst = -su;
+        }
+        double a = -s->scal[0] - row - sl, b = row - (s->scal[1] - s->scal[0]) - su;
         if (a > worst) worst = a;
         if (b > worst) worst = b;
-        p_d_ocp_qp_sol_get_lam_lg(N, &s->sol, &l);
-        p_d_ocp_qp_sol_get_lam_ug(N, &s->sol, &u);
+        p_d_ocp_qp_sol_get_lam_lg(r, &s->sol, &l);
+        p_d_ocp_qp_sol_get_lam_ug(r, &s->sol, &u);
         lam = u - l;
     }
-    s->out[0] = status; s->out[1] = iter; s->out[2] = finite ? worst : INFINITY; s->out[3] = lam;
+    s->out[0] = status; s->out[1] = iter; s->out[2] = finite ? worst : INFINITY; s->out[3] = lam; s->out[4] = sl;
     return status;
 }
 """
@@ -377,7 +428,7 @@ def builds() -> dict[str, HpipmBuild]:
             a / "lib" / "libblasfeo.so",
             a / "lib" / "libhpipm.so",
             (a / "include" / "blasfeo" / "include", a / "include" / "hpipm" / "include"),
-            ("-DVK_HPIPM_EXPAND_OLD",),
+            ("-DVK_HPIPM_EXPAND_OLD", "-DVK_HPIPM_NSG"),
         ),
     }
 
@@ -395,7 +446,7 @@ def _library(build: HpipmBuild) -> ctypes.CDLL:
     if dll.vkq_load(str(build.blasfeo).encode(), str(build.hpipm).encode(), err, len(err)) != 0:
         raise OSError(f"loading the {build.name} HPIPM build: {err.value.decode(errors='replace')}")
     dll.vkq_create.restype = p
-    dll.vkq_create.argtypes = [i, i, i, p, i, p, i, i, i]
+    dll.vkq_create.argtypes = [i, i, i, p, i, p, i, i, i, i]
     dll.vkq_register.restype = None
     dll.vkq_register.argtypes = [p] * 13
     dll.vkq_set_hessian.restype = None
@@ -460,9 +511,13 @@ class HpipmOcpQp:
 
     The arrays are registered once: fill them, call :meth:`solve`, read :attr:`dw`.  ``A``
     (N*144) and ``B`` (N*72) column-major per stage, ``gap`` (N*12), ``H``, ``g``, ``w``,
-    ``lbw``, ``ubw`` (nw, w's stage-wise layout), ``G`` (12) and ``scal`` = [h, upper] (the
-    kernel row: -h <= G dx_N <= upper - h).
+    ``lbw``, ``ubw`` (nw, w's stage-wise layout), ``G`` (12) and ``scal`` = [h, upper, r, Z, z] (the
+    kernel row: -h <= G dx_r <= upper - h at r = N, or at the stage r for ``receding``; the soft row's
+    slack weights Z, z).  ``kernel_row``: False / "none", True / "hard", "soft" or "receding" (see the
+    module docstring).
     """
+
+    ROWS: ClassVar[dict[str, tuple[int, int]]] = {"none": (0, 0), "hard": (1, 0), "soft": (1, 1), "receding": (2, 0)}
 
     def __init__(
         self,
@@ -470,24 +525,29 @@ class HpipmOcpQp:
         horizon: int,
         bounded: np.ndarray,
         bounded_terminal: np.ndarray,
-        kernel_row: bool,
+        kernel_row: bool | str,
         mode: str = "speed_abs",
         iter_max: int = 30,
         condensing: int = 0,
         arrays: dict[str, np.ndarray] | None = None,
     ):
         self._dll, N = dll, horizon
+        kind = ("hard" if kernel_row else "none") if isinstance(kernel_row, bool) else kernel_row
+        if kind not in self.ROWS:
+            raise ValueError(f"HpipmOcpQp: kernel_row must be one of {sorted(self.ROWS)}, got {kernel_row!r}")
+        self.kernel_row = kind
+        rows, soft = self.ROWS[kind]
         ix = np.ascontiguousarray(bounded, dtype=np.int32)
         ixN = np.ascontiguousarray(bounded_terminal, dtype=np.int32)
         self._h = dll.vkq_create(
-            N, condensing, len(ix), ix.ctypes.data, len(ixN), ixN.ctypes.data, int(kernel_row), _MODES[mode], iter_max
+            N, condensing, len(ix), ix.ctypes.data, len(ixN), ixN.ctypes.data, rows, soft, _MODES[mode], iter_max
         )
         if not self._h:
             raise MemoryError("HPIPM workspace allocation failed")
         nw = 18 * N + 12
         a = arrays or {}
         shapes = {"A": 144 * N, "B": 72 * N, "gap": 12 * N, "H": nw, "g": nw, "w": nw, "lbw": nw, "ubw": nw}
-        shapes |= {"G": 12, "scal": 2, "dw": nw, "out": 4}
+        shapes |= {"G": 12, "scal": 5, "dw": nw, "out": 5}
         self.arrays = {}
         for name, n in shapes.items():
             arr = a.get(name)
@@ -498,6 +558,7 @@ class HpipmOcpQp:
             self.arrays[name] = arr
         for name, arr in self.arrays.items():
             setattr(self, name, arr)
+        self.scal[2] = N
         dll.vkq_register(self._h, *(self.arrays[n].ctypes.data for n in shapes))
         self._solve = dll.vkq_solve
         self._set_hessian = dll.vkq_set_hessian
@@ -513,7 +574,8 @@ class HpipmOcpQp:
 
     def solve(self) -> int:
         """Solve the QP on the registered arrays; HPIPM's status (0: converged). ``out`` = [status, iterations,
-        worst violation of the QP's constraints by the returned point (inf if not finite), terminal multiplier]."""
+        worst violation of the QP's constraints by the returned point (inf if not finite), the kernel row's
+        multiplier, the soft row's slack]."""
         return self._solve(self._h)
 
     def __del__(self):

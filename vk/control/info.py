@@ -32,6 +32,12 @@ class StepInfo:
     ``inputs``: the applied plan's inputs from this step on (Hz^2), when the step has one;
     ``late``: the real-time mode (:mod:`vk.control.realtime`) applied the stored plan's next input
     because this step's controller time exceeded the sampling period.
+    ``safe_index``: the index in ``predicted`` of the state the applied plan's safety rests on (its
+    terminal state N, or the receding constraint's safe stage; in ``backup``, that stage minus the
+    counter; -1 without such a plan: abort, hold, no plan).  ``row_stage``: the stage of the kernel row in
+    this step's solve (N, or r for ``receding``; -1 without one).  ``rf_failure``: a recursive-feasibility
+    failure: the previous step's plan was feasible and its safe state passed the kernel check (kernel-type
+    terminal, mode nominal), and this step's problem is infeasible (:attr:`vk.control.abort.SafeAbort.rf_failures`).
     """
 
     verdict: str
@@ -49,6 +55,9 @@ class StepInfo:
     abort_status: str = ""
     inputs: np.ndarray | None = None
     late: bool = False
+    safe_index: int = -1
+    row_stage: int = -1
+    rf_failure: bool = False
 
     @property
     def feasible(self) -> bool:

@@ -19,6 +19,16 @@ At every control step, :meth:`MpcController.solve`:
 Names: :attr:`Plan.feasible` is the verdict, :attr:`Plan.reason` is ``"feasible"`` or the first
 reason the plan is not; a step's :class:`~vk.simulation.loop.StepInfo` has them as ``verdict``
 and ``reason``.
+
+Terminal kinds (:class:`vk.config.TerminalConfig`): ``kernel`` (the paper), ``equilibrium``, ``none``, and two
+baselines of the safe-MPC lab.  ``soft`` penalises the kernel row (:class:`vk.control.terminal.SoftTerminal`):
+the check never rejects a plan for it, the plan's ``terminal_margin`` reports its value (negative: violated)
+and ``terminal_accepted`` whether it holds.  ``receding`` imposes the kernel row at the stage r of
+:class:`vk.control.terminal.RecedingConstraint`, which the controller moves after every solve: a feasible
+plan's ``safe_index`` s is the last stage of its rollout that passes the kernel check (at least r), and the
+next solve imposes the row at s - 1; an infeasible one moves it to r - 1 (the stored plan's safe state is a
+step nearer).  For the other kinds ``safe_index`` is N: the state the safe abort starts from
+(:mod:`vk.control.abort`) is always ``plan.X[plan.safe_index]``.
 """
 
 from __future__ import annotations
@@ -32,7 +42,7 @@ from vk.config import BoxConfig, MpcConfig, PlatformConfig
 from vk.control.info import StepInfo
 from vk.control.ocp import OcpProblem
 from vk.control.sqp import SqpSolver
-from vk.control.terminal import KernelTerminal
+from vk.control.terminal import KernelTerminal, RecedingConstraint, uses_kernel
 from vk.geometry.boxes import Box, ObstacleSet
 from vk.geometry.shrinking import PositionInObstacleError, greedy_box
 
@@ -41,7 +51,14 @@ __all__ = ["MpcController", "Plan"]
 
 @dataclass
 class Plan:
-    """One MPC solve: inputs (N, 6, Hz^2), the rollout X (N+1, 12), the box and the verdict."""
+    """One MPC solve: inputs (N, 6, Hz^2), the rollout X (N+1, 12), the box and the verdict.
+
+    ``terminal_margin``: the kernel constraint's exact value at X[safe_index] (m/s; ``equilibrium``:
+    -||nu_N||); ``safe_index``: the stage whose state the plan's safety rests on (N, or the receding
+    constraint's safe stage; -1 reads as N); ``stage``: the stage of the kernel row in this solve (N, or r
+    for ``receding``; -1 without a row); ``terminal_accepted``: the plan is feasible and X[safe_index]
+    passes the kernel check (kernel-type terminals only; for ``soft`` it may fail on a feasible plan).
+    """
 
     feasible: bool  # the verdict
     reason: str  # "feasible" or the first reason it is not
@@ -52,10 +69,18 @@ class Plan:
     iterations: int
     solve_ms: float
     timings: dict[str, float] = field(default_factory=dict)
+    safe_index: int = -1
+    stage: int = -1
+    terminal_accepted: bool = False
 
     @property
     def verdict(self) -> str:
         return "feasible" if self.feasible else "infeasible"
+
+    @property
+    def safe_stage(self) -> int:
+        """``safe_index`` with -1 read as the last stage N."""
+        return len(self.X) - 1 if self.safe_index < 0 else self.safe_index
 
     def step_info(self) -> StepInfo:
         """What the loop logs of this solve (the plain MPC's step: mode ``nominal``, counter 0)."""
@@ -69,6 +94,8 @@ class Plan:
             terminal_margin=self.terminal_margin,
             timings=dict(self.timings),
             inputs=self.U,
+            safe_index=self.safe_stage if self.feasible else -1,
+            row_stage=self.stage,
         )
 
 
@@ -85,16 +112,18 @@ class MpcController:
     ):
         self.cfg, self.platform, self.box_cfg = cfg, platform, box or BoxConfig()
         terminal = None
-        if cfg.terminal.kind == "kernel":
+        if uses_kernel(cfg.terminal.kind):
             if kernel is None:
-                raise ValueError("terminal.kind 'kernel' needs a kernel (vk.service.models.load_kernel)")
+                raise ValueError(f"terminal.kind {cfg.terminal.kind!r} needs a kernel (vk.service.models.load_kernel)")
             terminal = KernelTerminal.from_kernel(kernel, cfg.terminal.alpha, cfg.terminal.norm_eps)
         self.problem = OcpProblem.build(cfg, platform, target, terminal)
         self.solver = SqpSolver(self.problem, cfg.solver, cfg.terminal.upper)
+        self.receding = RecedingConstraint(cfg.horizon) if cfg.terminal.kind == "receding" else None
         self._w: np.ndarray | None = None
         self._prepared = False
         self.steps = 0  # solves since the last reset, retries of a step not counted
         self._box_cache: tuple[bytes, ObstacleSet, Box] | None = None
+        self._reset_stage()
 
     def set_target(self, target: np.ndarray, keep_warm_start: bool = False) -> None:
         """A new reference pose (6) or state (12) for the same controller (no rebuild), e.g. per episode.
@@ -127,6 +156,18 @@ class MpcController:
         self.solver.reset()
         self._prepared = False
         self.steps = 0
+        self._reset_stage()
+
+    def _reset_stage(self) -> None:
+        """The kernel row back at N, with no feasible plan to count down from (receding)."""
+        N = self.cfg.horizon
+        self._stage_next = self._stage_step = N
+        self._has_plan = False
+
+    @property
+    def stage(self) -> int:
+        """The stage of the kernel row the next solve imposes (N, or the receding constraint's r)."""
+        return self._stage_next if self.receding is not None else self.horizon
 
     def prepare(self, state: np.ndarray, obstacles: ObstacleSet) -> Plan:
         """The cold start, before the loop: ``init_iterations`` SQP iterations at the initial state.
@@ -137,10 +178,16 @@ class MpcController:
         self.reset()
         plan = self.solve(state, obstacles, retry=True)
         self._prepared = True
+        if self.receding is not None:  # the next solve is at this state, unshifted
+            self._stage_next = (
+                self.receding.next_stage(plan.safe_stage, shifted=False) if plan.feasible else self.horizon
+            )
         return plan
 
     def box(self, position: np.ndarray, obstacles: ObstacleSet) -> Box:
-        """The greedy obstacle-free box B* around ``position`` (not eroded).
+        """The greedy box B* around ``position`` (not eroded), of the box config's ``shape``: ``cube``, an
+        obstacle-free box; ``sphere``, the implied box of the centre box (its erosion by r keeps every
+        centre's r-sphere free; the box itself may overlap an obstacle's edge or corner).
 
         The last result is kept: a second call at the same position among the same obstacle set
         (the guidance layer's, then the solve's, in one control step) does not recompute it.
@@ -150,17 +197,19 @@ class MpcController:
         c = self._box_cache
         if c is not None and c[1] is obstacles and c[0] == key:
             return c[2]
-        r = self.platform.safety_radius
-        box = greedy_box(p, obstacles, self.box_cfg.half_width, r, self.box_cfg.method).box
+        r, cfg = self.platform.safety_radius, self.box_cfg
+        box = greedy_box(p, obstacles, cfg.half_width, r, cfg.method, cfg.shape).box
         self._box_cache = (key, obstacles, box)
         return box
 
     def use_box(self, position: np.ndarray, obstacles: ObstacleSet, box: Box) -> None:
         """Make ``box`` the box of the next solve at ``position`` among ``obstacles`` (instead of the greedy
-        box), e.g. the route guidance's choice among obstacle-free boxes.  It must be obstacle-free; the
-        solve checks the rollout against it like any box."""
-        if obstacles.overlapping(box).any():
-            raise ValueError(f"use_box: the box {box} overlaps an obstacle")
+        box), e.g. the route guidance's choice among free boxes.  It must be free for the box config's
+        ``shape`` (:meth:`vk.geometry.boxes.ObstacleSet.admits`: ``cube``, obstacle-free; ``sphere``, its
+        erosion by r at least r from every obstacle); the solve checks the rollout against it like any box."""
+        if not obstacles.admits(box, self.platform.safety_radius, self.box_cfg.shape):
+            what = "overlaps an obstacle" if self.box_cfg.shape == "cube" else "lets an r-sphere meet an obstacle"
+            raise ValueError(f"use_box: the box {box} {what}")
         self._box_cache = (np.asarray(position, dtype=float).tobytes(), obstacles, box)
 
     def warm_start(self, x0: np.ndarray) -> np.ndarray:
@@ -209,55 +258,110 @@ class MpcController:
         t0 = time.perf_counter()
         x0 = np.asarray(state, dtype=float)
         pb = self.problem
+        r = self._stage_step if retry else self._stage_next  # a retry imposes the row where its step did
+        self._stage_step = r
         try:
             box = self.box(x0[:3], obstacles)
         except PositionInObstacleError as exc:
-            return self._failed(x0, None, f"no box: {exc}", t0)
+            return self.move_stage(self._failed(x0, None, f"no box: {exc}", t0))
         t_box = time.perf_counter()
         cold = self._w is None and guess is None
         iters = self.cfg.solver.init_iterations if cold else self.cfg.solver.iterations
-        res = self.solver.solve(x0, box, self._take_warm_start(x0) if guess is None else guess, iters)
+        res = self.solver.solve(x0, box, self._take_warm_start(x0) if guess is None else guess, iters, stage=r)
         self._w = res.w
         self.steps += 0 if retry else 1
         t_sol = time.perf_counter()
         _, U = pb.unpack(res.w)
         U = np.clip(U, 0.0, 1.0)
         X = self.solver.rollout(x0, U)
-        reason, margin = res.status if not res.success else "feasible", float("nan")
+        reason, margin, safe = res.status if not res.success else "feasible", float("nan"), pb.horizon
         if res.success:
-            reason, margin = self._check(X, box)
+            reason, margin, safe = self._check(X, box, r)
+        iterations = res.iterations
+        for _ in range(0 if cold else self.cfg.solver.recover_iterations):
+            # a real-time iteration's rollout can miss a nonlinear constraint (the kernel's) that the QP's
+            # linearisation met: iterate on before calling the problem infeasible
+            if reason == "feasible" or not res.success:
+                break
+            res = self.solver.solve(x0, box, res.w, 1, stage=r)
+            self._w, iterations = res.w, iterations + res.iterations
+            _, U = pb.unpack(res.w)
+            U = np.clip(U, 0.0, 1.0)
+            X = self.solver.rollout(x0, U)
+            reason, margin, safe = res.status if not res.success else "feasible", float("nan"), pb.horizon
+            if res.success:
+                reason, margin, safe = self._check(X, box, r)
         t_end = time.perf_counter()
         timings = {"box": (t_box - t0) * 1e3, **res.timings, "check": (t_end - t_sol) * 1e3}
-        return Plan(
-            feasible=reason == "feasible",
+        feasible = reason == "feasible"
+        accepted = feasible and uses_kernel(pb.terminal) and margin >= -self.cfg.feasibility.terminal_tol
+        plan = Plan(
+            feasible=feasible,
             reason=reason,
             U=U * pb.model.u_max,
             X=X,
             box=box,
             terminal_margin=margin,
-            iterations=res.iterations,
+            iterations=iterations,
             solve_ms=(t_end - t0) * 1e3,
             timings=timings,
+            safe_index=safe,
+            stage=r if self.solver.has_kernel_row else -1,
+            terminal_accepted=bool(accepted),
         )
+        return self.move_stage(plan)
 
-    def _check(self, X: np.ndarray, box: Box) -> tuple[str, float]:
-        """First violated constraint of the rollout X (beyond tolerance), and the terminal margin."""
+    def move_stage(self, plan: Plan) -> Plan:
+        """Move the receding constraint after this step's solve, by ``plan``'s verdict (see
+        :class:`RecedingConstraint`; nothing for the other kinds).  :meth:`solve` calls it; a caller that
+        overrides a verdict (a test double) calls it again with its plan."""
+        if self.receding is not None:
+            if plan.feasible:
+                self._stage_next, self._has_plan = self.receding.next_stage(plan.safe_stage), True
+            else:
+                self._stage_next = self.receding.after_infeasible(self._stage_step) if self._has_plan else self.horizon
+        return plan
+
+    def _check(self, X: np.ndarray, box: Box, stage: int | None = None) -> tuple[str, float, int]:
+        """First violated constraint of the rollout X (beyond tolerance), the terminal margin and the safe stage.
+
+        ``kernel``: h(x_N) >= -tol; ``equilibrium``: ||nu_N|| <= tol; ``soft``: never a reason (its margin is
+        reported, negative where violated); ``receding``: h(x_r) >= -tol at the solve's stage r, the safe
+        stage the last stage from r on that passes the same check, and the margin there.
+        """
         pb, fc = self.problem, self.cfg.feasibility
+        N = pb.horizon
         P = X[1:, 0:3]  # against the box eroded by r (no Box built: the same arithmetic, fewer calls)
         over = float(max(np.max((box.lo + pb.radius) - P), np.max(P - (box.hi - pb.radius))))
         if over > fc.position_tol:
-            return f"position leaves the box by {over:.3f} m", float("nan")
+            return f"position leaves the box by {over:.3f} m", float("nan"), N
         att = float(np.abs(X[1:, 3:5]).max()) - pb.attitude_max
         if att > fc.attitude_tol:
-            return f"attitude exceeds its bound by {att:.3f} rad", float("nan")
+            return f"attitude exceeds its bound by {att:.3f} rad", float("nan"), N
         margin = float("inf")
+        kernel = self.solver.terminal  # the kernel's compiled evaluator
         if pb.terminal == "kernel":
-            margin = self.solver.terminal.margin(X[-1], box.lo, box.hi)  # the kernel's compiled evaluator
+            margin = kernel.margin(X[-1], box.lo, box.hi)
         elif pb.terminal == "equilibrium":
             margin = -float(np.linalg.norm(X[-1, 6:12]))
+        elif pb.terminal == "soft":
+            return "feasible", kernel.margin(X[-1], box.lo, box.hi), N
+        elif pb.terminal == "receding":
+            r = N if stage is None else stage
+            margin = kernel.margin(X[r], box.lo, box.hi)
+            if margin < -fc.terminal_tol:
+                return f"receding constraint at stage {r} violated by {-margin:.3f} m/s", margin, r
+            found = {}
+
+            def safe(i: int) -> bool:
+                found[i] = kernel.margin(X[i], box.lo, box.hi)
+                return found[i] >= -fc.terminal_tol
+
+            s = self.receding.safe_stage(r, safe)
+            return "feasible", found.get(s, margin), s
         if margin < -fc.terminal_tol:
-            return f"terminal constraint violated by {-margin:.3f} m/s", margin
-        return "feasible", margin
+            return f"terminal constraint violated by {-margin:.3f} m/s", margin, N
+        return "feasible", margin, N
 
     def _failed(self, x0: np.ndarray, box: Box | None, reason: str, t0: float) -> Plan:
         N = self.problem.horizon

@@ -7,6 +7,10 @@
           lo + r <= p_k <= hi - r                             k = 1..N (greedy box B*, eroded)
           x_N in X_N                                          (vk.control.terminal)
 
+``terminal`` selects X_N: ``kernel`` (h(x_N) >= 0), ``equilibrium`` (nu_N = 0, bounds), ``none``, ``soft``
+(h(x_N) >= -s, s >= 0, cost + w1 s + w2 s^2: :class:`vk.control.terminal.SoftTerminal`) or ``receding``
+(h(x_r) >= 0 at a stage r given per solve: :class:`vk.control.terminal.RecedingConstraint`).
+
 Decision variables are ordered w = [x_0, u_0, x_1, u_1, ..., x_{N-1}, u_{N-1}, x_N], the
 order HPIPM expects.  :class:`OcpProblem` holds the weights, references and bounds;
 :class:`IpoptReference` solves the full NLP (exact Hessian) for tests and as the benchmark's
@@ -25,7 +29,7 @@ import numpy as np
 
 from vk.config import MpcConfig, PlatformConfig
 from vk.control.stages import stage_function
-from vk.control.terminal import KernelTerminal
+from vk.control.terminal import KernelTerminal, SoftTerminal, uses_kernel
 from vk.geometry.boxes import Box
 from vk.ipopt import ipopt_options
 from vk.model.dynamics import NX, RigidBodyModel
@@ -63,9 +67,10 @@ class OcpProblem:
     radius: float
     attitude_max: float
     margin: float  # extra erosion of the box in the solver (m)
-    terminal: str  # kernel | equilibrium | none
+    terminal: str  # kernel | equilibrium | none | soft | receding
     kernel: KernelTerminal | None = None
     rest_band: float = 1e-3  # |nu_N| per component for "equilibrium" (an interior point needs a band)
+    soft: SoftTerminal | None = None  # the penalty weights of "soft"
 
     @classmethod
     def build(
@@ -76,8 +81,8 @@ class OcpProblem:
         kernel: KernelTerminal | None = None,
     ) -> OcpProblem:
         """``target``: the pose [p, eta] (6,) or a full state (12,)."""
-        if cfg.terminal.kind == "kernel" and kernel is None:
-            raise ValueError("terminal.kind 'kernel' needs a kernel")
+        if uses_kernel(cfg.terminal.kind) and kernel is None:
+            raise ValueError(f"terminal.kind {cfg.terminal.kind!r} needs a kernel")
         model = hexarotor_model(platform)
         x_ref = np.zeros(NX)
         target = np.asarray(target, dtype=float)
@@ -100,7 +105,12 @@ class OcpProblem:
             attitude_max=platform.attitude_max,
             margin=cfg.box_margin,
             terminal=cfg.terminal.kind,
-            kernel=kernel if cfg.terminal.kind == "kernel" else None,
+            kernel=kernel if uses_kernel(cfg.terminal.kind) else None,
+            soft=(
+                SoftTerminal(cfg.terminal.soft_weight_l1, cfg.terminal.soft_weight_l2)
+                if cfg.terminal.kind == "soft"
+                else None
+            ),
         )
 
     def with_target(self, target: np.ndarray) -> OcpProblem:
@@ -214,43 +224,66 @@ class OcpSolution:
 
 
 class IpoptReference:
-    """The full NLP of an :class:`OcpProblem` solved by IPOPT (exact Hessian), built once.
+    """The full NLP of an :class:`OcpProblem` solved by IPOPT (exact Hessian), built once (per row stage).
 
-    Parameters per solve: the current state and the greedy box.  Multiple shooting with the
-    same RK4 stage as the real-time solver; the kernel constraint uses the kernel's CasADi
-    graph (second derivatives by CasADi's AD).
+    Parameters per solve: the current state and the greedy box (and, for ``receding``, the stage
+    of the kernel row: one NLP per stage, built the first time it is asked for).  Multiple shooting
+    with the same RK4 stage as the real-time solver; the kernel constraint uses the kernel's CasADi
+    graph (second derivatives by CasADi's AD).  ``soft``: the slack s is one more variable, after w,
+    with its penalty in the cost.
     """
 
     def __init__(self, problem: OcpProblem, tol: float = 1e-8, max_iter: int = 500):
-        self.problem = pb = problem
+        self.problem = problem
+        self._opts = ipopt_options(tol, max_iter)
+        self._nlps: dict[int, ca.Function] = {}
+        self._ng_dyn = NX * problem.horizon
+        self._ns = 1 if problem.terminal == "soft" else 0
+        self._ng = self._ng_dyn + (1 if problem.kernel is not None else 0)
+        self._build(problem.horizon)
+
+    def _build(self, stage: int) -> ca.Function:
+        if stage in self._nlps:
+            return self._nlps[stage]
+        pb = self.problem
         N = pb.horizon
         F = stage_function(pb.model, pb.ts, pb.substeps)
         w = ca.MX.sym("w", pb.nw)
+        slack = ca.MX.sym("s", self._ns)
         lo, hi = ca.MX.sym("lo", 3), ca.MX.sym("hi", 3)
         xi, ui = pb.x_index(), pb.u_index()
         Xs = ca.horzcat(*[w[xi[k, 0] : xi[k, 0] + NX] for k in range(N + 1)])
         Us = ca.horzcat(*[w[ui[k, 0] : ui[k, 0] + NU] for k in range(N)])
         gaps = F.map(N, "serial")(Xs[:, :N], Us) - Xs[:, 1:]
         g = [ca.vec(gaps)]
-        self._ng_dyn = NX * N
-        if pb.terminal == "kernel":
-            g.append(pb.kernel.casadi(Xs[:, N], lo, hi))
+        if pb.kernel is not None:  # kernel (x_N), soft (x_N, slack) or receding (x_stage)
+            row = pb.kernel.casadi(Xs[:, stage], lo, hi)
+            g.append(row + ca.sum1(slack) if self._ns else row)
         H, lin = pb.cost_diagonal()
         f = 0.5 * ca.dot(ca.DM(H) * w, w) + ca.dot(ca.DM(lin), w)
-        opts = ipopt_options(tol, max_iter)
-        self._nlp = ca.nlpsol("mpc_ref", "ipopt", {"x": w, "p": ca.vertcat(lo, hi), "f": f, "g": ca.vertcat(*g)}, opts)
-        self._ng = self._ng_dyn + (1 if pb.terminal == "kernel" else 0)
+        if self._ns:  # the QP's convention: half the cost
+            f += 0.5 * (pb.soft.l1 * ca.sum1(slack) + pb.soft.l2 * ca.sumsqr(slack))
+        nlp = {"x": ca.vertcat(w, slack), "p": ca.vertcat(lo, hi), "f": f, "g": ca.vertcat(*g)}
+        self._nlps[stage] = ca.nlpsol("mpc_ref", "ipopt", nlp, self._opts)
+        return self._nlps[stage]
 
-    def solve(self, x0: np.ndarray, box: Box, w0: np.ndarray | None = None) -> OcpSolution:
+    def solve(self, x0: np.ndarray, box: Box, w0: np.ndarray | None = None, stage: int | None = None) -> OcpSolution:
+        """``stage``: the kernel row's stage for ``receding`` (default N)."""
         pb = self.problem
+        r = pb.horizon if stage is None or pb.terminal != "receding" else int(stage)
+        nlp = self._build(r)
         lbw, ubw = pb.bounds(x0, box)
         lbg, ubg = np.zeros(self._ng), np.zeros(self._ng)
         if self._ng > self._ng_dyn:
             ubg[-1] = np.inf
         w0 = pb.hover_guess(x0) if w0 is None else w0
+        lbx, ubx = np.concatenate([lbw, np.zeros(self._ns)]), np.concatenate([ubw, np.full(self._ns, np.inf)])
         t0 = time.perf_counter()
-        sol = self._nlp(x0=w0, p=np.concatenate([box.lo, box.hi]), lbx=lbw, ubx=ubw, lbg=lbg, ubg=ubg)
+        sol = nlp(
+            x0=np.concatenate([w0, np.zeros(self._ns)]), p=np.concatenate([box.lo, box.hi]),
+            lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg,
+        )  # fmt: skip
         ms = (time.perf_counter() - t0) * 1e3
-        st = self._nlp.stats()
-        X, U = pb.unpack(np.asarray(sol["x"]).ravel())
+        st = nlp.stats()
+        X, U = pb.unpack(np.asarray(sol["x"]).ravel()[: pb.nw])
         return OcpSolution(X, U, bool(st["success"]), str(st["return_status"]), int(st["iter_count"]), ms)

@@ -5,6 +5,10 @@ Each iteration linearises the OCP of :mod:`vk.control.ocp` at the current guess 
     x_{k+1} = A_k x_k + B_k u_k + c_k,     c_k = F(x_bar_k, u_bar_k) - A_k x_bar_k - B_k u_bar_k
     G x_N >= G x_bar_N - h(x_bar_N)        (kernel terminal constraint, h and G from numpy)
 
+(``soft``: the same row with a slack, G x_N >= G x_bar_N - h(x_bar_N) - s, s >= 0, priced w1 s + w2 s^2,
+and in the merit function as that penalty instead of a violation; ``receding``: the row at the stage
+r of the solve, x_r instead of x_N.)
+
 and solves the resulting QP (cost exact: it is quadratic) for the step w - w_bar with HPIPM
 through CasADi's ``hpipm`` conic plugin (in the step, HPIPM's start at zero is near the
 solution: ~12 interior-point iterations instead of ~18 for the same QP in w); the step is
@@ -94,13 +98,18 @@ class SqpSolver:
         self._lin = _Buffered(lin.map(N, "serial"))
         self._roll = _Buffered(step.mapaccum("vk_rollout", N))
         self._shoot = _Buffered(step.map(N, "serial"))
-        self.has_kernel_row = pb.terminal == "kernel"
+        # the kernel row: hard at N (kernel), soft at N (soft), hard at a stage moved per solve (receding)
+        self.row = {"kernel": "hard", "soft": "soft", "receding": "receding"}.get(pb.terminal, "none")
+        self.has_kernel_row = self.row != "none"
+        self.soft = pb.soft if self.row == "soft" else None
         self.terminal = _fast_terminal(pb.kernel)
         self._build_qp()
         self._ocp = self._build_ocp_qp() if cfg.qp_solver == "hpipm-ocp" else None
         self.qp_solver = "hpipm-ocp" if self._ocp is not None else "casadi-hpipm"
         if self._ocp is None:
             self.hpipm_build = "casadi"
+            if self.soft is not None:  # CasADi's conic interface has no slacks
+                raise ValueError("terminal.kind 'soft' needs solver.qp_solver 'hpipm-ocp' (HPIPM's soft constraints)")
         self.build_seconds = time.perf_counter() - t0
 
     def _build_ocp_qp(self) -> HpipmOcpQp | None:
@@ -117,13 +126,15 @@ class SqpSolver:
         if N > 1 and not (fx[1:N] == fx[1]).all():
             raise ValueError("the OCP's bounded states must be the same at stages 1..N-1")
         qp = HpipmOcpQp(
-            dll, N, np.flatnonzero(fx[1]), np.flatnonzero(fx[N]), self.has_kernel_row,
+            dll, N, np.flatnonzero(fx[1]), np.flatnonzero(fx[N]), self.row,
             self.cfg.hpipm_mode, self.cfg.qp_max_iter, self.cfg.qp_condensing,
             arrays={"A": self._lin.res[1], "B": self._lin.res[2]},
         )  # fmt: skip
         qp.H[:] = self._H
         qp.g[:] = self._g
         qp.scal[1] = self.terminal_upper
+        if self.soft is not None:  # the QP's cost is half the OCP's: 1/2 (w1 s + w2 s^2) = 1/2 Z s^2 + z s
+            qp.scal[3], qp.scal[4] = self.soft.l2, 0.5 * self.soft.l1
         qp.set_hessian()
         return qp
 
@@ -146,12 +157,23 @@ class SqpSolver:
             rows.append(NX * k + np.arange(NX))
             cols.append(ns * (k + 1) + np.arange(NX))
             src.append(nA + nB + NX * k + np.arange(NX))
-        n_rows = NX * N
-        if self.has_kernel_row:
-            rows.append(np.full(NX, n_rows))
-            cols.append(ns * N + np.arange(NX))
-            src.append(nA + nB + NX * N + np.arange(NX))
-            n_rows += 1
+        # the kernel rows' stages: N (hard, soft), or every stage 1..N (receding: only stage r's is not zero)
+        self._row_stages = list(range(1, N + 1)) if self.row == "receding" else [N] if self.has_kernel_row else []
+        ng = [0] * (N + 1)
+        for k in self._row_stages:
+            ng[k] = 1
+        # CasADi's hpipm plugin orders A's rows stage by stage: dynamics of stage k, then stage k's rows
+        first = np.cumsum([0] + [NX + ng[k] for k in range(N)])  # first row of stage k
+        dyn_rows = (first[:N, None] + np.arange(NX)).ravel()
+        self._g_rows = np.array([first[k] + (NX if k < N else 0) for k in self._row_stages], dtype=int)
+        self._dyn_contiguous = not any(ng[:N])  # dynamics rows 0..NX*N-1: slices, not index arrays
+        self._dyn_rows = dyn_rows
+        rows = [dyn_rows[r] for r in rows]
+        for j, k in enumerate(self._row_stages):
+            rows.append(np.full(NX, self._g_rows[j]))
+            cols.append(ns * k + np.arange(NX))
+            src.append(nA + nB + NX * N + NX * j + np.arange(NX))
+        n_rows = NX * N + len(self._row_stages)
         rows, cols, src = np.concatenate(rows), np.concatenate(cols), np.concatenate(src)
         order = np.lexsort((rows, cols))  # CCS: by column, then row
         rows, cols = rows[order], cols[order]
@@ -159,14 +181,14 @@ class SqpSolver:
         colptr = np.searchsorted(cols, np.arange(nw + 1))
         self._a_sp = a_sp = ca.Sparsity(n_rows, nw, colptr.tolist(), rows.tolist())
         h_sp = ca.Sparsity.diag(nw)
-        self._source = np.zeros(nA + nB + NX * N + (NX if self.has_kernel_row else 0))
+        self._source = np.zeros(nA + nB + NX * N + NX * len(self._row_stages))
         self._source[nA + nB : nA + nB + NX * N] = -1.0
         self._n_rows = n_rows
         opts = {
             "N": N,
             "nx": [NX] * (N + 1),
             "nu": [NU] * N + [0],
-            "ng": [0] * N + [1 if self.has_kernel_row else 0],
+            "ng": ng,
             "hpipm": {"mode": self.cfg.hpipm_mode, "iter_max": self.cfg.qp_max_iter},
             "error_on_fail": False,
         }
@@ -208,6 +230,8 @@ class SqpSolver:
         if problem.kernel is not self.problem.kernel:
             self.terminal = _fast_terminal(problem.kernel)
         self.problem = problem
+        if self.soft is not None:
+            self.soft = problem.soft
         self._H, self._g = problem.cost_diagonal()
         self._qp.args[0][:] = self._H
         if self._ocp is not None:
@@ -216,20 +240,29 @@ class SqpSolver:
             self._ocp.set_hessian()
 
     def _violation_of(self, w: np.ndarray, gap: np.ndarray, h: float, lbw: np.ndarray, ubw: np.ndarray) -> float:
-        """Weighted l1 violation of w from its dynamics gaps, terminal value h and the bounds."""
-        v = self.gap_weight * np.abs(gap).sum() + max(0.0, -h)
+        """Weighted l1 violation of w from its dynamics gaps, kernel row value h and the bounds (a soft row's
+        violation is no violation: it is priced in the cost, :meth:`_penalty`)."""
+        v = self.gap_weight * np.abs(gap).sum() + (0.0 if self.soft is not None else max(0.0, -h))
         return float(v + np.maximum(lbw - w, 0).sum() + np.maximum(w - ubw, 0).sum())
 
-    def _violation(self, w: np.ndarray, lbw: np.ndarray, ubw: np.ndarray, box: Box) -> float:
-        """:meth:`_violation_of` w, its gaps from one shooting pass and h from the kernel."""
+    def _penalty(self, h: float) -> float:
+        """The soft row's price at the value h, in the QP's units (half the OCP's cost); 0 without a soft row."""
+        return 0.5 * self.soft.penalty(h) if self.soft is not None else 0.0
+
+    def _terms(self, w: np.ndarray, lbw: np.ndarray, ubw: np.ndarray, box: Box, stage: int) -> tuple[float, float]:
+        """(:meth:`_violation_of` w, :meth:`_penalty`) from one shooting pass and h at the row's stage."""
         N = self.problem.horizon
         X, U = w[self._xi], w[self._ui]
         sh = self._shoot
         sh.args[0][:] = X[:N].ravel()
         sh.args[1][:] = U.ravel()
         sh()
-        h = self.terminal.value(X[N], box.lo, box.hi) if self.has_kernel_row else 0.0
-        return self._violation_of(w, sh.res[0] - X[1:].ravel(), h, lbw, ubw)
+        h = self.terminal.value(X[stage], box.lo, box.hi) if self.has_kernel_row else 0.0
+        return self._violation_of(w, sh.res[0] - X[1:].ravel(), h, lbw, ubw), self._penalty(h)
+
+    def _violation(self, w: np.ndarray, lbw: np.ndarray, ubw: np.ndarray, box: Box, stage: int | None = None) -> float:
+        """:meth:`_violation_of` w, its gaps from one shooting pass and h from the kernel."""
+        return self._terms(w, lbw, ubw, box, self.problem.horizon if stage is None else stage)[0]
 
     def _cost(self, w: np.ndarray) -> float:
         return float(0.5 * w @ (self._H * w) + self._g @ w)
@@ -244,10 +277,18 @@ class SqpSolver:
         r()
         return np.vstack([x0, r.res[0].reshape(-1, NX)])
 
-    def solve(self, x0: np.ndarray, box: Box, w: np.ndarray, iterations: int | None = None) -> SqpResult:
-        """Up to ``iterations`` SQP steps from the guess ``w`` (its x_0 is replaced by ``x0``)."""
+    def solve(
+        self, x0: np.ndarray, box: Box, w: np.ndarray, iterations: int | None = None, stage: int | None = None
+    ) -> SqpResult:
+        """Up to ``iterations`` SQP steps from the guess ``w`` (its x_0 is replaced by ``x0``).
+
+        ``stage``: the stage of the kernel row for ``receding`` (1..N, default N); ignored otherwise.
+        """
         pb, N, cfg = self.problem, self.problem.horizon, self.cfg
         iterations = cfg.iterations if iterations is None else iterations
+        r = N if stage is None or self.row != "receding" else int(stage)
+        if not 1 <= r <= N:
+            raise ValueError(f"the kernel row's stage must be in 1..{N}, got {stage}")
         w = w.copy()
         w[self._xi[0]] = x0
         lbw, ubw = pb.bounds(x0, box)
@@ -255,11 +296,18 @@ class SqpSolver:
         if ocp is not None:
             ocp.lbw[:] = lbw
             ocp.ubw[:] = ubw
+            ocp.scal[2] = r
         lo, hi = box.lo, box.hi
         times = {"linearize": 0.0, "kernel": 0.0, "qp": 0.0}
         step, status, done = np.inf, "ok", 0
         nA, nB = NX * NX * N, NX * NU * N
         src, lin = self._source, self._lin
+        j = self._row_stages.index(r) if self.has_kernel_row else 0  # the active kernel row
+        if self.row == "receding":  # the other stages' rows: 0 in [-upper, upper] (always satisfied)
+            src[nA + nB + NX * N :] = 0.0
+            qa[3][self._g_rows], qa[4][self._g_rows] = -self.terminal_upper, self.terminal_upper
+        g_src = slice(nA + nB + NX * N + NX * j, nA + nB + NX * N + NX * (j + 1))
+        g_row = self._g_rows[j] if self.has_kernel_row else -1
         for _ in range(iterations):
             t0 = time.perf_counter()
             X, U = w[self._xi], w[self._ui]
@@ -269,15 +317,19 @@ class SqpSolver:
             # QP in the step dw = w - w_bar: A_k dx_k + B_k du_k - dx_{k+1} = x_bar_{k+1} - F(x_bar_k, u_bar_k)
             gap = X[1:].ravel() - lin.res[0]
             src[:nA], src[nA : nA + nB] = lin.res[1], lin.res[2]
-            qa[3][: NX * N] = gap
-            qa[4][: NX * N] = gap
+            if self._dyn_contiguous:
+                qa[3][: NX * N] = gap
+                qa[4][: NX * N] = gap
+            else:
+                qa[3][self._dyn_rows] = gap
+                qa[4][self._dyn_rows] = gap
             t1 = time.perf_counter()
             h = 0.0
             if self.has_kernel_row:
-                h, G = self.terminal.value_and_grad(X[N], lo, hi)
-                src[nA + nB + NX * N :] = G
-                qa[3][-1] = -h
-                qa[4][-1] = self.terminal_upper - h
+                h, G = self.terminal.value_and_grad(X[r], lo, hi)
+                src[g_src] = G
+                qa[3][g_row] = -h
+                qa[4][g_row] = self.terminal_upper - h
             t2 = time.perf_counter()
             if ocp is not None:
                 ocp.gap[:] = gap
@@ -294,7 +346,7 @@ class SqpSolver:
                 qa[5][:] = lbw - w
                 qa[6][:] = ubw - w
                 self._qp()
-                status = self._qp_status(lin.res[1].reshape(N, NX, NX), lin.res[2].reshape(N, NU, NX), gap, qa)
+                status = self._qp_status(lin.res[1].reshape(N, NX, NX), lin.res[2].reshape(N, NU, NX), gap, qa, r)
                 dw, lam = self._qp.res[0], float(np.abs(self._qp.res[2]).max(initial=0.0))
             t3 = time.perf_counter()
             times["linearize"] += (t1 - t0) * 1e3
@@ -304,21 +356,28 @@ class SqpSolver:
             if status != "ok":
                 break
             v0 = self._violation_of(w, gap, h, lbw, ubw)
-            w, step = self._line_search(w, dw.copy(), lam, v0, lbw, ubw, box)
+            if self.soft is not None:
+                slope = 0.5 * self.soft.penalty_slope(h) * float(G @ dw[self._xi[N]])
+                w, step = self._line_search(w, dw.copy(), lam, v0, lbw, ubw, box, r, (self._penalty(h), slope))
+            else:
+                w, step = self._line_search(w, dw.copy(), lam, v0, lbw, ubw, box, r)
             times["line_search"] = times.get("line_search", 0.0) + (time.perf_counter() - t3) * 1e3
             if step < cfg.step_tol:
                 break
         return SqpResult(w, status == "ok", status, done, step, times)
 
-    def _qp_status(self, A: np.ndarray, B: np.ndarray, gap: np.ndarray, qa: list[np.ndarray]) -> str:
+    def _qp_status(
+        self, A: np.ndarray, B: np.ndarray, gap: np.ndarray, qa: list[np.ndarray], stage: int | None = None
+    ) -> str:
         """ "ok", or why HPIPM's point is not a solution of the QP: non-finite, or off its constraints.
 
         The plugin's own status is only reachable through an exception that first prints the
         whole QP (milliseconds); an infeasible QP has no feasible point, so checking the
-        returned point against the QP's constraints (dynamics, terminal row, bounds; 1e-6)
+        returned point against the QP's constraints (dynamics, kernel row, bounds; 1e-6)
         detects it, as it detects an interior-point run stopped far from feasibility.
         """
         N = self.problem.horizon
+        r = N if stage is None else stage
         dw = self._qp.res[0]
         if not np.all(np.isfinite(dw)):
             return "qp_failed: HPIPM returned a non-finite point"
@@ -327,8 +386,11 @@ class SqpSolver:
         worst = float(np.abs(res).max())
         worst = max(worst, float(np.max(qa[5] - dw)), float(np.max(dw - qa[6])))
         if self.has_kernel_row:
-            row = float(self._source[-NX:] @ dX[N])
-            worst = max(worst, qa[3][-1] - row, row - qa[4][-1])
+            j = self._row_stages.index(r)
+            off = len(self._source) - NX * (len(self._row_stages) - j)
+            row = float(self._source[off : off + NX] @ dX[r])
+            g = self._g_rows[j]
+            worst = max(worst, qa[3][g] - row, row - qa[4][g])
         if worst > self.cfg.qp_feasibility_tol:
             return f"qp_failed: HPIPM's point violates the QP's constraints by {worst:.2e} (infeasible or capped)"
         return "ok"
@@ -342,19 +404,24 @@ class SqpSolver:
             return f"qp_failed: HPIPM's point violates the QP's constraints by {worst:.2e} (infeasible or capped)"
         return "ok"
 
-    def _line_search(self, w, dw, lam, v0, lbw, ubw, box) -> tuple[np.ndarray, float]:
+    def _line_search(self, w, dw, lam, v0, lbw, ubw, box, stage=None, soft=None) -> tuple[np.ndarray, float]:
         """Backtracking on the l1 merit f + mu * violation (full step when it decreases enough).
 
         Without it, full Gauss-Newton steps can cycle where the kernel bends sharply (a wall
-        ahead of the terminal velocity switches phi between two regimes).
+        ahead of the terminal velocity switches phi between two regimes).  ``stage``: the kernel
+        row's stage; ``soft``: (the soft row's penalty at w, its directional derivative along dw),
+        which the merit adds to f.
         """
+        r = self.problem.horizon if stage is None else stage
         self.mu = max(self.mu, 2.0 * lam)  # lam: the largest |multiplier| of the QP's constraint rows
-        m0 = self._cost(w) + self.mu * v0
-        slope = float((self._H * w + self._g) @ dw) - self.mu * v0
+        pen0, pen_slope = (0.0, 0.0) if soft is None else soft
+        m0 = self._cost(w) + pen0 + self.mu * v0
+        slope = float((self._H * w + self._g) @ dw) + pen_slope - self.mu * v0
         a = 1.0
         for _ in range(self.cfg.line_search_steps):
             trial = w + a * dw
-            if self._cost(trial) + self.mu * self._violation(trial, lbw, ubw, box) <= m0 + 1e-4 * a * min(slope, 0.0):
+            v, pen = self._terms(trial, lbw, ubw, box, r)
+            if self._cost(trial) + pen + self.mu * v <= m0 + 1e-4 * a * min(slope, 0.0):
                 break
             a *= 0.5
         else:

@@ -1,4 +1,4 @@
-"""Terminal constraints of the MPC (paper eq. 10): the learned kernel, rest, or none.
+"""Terminal constraints of the MPC (paper eq. 10): the learned kernel, rest, or none, and two variants.
 
 The kernel constraint on the terminal state x_N = [p, eta, v, omega] with twist nu = [v; omega] is
 
@@ -13,6 +13,11 @@ norm is smoothed, ||nu||_eps = sqrt(||nu||^2 + eps^2), so h is differentiable at
 
 ``equilibrium`` asks nu_N = 0 (the classical terminal set of the paper's baseline) and
 ``none`` imposes nothing; both are expressed as bounds by the OCP, not here.
+
+The two baselines of the safe-MPC lab (Lunardi et al., "Receding-Constraint MPC using a Learned
+Approximate Control-Invariant Set", ICRA 2024) use the same h: ``soft`` (:class:`SoftTerminal`)
+penalises its violation at x_N instead of imposing it, ``receding`` (:class:`RecedingConstraint`)
+imposes it at one stage r <= N that moves along the horizon.
 """
 
 from __future__ import annotations
@@ -24,7 +29,15 @@ import numpy as np
 
 from vk.viability.kernel import Kernel
 
-__all__ = ["KernelTerminal", "kernel_inputs"]
+__all__ = ["KERNEL_KINDS", "KernelTerminal", "RecedingConstraint", "SoftTerminal", "kernel_inputs", "uses_kernel"]
+
+#: the terminal kinds whose constraint is the kernel row h (they need a kernel)
+KERNEL_KINDS = frozenset({"kernel", "soft", "receding"})
+
+
+def uses_kernel(kind: str) -> bool:
+    """Whether ``terminal.kind`` ``kind`` needs a kernel (kernel, soft, receding)."""
+    return kind in KERNEL_KINDS
 
 
 def kernel_inputs(x: np.ndarray, lo: np.ndarray, hi: np.ndarray, b_max: float, eps: float = 0.0) -> np.ndarray:
@@ -98,3 +111,72 @@ class KernelTerminal:
             b += [ca.fmax(lo[a] - x[a], -self.b_max), ca.fmin(hi[a] - x[a], self.b_max)]
         z = ca.vertcat(x[3:6], nu / s, *b)
         return (1.0 - self.alpha) * phi(z) - s
+
+
+@dataclass(frozen=True)
+class SoftTerminal:
+    """The kernel terminal constraint as an exact penalty (the lab's soft-terminal MPC, "st"):
+
+        min  J(x, u) + w1 s + w2 s^2     s.t.  h(x_N) >= -s,  s >= 0,
+
+    i.e. J + w1 max(0, -h(x_N)) + w2 max(0, -h(x_N))^2 with w1 = ``l1`` and w2 = ``l2`` (cost units
+    per m/s and per (m/s)^2).  With w1 above the hard problem's multiplier of h the penalty is exact:
+    the plan satisfies h wherever the hard problem is feasible, and violates it, at a price growing
+    with the violation, where the hard one is not.  The plan is never rejected for its value of h,
+    so its terminal state is *not* guaranteed viable: the safe abort still starts from x_N, which
+    may then not be stoppable in the box (the baseline's weakness, kept visible, not hidden).
+    """
+
+    l1: float = 1e4
+    l2: float = 1e2
+
+    def slack(self, h: float) -> float:
+        """The optimal slack s for the value h: max(0, -h)."""
+        return max(0.0, -float(h))
+
+    def penalty(self, h: float) -> float:
+        """w1 s + w2 s^2 at the optimal slack for h."""
+        v = self.slack(h)
+        return self.l1 * v + self.l2 * v * v
+
+    def penalty_slope(self, h: float) -> float:
+        """d penalty / d h (<= 0; 0 where h >= 0)."""
+        v = self.slack(h)
+        return -(self.l1 + 2.0 * self.l2 * v) if v > 0.0 else 0.0
+
+
+@dataclass(frozen=True)
+class RecedingConstraint:
+    """The receding constraint of RC-MPC (Lunardi et al., ICRA 2024; the lab's ``RecedingController``).
+
+    The kernel row is imposed at one stage r in 1..N instead of at N:
+
+        h(x_r) >= 0,   x_r = the r-th state of the plan,
+
+    and r moves after every solve.  A solved plan's safe stage s is the last stage of its rollout that
+    passes the kernel check (margin >= -tol), searched over r < i <= N, else r itself (its row was
+    imposed): s = max({r} u {i in (r, N] : h(x_i) >= -tol}).  The next solve, one step later on the
+    shifted horizon, imposes the row at s - 1; after an infeasible solve the previous plan, which the
+    vehicle keeps flying, reaches its own safe state one step sooner: r <- r - 1.  When r would reach
+    0 the vehicle is at that safe state, where the abort starts (the supervisor counts the backup
+    down to the stored plan's safe stage), and the row goes back to N (the lab's reset after its
+    abort; without a supervisor the search starts over).  r never leaves [1, N].
+    """
+
+    horizon: int
+
+    def safe_stage(self, r: int, safe) -> int:
+        """s for a plan solved with the row at r; ``safe(i)``: whether stage i passes the kernel check."""
+        for i in range(self.horizon, r, -1):  # from the end: the first safe one is the last
+            if safe(i):
+                return i
+        return r
+
+    def next_stage(self, s: int, shifted: bool = True) -> int:
+        """The stage of the next solve after a feasible plan with safe stage s (``shifted``: one step later)."""
+        return min(max(s - (1 if shifted else 0), 1), self.horizon)
+
+    def after_infeasible(self, r: int) -> int:
+        """The stage of the next solve after an infeasible one at r: the stored plan's safe state is one step
+        nearer (r - 1), or reached (r = 1: back to N)."""
+        return r - 1 if r > 1 else self.horizon

@@ -103,6 +103,10 @@ class Box:
         """The box shrunk by r on every face (empty if a side is shorter than 2r)."""
         return Box(self.lo + r, self.hi - r)
 
+    def grown(self, r: float) -> Box:
+        """The box grown by r on every face (the inverse of :meth:`eroded`, up to rounding)."""
+        return Box(self.lo - r, self.hi + r)
+
     def contains(self, p: Sequence[float], tol: float = 0.0) -> bool:
         """p inside the closed box, up to ``tol``."""
         p = np.asarray(p, dtype=float)
@@ -197,6 +201,29 @@ class ObstacleSet:
     def overlapping(self, box: Box) -> np.ndarray:
         """Boolean mask of the obstacles whose interior meets the box's interior."""
         return (self.lo < box.hi).all(axis=1) & (box.lo < self.hi).all(axis=1)
+
+    def box_distance(self, box: Box) -> np.ndarray:
+        """Euclidean distance from each obstacle to ``box`` (0 where they touch or overlap): the smallest
+        distance between a point of the box and a point of the obstacle."""
+        gap = np.maximum(np.maximum(self.lo - box.hi, box.lo - self.hi), 0.0)
+        return np.sqrt((gap * gap).sum(axis=1))
+
+    def admits(self, box: Box, r: float, shape: str = "cube", tol: float = 1e-9) -> bool:
+        """Whether ``box`` is a valid greedy box of ``shape`` (:mod:`vk.geometry.shrinking`) among these obstacles.
+
+        ``cube``: no obstacle overlaps the box.  ``sphere``: every centre in the box eroded by r keeps its
+        r-sphere free, i.e. that eroded box is at least ``r - tol`` from every obstacle (``tol`` absorbs the
+        rounding of growing a centre box by r and eroding it again); an empty eroded box admits no centre
+        and is accepted.
+        """
+        if shape == "cube":
+            return not self.overlapping(box).any()
+        if shape != "sphere":
+            raise ValueError(f"shape must be 'sphere' or 'cube', got {shape!r}")
+        centres = box.eroded(r)
+        if centres.is_empty or not len(self):
+            return True
+        return bool(self.box_distance(centres).min() >= r - tol)
 
     def containing(self, p: Sequence[float]) -> np.ndarray:
         """Boolean mask of the obstacles that contain p (closed boxes)."""

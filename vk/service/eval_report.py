@@ -222,6 +222,7 @@ def plot_solve_times(
 STUDY_AXES = {
     "horizon": (r"@N\d+", "MPC horizon N"),
     "sensing_range": (r"@R[^@]+", "sensing range R [m]"),
+    "speed": (r"@v[^@]+", "requested cruise speed v [m/s]"),
 }
 #: The outcomes drawn against a study axis, in panel order.
 CURVE_OUTCOMES = ("collision", "abort-failed", "abort-triggered", "success")
@@ -538,6 +539,51 @@ def _study_blocks(out: Path, episodes: pd.DataFrame, summary: dict, bench: dict 
     return blocks
 
 
+def _claims_blocks(out: Path, episodes: pd.DataFrame, files: dict) -> list[tuple]:
+    """The claims section of an evaluation with a speed axis (:mod:`vk.service.claims`)."""
+    from vk.service.claims import claims_checks, claims_table, has_speed_axis, plot_claims
+
+    if not has_speed_axis(episodes):
+        return []
+    table = claims_table(episodes)
+    plt.close(plot_claims(table, out / "claims_vs_speed.png"))
+    files["claims_vs_speed.png"] = out / "claims_vs_speed.png"
+    atomic_write_text(out / "claims.json", table.to_json(orient="records", indent=1) + "\n")
+
+    def ci(x, fmt=".2f"):
+        return f"[{_num(x[0], fmt)}, {_num(x[1], fmt)}]"
+
+    head = ["variant", "N", "v [m/s]", "n", "collisions", "success [95 % CI]", "achieved mean / max speed [m/s]",
+            "time to goal median [s] [95 % CI]", "J / J* median [95 % CI]", "terminal active", "aborts",
+            "rf failures", "resumes"]  # fmt: skip
+    rows = [
+        [r.variant, r.horizon, f"{r.speed:g}", r.n, r.collisions,
+         f"{100 * r.success_rate:.0f} % [{100 * r.success_ci[0]:.0f}, {100 * r.success_ci[1]:.0f}]",
+         f"{_num(r.speed_mean_ms, '.2f')} / {_num(r.speed_max_ms, '.2f')}",
+         f"{_num(r.time_to_goal_s, '.2f')} {ci(r.time_to_goal_ci)}",
+         f"{_num(r.cost_ratio, '.2f')} {ci(r.cost_ratio_ci)}",
+         _num(r.terminal_active_share, ".2f"), r.aborts, r.rf_failures, r.resumes]
+        for r in table.sort_values(["horizon", "speed", "variant"]).itertuples()
+    ]  # fmt: skip
+    checks = [[c["target"], c["result"], {True: "met", False: "NOT met", None: "n/a"}[c["met"]]]
+              for c in claims_checks(table)]  # fmt: skip
+    return [
+        ("h2", "The claims: safe and less conservative, against speed"),
+        (
+            "p",
+            "Per (variant, N, requested speed) on the same layouts. Achieved speeds: the median over successful "
+            "episodes of the mean twist-free speed ||v|| until the goal, and the largest ||v|| seen. J: the closed-"
+            "loop cost over the first route's budget; J*: the full-knowledge whole-flight OCP per layout and "
+            "speed (vk.control.oracle). Terminal active: the share of nominal steps at which the terminal "
+            "constraint binds. rf failures: a feasible plan accepted by the terminal set followed by an "
+            "infeasible problem.",
+        ),
+        ("table", ["target", "measured", "verdict"], checks),
+        ("table", head, rows),
+        ("img", "claims_vs_speed.png"),
+    ]
+
+
 def write_report(
     out_dir: str | Path,
     episodes: pd.DataFrame,
@@ -624,6 +670,7 @@ def write_report(
         ]
     blocks += [("img", "outcomes.png")]
     blocks += _study_blocks(out, episodes, summary, bench, files)
+    blocks += _claims_blocks(out, episodes, files)
     blocks += [("h2", "Clearance, solve times, time to goal")]
 
     def stat(v: str, key: str, q: str | None = None, fmt: str = ".3f") -> str:

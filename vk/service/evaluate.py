@@ -41,6 +41,7 @@ import pandas as pd
 
 from vk.config import ConfigError, EvalConfig, VariantSpec, load_mpc, load_plant
 from vk.config.eval import SensingConfig
+from vk.control.terminal import uses_kernel
 from vk.files import atomic_path, atomic_write_text, json_default
 from vk.geometry.layouts import Layout, load_layouts, write_layouts
 from vk.simulation.metrics import aggregate, episode_metrics
@@ -56,22 +57,27 @@ def episode_id(layout: Layout, variant_name: str) -> str:
 
 
 def eval_cells(cfg: EvalConfig) -> list[tuple[VariantSpec, int | None]]:
-    """The evaluation's cells: (variant, horizon N or None), horizon-major, then sensing range, then variant.
+    """The evaluation's cells: (variant, horizon N or None), horizon-major, then sensing range, speed, variant.
 
     Without ``horizons`` and ``sensing_ranges``: the variants as given, N None (each at its MPC config's N).
     With ``horizons``: every variant at every N, as a copy of the variant named ``<variant>@N<N>``; with
     ``sensing_ranges``: every variant (at every N) at every range R, as a copy with ``sensing: {range: R}``
-    named ``...@R<R>`` (e.g. ``kernel@N25@R1.5``: the name of its episodes' ``variant`` column, episode ids
-    and summary entries).
+    named ``...@R<R>``; with ``speeds``: at every cruise speed v, as a copy with ``speed: v`` named ``...@v<v>``
+    (e.g. ``kernel@N25@R1.5@v4``: the name of its episodes' ``variant`` column, episode ids and summary entries).
     """
     cells = []
     for n in cfg.horizons or (None,):
         for r in cfg.sensing_ranges or (None,):
-            for v in cfg.variants:
-                update: dict = {"name": v.name + (f"@N{n}" if n is not None else "") + (f"@R{r:g}" if r else "")}
-                if r is not None:
-                    update["sensing"] = SensingConfig(range=r)
-                cells.append((v.model_copy(update=update) if n is not None or r is not None else v, n))
+            for s in cfg.speeds or (None,):
+                for v in cfg.variants:
+                    name = v.name + (f"@N{n}" if n is not None else "") + (f"@R{r:g}" if r else "")
+                    update: dict = {"name": name + (f"@v{s:g}" if s is not None else "")}
+                    if r is not None:
+                        update["sensing"] = SensingConfig(range=r)
+                    if s is not None:
+                        update["speed"] = float(s)
+                    changed = n is not None or r is not None or s is not None
+                    cells.append((v.model_copy(update=update) if changed else v, n))
     return cells
 
 
@@ -80,12 +86,14 @@ def _hash_exclude(cfg: EvalConfig) -> set[str]:
     before the fields)."""
     exclude = {"root", "workers", "inflight_per_worker", "mlflow"}
     exclude |= {"horizons"} if cfg.horizons is None else set()
+    exclude |= {"speeds"} if cfg.speeds is None else set()
+    exclude |= set() if cfg.oracle else {"oracle"}
     return exclude | ({"sensing_ranges"} if cfg.sensing_ranges is None else set())
 
 
 #: Variant fields added after evaluations were first stored, at their defaults: left out of the config's content
 #: (hash, stored-config check) so that an evaluation without them keeps its folder.
-_NEW_VARIANT_DEFAULTS = {"sensing": None, "position_weight": 1.0}
+_NEW_VARIANT_DEFAULTS = {"sensing": None, "position_weight": 1.0, "speed": None, "resume": None}
 
 
 def _without_new_defaults(content: dict) -> dict:
@@ -160,6 +168,8 @@ class EpisodeRunner:
         self._controllers: dict[str, object] = {}
         self._plants: dict[tuple[str, float], object] = {}
         self._cells = {v.name: (v, n) for v, n in eval_cells(cfg)}
+        # J is measured with the evaluation's MPC cost for every variant (not a variant's scaled weights)
+        self._cost_cfg = load_mpc(cfg.mpc)
 
     def cell(self, name: str):
         """The variant of the cell ``name`` (a variant's name, or ``<variant>@N<N>`` with ``horizons``)."""
@@ -176,12 +186,13 @@ class EpisodeRunner:
             n = self._cells.get(variant.name, (None, None))[1]
             if n is not None:
                 cfg = cfg.model_copy(update={"horizon": n})
+            if variant.speed is not None:
+                cfg = cfg.model_copy(update={"guidance": cfg.guidance.at_speed(variant.speed)})
             if variant.position_weight != 1.0:  # aggressiveness: the position weights of the cost scaled
                 q = tuple(w * variant.position_weight if i < 3 else w for i, w in enumerate(cfg.q))
                 cfg = cfg.model_copy(update={"q": q})
-            self._mpc_cfgs[variant.name] = cfg.model_copy(
-                update={"abort": cfg.abort.model_copy(update={"enabled": variant.abort})}
-            )
+            abort = {"enabled": variant.abort} | ({"resume": variant.resume} if variant.resume is not None else {})
+            self._mpc_cfgs[variant.name] = cfg.model_copy(update={"abort": cfg.abort.model_copy(update=abort)})
         return self._mpc_cfgs[variant.name]
 
     def _controller(self, variant):
@@ -192,7 +203,7 @@ class EpisodeRunner:
         mpc_cfg = self.mpc_config(variant)
         key = mpc_cfg.model_dump_json()
         if key not in self._controllers:
-            kernel = self.kernel if variant.terminal == "kernel" else None
+            kernel = self.kernel if uses_kernel(variant.terminal) else None
             mpc = MpcController(mpc_cfg, self.cfg.platform, np.zeros(6), self.cfg.box, kernel)
             ctrl = SafeAbort(mpc, mpc_cfg.abort)
             if mpc_cfg.guidance.kind == "route":
@@ -220,6 +231,7 @@ class EpisodeRunner:
         t0: float,
         guidance=None,
         budget_s: float | None = None,
+        cost_s: float | None = None,
     ):
         """(episodes-table row, per-step table) of a flown (or failed) episode (``records``: its StepRecords;
         ``guidance``: its :class:`~vk.control.guidance.RouteGuidance`, for the route columns)."""
@@ -249,7 +261,23 @@ class EpisodeRunner:
             "sensed_obstacles": len(layout.obstacles) if variant.sensing is None else 0,
             "reachable": layout.reachable,
             "seed": seed,
-            **episode_metrics(df, final, layout.goal, mpc_cfg.q, mpc_cfg.ts, s, error, no_route),
+            "speed": _requested_speed(variant, mpc_cfg),
+            **episode_metrics(
+                df,
+                final,
+                layout.goal,
+                mpc_cfg.q,
+                mpc_cfg.ts,
+                s,
+                error,
+                no_route,
+                terminal=variant.terminal,
+                terminal_tol=mpc_cfg.feasibility.terminal_tol,
+                input_weight=self._cost_cfg.input_weight,
+                u_max=self.cfg.platform.u_max,
+                cost_q=self._cost_cfg.q,
+                cost_steps=round((cost_s if cost_s is not None else self.cfg.duration) / mpc_cfg.ts),
+            ),
             "guidance": mpc_cfg.guidance.kind,
             "budget_s": float(budget_s if budget_s is not None else self.cfg.duration),
             **_route_fields(guidance),
@@ -269,6 +297,7 @@ class EpisodeRunner:
         goal = np.array(layout.goal, dtype=float)
         records: list[StepRecord] = []
         error, final, trace, guidance, budget = None, np.zeros(12), None, None, self.cfg.duration
+        cost_budget = budget
         sensor: Sensor | None = None
         try:
             eid = episode_id(layout, variant.name)
@@ -288,6 +317,7 @@ class EpisodeRunner:
                 budget = route_budget(self.cfg.duration, route, sup.cfg)
             else:
                 sup.mpc.set_target(np.concatenate([goal, np.zeros(3)]))
+            cost_budget = budget
             if guidance is None or not guidance.plans[0].no_route:
                 plant = self._plant(variant.plant, sup.mpc.cfg.ts)
                 plant.reset(x0, [self.cfg.seed, seed])
@@ -296,16 +326,26 @@ class EpisodeRunner:
                 # the records go out step by step: an episode that raises keeps the steps it flew
                 on_step = lambda k, rec: records.append(rec)  # noqa: E731
                 ctrl = Realtime(sup, sup.mpc.cfg.ts) if sup.mpc.cfg.realtime else sup  # late steps: the stored plan
-                final = fly(ctrl, plant, obstacles, steps, radius=r, on_step=on_step, sensor=sensor).final_state
+                grown = None
+                if guidance is not None:  # a longer replanned route extends the episode ("slower", not "stuck")
+                    ts, g = sup.mpc.cfg.ts, guidance
+                    grown = lambda: round(g.budget_s(self.cfg.duration) / ts)  # noqa: E731
+                episode = fly(ctrl, plant, obstacles, steps, radius=r, on_step=on_step, sensor=sensor, budget=grown)
+                final = episode.final_state
+                if guidance is not None:
+                    budget = max(budget, guidance.budget_s(self.cfg.duration))
             else:
                 final = x0
         except Exception as exc:  # an episode that fails is an outcome, never the end of the batch
             error = f"{type(exc).__name__}: {exc}".splitlines()[0][:300]
             trace = traceback.format_exc()[-2000:]
             final = records[-1].x if records else np.zeros(12)
-        row, df = self.row(layout, variant, seed, records, final, error, t0, guidance, budget)
+        # the cost's window is the first route's budget: the same for every variant of a layout and speed
+        row, df = self.row(layout, variant, seed, records, final, error, t0, guidance, budget, cost_budget)
         if sensor is not None:
             row["sensed_obstacles"] = int(sensor.known.sum())
+        ctrl = self._controllers.get(self.mpc_config(variant).model_dump_json()) if records else None
+        row.update(_supervisor_fields(ctrl))
         if trace:
             row["traceback"] = trace
         return row, df
@@ -348,11 +388,34 @@ def fly_layout(
     )
     variant = eval_cells(cfg)[0][0]
     kernel = None
-    if terminal == "kernel":
+    if uses_kernel(terminal):
         from vk.service.models import load_kernel
 
         kernel = load_kernel(model)
     return EpisodeRunner(cfg, kernel).run(layout, variant, seed)
+
+
+def _supervisor_fields(ctrl) -> dict:
+    """The episode row's abort columns from its safe-abort supervisor (inside route guidance, if any): aborts,
+    aborts that ended at rest, resumes, recursive-feasibility failures and their states (``rf_states``, JSON
+    rows of :data:`vk.control.abort.RF_COLUMNS`, moved to ``rf_failures.parquet`` by :func:`evaluate`)."""
+    sup = getattr(ctrl, "supervisor", ctrl)
+    rf = list(getattr(sup, "rf_failures", []) or [])
+    return {
+        "aborts": int(getattr(sup, "aborts", 0) or 0),
+        "aborts_at_rest": int(getattr(sup, "aborts_at_rest", 0) or 0),
+        "resumes": int(getattr(sup, "resumes", 0) or 0),
+        "rf_failures": len(rf),
+        "rf_states": json.dumps([f.as_row() for f in rf], default=json_default) if rf else "",
+    }
+
+
+def _requested_speed(variant, mpc_cfg) -> float:
+    """The cruise speed an episode was asked for (m/s): the cell's ``speed``, else the route guidance's reference
+    speed; NaN without route guidance (the paper's reference is the goal itself)."""
+    if variant.speed is not None:
+        return float(variant.speed)
+    return float(mpc_cfg.guidance.reference_speed) if mpc_cfg.guidance.kind == "route" else float("nan")
 
 
 def _route_fields(guidance) -> dict:
@@ -360,6 +423,7 @@ def _route_fields(guidance) -> dict:
     if guidance is None:
         return {
             "route_found": None,
+            "route_status": "",
             "route_length_m": float("nan"),
             "route_points": "",
             "plans": 0,
@@ -371,6 +435,7 @@ def _route_fields(guidance) -> dict:
     ms = np.array([e["guidance_ms"] for e in guidance.log], dtype=float)
     return {
         "route_found": bool(r is not None and r.found),
+        "route_status": str(guidance.plans[0].status) if guidance.plans and guidance.plans[0].status else "",
         "route_length_m": float(r.length) if r is not None and r.found else float("nan"),
         "route_points": json.dumps(np.round(r.points, 4).tolist()) if r is not None and r.found else "",
         "plans": guidance.plan_count,
@@ -410,7 +475,7 @@ def _ray_worker():
 
 
 def _kernel_files(cfg: EvalConfig) -> tuple[dict[str, bytes] | None, dict | None]:
-    if not any(v.terminal == "kernel" for v in cfg.variants):
+    if not any(uses_kernel(v.terminal) for v in cfg.variants):
         return None, None
     from vk.service.models import load_kernel
 
@@ -569,6 +634,9 @@ def evaluate(
     wall = time.perf_counter() - t0
     table = pd.DataFrame([rows[episode_id(lay, v.name)] for lay, v, _ in episodes])
     table = table.drop(columns=["traceback"], errors="ignore")
+    _write_rf_failures(out, table)
+    table = table.drop(columns=["rf_states"], errors="ignore")
+    table = _with_oracle(cfg, out, table, checker, address, progress)
     with atomic_path(out / "episodes.parquet") as tmp:
         table.to_parquet(tmp, index=False)
     summary = aggregate(table)
@@ -602,6 +670,106 @@ def evaluate(
         summary["mlflow_tracking_uri"] = cfg.mlflow.tracking_uri or "(embedded) mlflow.db"
         atomic_write_text(out / "summary.json", json.dumps(summary, indent=2, default=json_default) + "\n")
     return summary
+
+
+def _write_rf_failures(out: Path, table: pd.DataFrame) -> None:
+    """``rf_failures.parquet``: every recursive-feasibility failure of the evaluation, one row per failure
+    (its episode, variant, layout and the accepted terminal state, box and kernel inputs,
+    :data:`vk.control.abort.RF_COLUMNS`): data for the kernel's next training round."""
+    rows = []
+    if "rf_states" in table:
+        for _, r in table[table["rf_states"].fillna("").astype(str) != ""].iterrows():
+            for f in json.loads(r["rf_states"]):
+                rows.append({"episode_id": r["episode_id"], "variant": r["variant"], "layout": r["layout"], **f})
+    if rows:
+        with atomic_path(out / "rf_failures.parquet") as tmp:
+            pd.DataFrame(rows).to_parquet(tmp, index=False)
+
+
+def _oracle_key(layout: str, speed: float) -> str:
+    return f"{layout}@v{speed:g}"
+
+
+def _oracle_jobs(table: pd.DataFrame) -> dict[str, dict]:
+    """One oracle problem per (layout, requested speed) that some episode with a route flew: its route, the
+    cost's window (``cost_steps``) and speed (the same for every variant of that layout and speed)."""
+    jobs: dict[str, dict] = {}
+    if "route_points" not in table or "speed" not in table:
+        return jobs
+    rows = table[(table["route_points"].fillna("") != "") & np.isfinite(table["speed"].astype(float))]
+    for _, r in rows.iterrows():
+        key = _oracle_key(r["layout"], float(r["speed"]))
+        if key not in jobs:
+            jobs[key] = {"layout": r["layout"], "speed": float(r["speed"]), "cost_steps": int(r["cost_steps"]),
+                         "route": json.loads(r["route_points"])}  # fmt: skip
+    return jobs
+
+
+def _with_oracle(cfg: EvalConfig, out: Path, table: pd.DataFrame, runner, address, progress) -> pd.DataFrame:
+    """The table with ``oracle_J`` and ``cost_ratio`` = cost_J / oracle_J: the oracle OCP
+    (:func:`vk.control.oracle.solve_oracle`) solved once per (layout, speed) as Ray tasks, each stored as
+    ``oracle/<layout>@v<speed>.json`` (a re-run reuses them)."""
+    jobs = _oracle_jobs(table) if cfg.oracle else {}
+    if not jobs:
+        return table
+    folder = out / "oracle"
+    folder.mkdir(exist_ok=True)
+    done = {}
+    for key in jobs:
+        path = folder / f"{key}.json"
+        if path.is_file():
+            try:
+                done[key] = json.loads(path.read_text())
+            except json.JSONDecodeError:
+                pass
+    todo = [k for k in jobs if k not in done]
+    if todo:
+        import ray
+
+        from vk.service.pool import ensure_ray, vk_env_options
+
+        ensure_ray(address, cfg.workers)
+        layouts = {lay.name: lay for lay in build_layouts(cfg)}
+        mpc_cfg = load_mpc(cfg.mpc)  # the cost every episode's J is measured with
+        task = ray.remote(num_cpus=1)(_oracle_task).options(**vk_env_options())
+        refs = {task.remote(layouts[jobs[k]["layout"]].model_dump_json(), jobs[k], mpc_cfg.model_dump_json(),
+                            cfg.platform.model_dump_json()): k for k in todo}  # fmt: skip
+        t0, pending = time.perf_counter(), list(refs)
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1)
+            key = refs[ready[0]]
+            done[key] = ray.get(ready[0])
+            atomic_write_text(folder / f"{key}.json", json.dumps(done[key], default=json_default) + "\n")
+            n = len(todo) - len(pending)
+            if n % 10 == 0 or not pending:
+                rate = n / max(time.perf_counter() - t0, 1e-9)
+                progress(f"[eval {cfg.name}] oracle {n}/{len(todo)}  {rate:.2f} solves/s  "
+                         f"ETA {len(pending) / max(rate, 1e-9):.0f} s")  # fmt: skip
+    keys = [_oracle_key(a, float(b)) for a, b in zip(table["layout"], table["speed"], strict=True)]
+    j = np.array([float((done.get(k) or {}).get("J", np.nan)) for k in keys])
+    table = table.assign(oracle_J=j)
+    return table.assign(cost_ratio=table["cost_J"].to_numpy(dtype=float) / np.where(j > 0, j, np.nan))
+
+
+def _oracle_task(layout_json: str, job: dict, mpc_json: str, platform_json: str) -> dict:
+    """One oracle solve (a Ray task): J* and how it was found."""
+    from vk.config import MpcConfig, PlatformConfig
+    from vk.control.oracle import solve_oracle
+
+    layout = Layout.model_validate_json(layout_json)
+    mpc_cfg, platform = MpcConfig.model_validate_json(mpc_json), PlatformConfig.model_validate_json(platform_json)
+    try:
+        res = solve_oracle(
+            layout.obstacle_set(), np.asarray(layout.start, float), np.asarray(layout.goal, float),
+            platform.safety_radius, mpc_cfg, platform, job["speed"], job["cost_steps"] * mpc_cfg.ts,
+            np.asarray(job["route"], float),
+        )  # fmt: skip
+    except Exception as exc:  # a failed normaliser is a NaN ratio, never a failed evaluation
+        return {"J": float("nan"), "status": f"error: {type(exc).__name__}: {exc}"[:300], **job, "route": None}
+    found = {"J": float(res.J) if res.success else float("nan"), "status": res.status, "success": bool(res.success)}
+    return found | {"iterations": int(res.iterations), "solve_ms": float(res.solve_ms),
+                    "min_clearance_m": float(res.min_clearance_m), "max_speed": float(res.max_speed),
+                    **job, "route": None}  # fmt: skip
 
 
 def _log_mlflow(cfg: EvalConfig, out: Path, summary: dict) -> str:

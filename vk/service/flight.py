@@ -39,6 +39,7 @@ from vk.control.abort import SafeAbort
 from vk.control.guidance import RouteGuidance, no_route_proven, plan_guided_route, route_budget
 from vk.control.mpc import MpcController
 from vk.control.realtime import Realtime
+from vk.control.terminal import uses_kernel
 from vk.files import atomic_path, atomic_write_text
 from vk.geometry.boxes import ObstacleSet
 from vk.geometry.route import Route
@@ -62,13 +63,17 @@ FLIGHT_FILES = ("trajectory.parquet", "summary.json", "snapshots.png", "tracking
 
 
 def with_terminal(cfg: MpcConfig, terminal: str | None, model: str | None = None) -> MpcConfig:
-    """``cfg`` with the terminal kind and/or kernel reference replaced (None: keep)."""
+    """``cfg`` with the terminal kind (``kernel``, ``equilibrium``, ``none``, ``soft``, ``receding``) and/or
+    kernel reference replaced (None: keep); validated, so an unknown kind is an error here."""
     update = {}
     if terminal is not None:
         update["kind"] = terminal
     if model is not None:
         update["model"] = model
-    return cfg.model_copy(update={"terminal": cfg.terminal.model_copy(update=update)}) if update else cfg
+    if not update:
+        return cfg
+    terminal_cfg = type(cfg.terminal).model_validate({**cfg.terminal.model_dump(), **update})
+    return cfg.model_copy(update={"terminal": terminal_cfg})
 
 
 def with_guidance(cfg: MpcConfig, kind: str | None) -> MpcConfig:
@@ -79,16 +84,25 @@ def with_guidance(cfg: MpcConfig, kind: str | None) -> MpcConfig:
 
 
 def plan_layout_route(
-    layout, mpc: str | MpcConfig = "paper", guidance: GuidanceConfig | None = None, radius: float | None = None
+    layout,
+    mpc: str | MpcConfig = "paper",
+    guidance: GuidanceConfig | None = None,
+    radius: float | None = None,
+    shape: str | None = None,
 ) -> Route:
     """The route that route guidance would fly for ``layout`` (a :class:`vk.geometry.layouts.Layout`):
-    ``guidance`` (default: the MPC config's), the MPC's box margin, ``radius`` (default: the platform's r)."""
+    ``guidance`` (default: the MPC config's), the MPC's box margin, ``radius`` (default: the platform's r),
+    ``shape``: the box's (default: :class:`vk.config.scenario.BoxConfig`'s)."""
     from vk.config import load_mpc
 
     cfg = load_mpc(mpc) if isinstance(mpc, str) else mpc
     g = guidance or cfg.guidance
     r = PlatformConfig().safety_radius if radius is None else radius
-    return plan_guided_route(layout.obstacle_set(), layout.start, layout.goal, r, cfg.box_margin, g)
+    if shape is None:
+        from vk.config.scenario import BoxConfig
+
+        shape = BoxConfig().shape
+    return plan_guided_route(layout.obstacle_set(), layout.start, layout.goal, r, cfg.box_margin, g, shape=shape)
 
 
 def route_json(guidance: RouteGuidance) -> dict:
@@ -149,7 +163,7 @@ def build_controller(
     with the MPC's public interface, e.g. a fault-injecting test double).
     """
     kernel = None
-    if cfg.terminal.kind == "kernel":
+    if uses_kernel(cfg.terminal.kind):
         from vk.service.models import load_kernel
 
         kernel = load_kernel(cfg.terminal.model, tracking_uri)

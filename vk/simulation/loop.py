@@ -98,6 +98,9 @@ def trajectory_frame(records: Sequence[StepRecord]) -> pd.DataFrame:
             terminal_margin=float(i.terminal_margin),
             abort_ms=float(i.abort_ms),
             abort_status=str(i.abort_status),
+            safe_index=int(i.safe_index),
+            row_stage=int(i.row_stage),
+            rf_failure=bool(i.rf_failure),
             clearance=float(r.clearance),
         )
         rows.append(row)
@@ -150,6 +153,7 @@ def fly(
     before_step: Callable[[int, np.ndarray, Controller], None] | None = None,
     on_step: Callable[[int, StepRecord], None] | None = None,
     sensor: Sensor | None = None,
+    budget: Callable[[], int] | None = None,
 ) -> Episode:
     """Run ``steps`` control steps of ``controller`` on ``plant`` among the obstacles ``world``.
 
@@ -162,6 +166,11 @@ def fly(
     ``sensor`` (:class:`vk.simulation.sensing.Sensor`, range-limited sensing): the controller's
     ``prepare`` and every ``step`` get the obstacles sensed so far at the current position instead of
     ``world``; the plant and the clearance always use ``world``.
+    ``budget`` (steps): a budget that may grow during the flight (e.g. with a replanned, longer route:
+    ``lambda: round(guidance.budget_s(duration) / ts)``).  It is read after the cold start and after every
+    step, and the loop runs while k < the largest of ``steps`` and every value read so far: a growing
+    budget extends the flight, a smaller value never shortens it (below ``steps`` or below an earlier
+    value).
     """
 
     def known(x: np.ndarray) -> ObstacleSet:
@@ -176,7 +185,9 @@ def fly(
         prepare_ms = (time.perf_counter() - t0) * 1e3
     records: list[StepRecord] = []
     t0 = time.perf_counter()
-    for k in range(steps):
+    limit = steps if budget is None else max(steps, int(budget()))
+    k = 0
+    while k < limit:
         x = plant.x.copy()
         if before_step is not None:
             before_step(k, x, controller)
@@ -189,6 +200,9 @@ def fly(
         records.append(rec)
         if on_step is not None:
             on_step(k, rec)
+        k += 1
+        if budget is not None:
+            limit = max(limit, int(budget()))
     return Episode(records, plant.x.copy(), prepare_ms, time.perf_counter() - t0)
 
 

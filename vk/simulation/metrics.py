@@ -7,7 +7,8 @@ An episode's outcome, first match wins:
 * ``error``: the episode raised (solver exception, NaN input); ``reason`` says what;
 * ``collision``: the r-sphere overlapped an obstacle at some plant substep (clearance < 0);
 * ``abort-failed``: the abort was triggered but did not end at rest (or its OCP failed);
-* ``abort-triggered``: the abort was triggered and the vehicle ended at rest;
+* ``abort-triggered``: the abort was triggered and the vehicle ended at rest (a flight whose abort
+  resumed the mission, ``abort.resume``, and that ended at the goal is a ``success``);
 * ``success``: the final state is at the goal by :func:`at_goal` (the one definition of success,
   :class:`vk.config.SuccessConfig`: within ``position`` m of it, twist norm at most ``speed``);
 * ``infeasible-stop``: not at the goal and the last MPC solve was infeasible;
@@ -34,6 +35,7 @@ __all__ = [
     "describe_success",
     "episode_metrics",
     "outcome",
+    "terminal_active_share",
     "wilson",
 ]
 
@@ -116,6 +118,9 @@ def outcome(
     if len(df) and float(df["clearance"].min()) < 0:
         return "collision"
     final_speed = float(np.linalg.norm(final_state[6:12]))
+    resumed = len(df) and "transition" in df and (df["transition"].astype(str) == "hold->nominal").any()
+    if resumed and at_goal(final_state, goal, success):  # an abort that resumed its mission and reached the goal
+        return "success"
     if len(df) and df["mode"].isin(["abort", "hold"]).any():
         failed = "abort_status" in df and df["abort_status"].astype(str).str.startswith("error").any()
         return "abort-triggered" if final_speed <= REST_SPEED and not failed else "abort-failed"
@@ -135,10 +140,22 @@ def episode_metrics(
     success: SuccessConfig = DEFAULT_SUCCESS,
     error: str | None = None,
     no_route: str | None = None,
+    *,
+    terminal: str = "none",
+    terminal_tol: float = 0.02,
+    input_weight: float = 1.0,
+    u_max: float = 1.0,
+    cost_steps: int | None = None,
+    cost_q: Sequence[float] | None = None,
 ) -> dict:
     """One row of the episodes table from the per-step table ``df`` and the final state.
 
     ``no_route``: the planner's reason when it concluded that no route exists (outcome ``no-route``).
+    Optimality columns: ``speed_mean_ms`` (mean ||v|| until the goal is reached, or over the flight),
+    ``speed_max_ms``, ``terminal_active_share`` (:func:`terminal_active_share` for the ``terminal`` kind), and
+    ``cost_J``: the closed-loop cost (:func:`vk.control.oracle.closed_loop_cost`, the MPC's stage cost
+    with Q = diag(``cost_q``, default q), R = input_weight I on u / u_max, reference the goal at rest) over the first
+    ``cost_steps`` steps (the same window for every variant of a layout; NaN when fewer were flown).
     """
     goal = np.asarray(goal, dtype=float)
     x_ref = np.zeros(12)
@@ -160,6 +177,9 @@ def episode_metrics(
     def stat(f, default=float("nan")):
         return float(f(solve)) if solve.size else default
 
+    speed = np.linalg.norm(X[:, 6:9], axis=1) if len(X) else np.zeros(0)
+    moving = speed[: near[0]] if near.size and near[0] > 0 else speed
+
     return {
         "outcome": result,
         "reason": error or no_route or "",
@@ -176,12 +196,47 @@ def episode_metrics(
         "final_position_error_m": float(err[-1]),
         "final_speed": float(spd[-1]),
         "steps": len(df),
+        "speed_mean_ms": float(moving.mean()) if moving.size else float("nan"),
+        "speed_max_ms": float(speed.max()) if speed.size else float("nan"),
+        "terminal_active_share": terminal_active_share(df, terminal, terminal_tol, success),
+        **_cost(df, x_ref, q if cost_q is None else cost_q, input_weight, u_max, ts, cost_steps),
         "solve_ms_mean": stat(np.mean),
         "solve_ms_p50": stat(np.median),
         "solve_ms_p99": stat(lambda a: np.percentile(a, 99)),
         "solve_ms_max": stat(np.max),
         **deadline_metrics(df, ts),
     }
+
+
+def terminal_active_share(df: pd.DataFrame, terminal: str, tol: float, success: SuccessConfig) -> float:
+    """The share of the steps with an MPC solve of their own (mode ``nominal``) at which the terminal
+    constraint binds: for a kernel-type terminal (``kernel``, ``soft``, ``receding``) the plan's kernel
+    margin (1 - alpha) phi - ||nu|| is at most ``tol`` m/s; for ``equilibrium`` (nu_N = 0) the vehicle is
+    moving (twist norm above the success speed), so the rest at N is what the constraint asks; NaN for
+    ``none`` or without such steps."""
+    if terminal == "none" or not len(df) or "terminal_margin" not in df:
+        return float("nan")
+    rows = df[df["mode"] == "nominal"] if "mode" in df else df
+    if not len(rows):
+        return float("nan")
+    if terminal == "equilibrium":
+        twist = np.linalg.norm(rows[STATE_COLUMNS[6:12]].to_numpy(dtype=float), axis=1)
+        return float((twist > success.speed).mean())
+    margin = rows["terminal_margin"].to_numpy(dtype=float)
+    return float((np.isfinite(margin) & (margin <= tol)).mean())
+
+
+def _cost(df: pd.DataFrame, x_ref: np.ndarray, q, input_weight: float, u_max: float, ts: float, steps) -> dict:
+    """``cost_J`` over the first ``steps`` steps (all without a window), NaN when fewer were flown."""
+    from vk.control.oracle import closed_loop_cost
+
+    k = len(df) if steps is None else int(steps)
+    inputs = [f"u_{j}" for j in range(6)]
+    if not len(df) or len(df) < k or k <= 0 or not set(inputs) <= set(df.columns):
+        return {"cost_J": float("nan"), "cost_steps": k}
+    X = df[STATE_COLUMNS].to_numpy(dtype=float)[:k]
+    U = df[inputs].to_numpy(dtype=float)[:k]
+    return {"cost_J": float(closed_loop_cost(X, U, x_ref, q, input_weight, u_max, ts)), "cost_steps": k}
 
 
 def _rates(rows: pd.DataFrame) -> dict:
