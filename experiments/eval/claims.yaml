@@ -29,3 +29,4 @@ model: null
 duration: 8.0
 success: {position: 0.2, speed: 0.5}
 oracle: true
+stop_settled: 1.0

@@ -151,3 +151,20 @@ def test_a_speed_study_runs_with_its_oracle_and_reports_the_claims(tmp_path, ray
     assert again["run_episodes"] == 0
     pd.testing.assert_frame_equal(pd.read_parquet(out / "episodes.parquet")[["episode_id", "oracle_J"]],
                                   table[["episode_id", "oracle_J"]])  # fmt: skip
+
+
+def test_an_episode_that_settles_at_its_goal_stops_and_keeps_its_cost(tmp_path):
+    from vk.service.evaluate import build_layouts
+    from vk.service.models import load_kernel
+
+    full = tiny(tmp_path, variants=[{"name": "kernel", "terminal": "kernel"}], duration=6.0, seed=4)
+    short = tiny(tmp_path, variants=[{"name": "kernel", "terminal": "kernel"}], duration=6.0, seed=4, stop_settled=0.5)
+    layout = build_layouts(full)[0]
+    kernel = load_kernel(None)
+    a, _ = EpisodeRunner(full, kernel).run(layout, full.variants[0], 0)
+    b, _ = EpisodeRunner(short, kernel).run(layout, short.variants[0], 0)
+    assert a["outcome"] == b["outcome"] == "success"
+    assert b["steps"] < a["steps"] == a["cost_steps"] == b["cost_steps"]
+    assert b["time_to_goal_s"] == a["time_to_goal_s"]  # the same flight up to the stop
+    # the rest of the window is the held cost of a vehicle at rest at its goal: within 1 % of flying it
+    assert b["cost_J"] == pytest.approx(a["cost_J"], rel=0.01)

@@ -124,6 +124,10 @@ class EvalConfig(Frozen):
     ``speed: v`` (:class:`VariantSpec`; cells named ``<variant>@N<N>@v<v>``); route guidance only.
     ``oracle``: solve the full-knowledge whole-flight OCP once per (layout, speed) after the episodes
     (:mod:`vk.control.oracle`) for the ``cost_ratio`` column J / J*; off by default (it costs a solve each).
+    ``stop_settled``: s; an episode ends once it has met the success criterion, in nominal mode, for this
+    long (it stays there: the MPC holds the goal at rest), and its cost J over the rest of the window is the
+    last step's cost held (:func:`vk.simulation.metrics.episode_metrics`); None (default): every episode
+    flies its whole budget.
     """
 
     name: Name
@@ -150,6 +154,7 @@ class EvalConfig(Frozen):
     sensing_ranges: tuple[Annotated[float, Field(strict=True, allow_inf_nan=False)], ...] | None = None
     speeds: tuple[Annotated[float, Field(strict=True, allow_inf_nan=False)], ...] | None = None
     oracle: bool = False
+    stop_settled: Annotated[float | None, Field(strict=True, gt=0, le=60, allow_inf_nan=False)] = None
 
     @field_validator("speeds")
     @classmethod

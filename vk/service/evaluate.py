@@ -88,6 +88,7 @@ def _hash_exclude(cfg: EvalConfig) -> set[str]:
     exclude |= {"horizons"} if cfg.horizons is None else set()
     exclude |= {"speeds"} if cfg.speeds is None else set()
     exclude |= set() if cfg.oracle else {"oracle"}
+    exclude |= {"stop_settled"} if cfg.stop_settled is None else set()
     return exclude | ({"sensing_ranges"} if cfg.sensing_ranges is None else set())
 
 
@@ -277,6 +278,7 @@ class EpisodeRunner:
                 u_max=self.cfg.platform.u_max,
                 cost_q=self._cost_cfg.q,
                 cost_steps=round((cost_s if cost_s is not None else self.cfg.duration) / mpc_cfg.ts),
+                hold_cost=self.cfg.stop_settled is not None,
             ),
             "guidance": mpc_cfg.guidance.kind,
             "budget_s": float(budget_s if budget_s is not None else self.cfg.duration),
@@ -330,7 +332,9 @@ class EpisodeRunner:
                 if guidance is not None:  # a longer replanned route extends the episode ("slower", not "stuck")
                     ts, g = sup.mpc.cfg.ts, guidance
                     grown = lambda: round(g.budget_s(self.cfg.duration) / ts)  # noqa: E731
-                episode = fly(ctrl, plant, obstacles, steps, radius=r, on_step=on_step, sensor=sensor, budget=grown)
+                until = _settled(self.cfg, goal, records, sup.mpc.cfg.ts) if self.cfg.stop_settled else None
+                episode = fly(ctrl, plant, obstacles, steps, radius=r, on_step=on_step, sensor=sensor, budget=grown,
+                              until=until)  # fmt: skip
                 final = episode.final_state
                 if guidance is not None:
                     budget = max(budget, guidance.budget_s(self.cfg.duration))
@@ -393,6 +397,22 @@ def fly_layout(
 
         kernel = load_kernel(model)
     return EpisodeRunner(cfg, kernel).run(layout, variant, seed)
+
+
+def _settled(cfg: EvalConfig, goal: np.ndarray, records: list, ts: float):
+    """``fly``'s ``until``: True once the last ``cfg.stop_settled`` s of steps all met the success criterion
+    in nominal mode (the vehicle holds the goal)."""
+    from vk.simulation.metrics import at_goal
+
+    need = max(1, round(cfg.stop_settled / ts))
+    streak = [0]
+
+    def until(k: int, x: np.ndarray) -> bool:
+        ok = records and records[-1].info.mode == "nominal" and at_goal(x, goal, cfg.success)
+        streak[0] = streak[0] + 1 if ok else 0
+        return streak[0] >= need
+
+    return until
 
 
 def _supervisor_fields(ctrl) -> dict:

@@ -154,6 +154,7 @@ def fly(
     on_step: Callable[[int, StepRecord], None] | None = None,
     sensor: Sensor | None = None,
     budget: Callable[[], int] | None = None,
+    until: Callable[[int, np.ndarray], bool] | None = None,
 ) -> Episode:
     """Run ``steps`` control steps of ``controller`` on ``plant`` among the obstacles ``world``.
 
@@ -170,7 +171,8 @@ def fly(
     ``lambda: round(guidance.budget_s(duration) / ts)``).  It is read after the cold start and after every
     step, and the loop runs while k < the largest of ``steps`` and every value read so far: a growing
     budget extends the flight, a smaller value never shortens it (below ``steps`` or below an earlier
-    value).
+    value).  ``until(k, x)``: read after step k with the plant's new state x; True ends the flight there
+    (e.g. once it has settled at its goal).
     """
 
     def known(x: np.ndarray) -> ObstacleSet:
@@ -201,6 +203,8 @@ def fly(
         if on_step is not None:
             on_step(k, rec)
         k += 1
+        if until is not None and until(k - 1, plant.x):
+            break
         if budget is not None:
             limit = max(limit, int(budget()))
     return Episode(records, plant.x.copy(), prepare_ms, time.perf_counter() - t0)

@@ -147,6 +147,7 @@ def episode_metrics(
     u_max: float = 1.0,
     cost_steps: int | None = None,
     cost_q: Sequence[float] | None = None,
+    hold_cost: bool = False,
 ) -> dict:
     """One row of the episodes table from the per-step table ``df`` and the final state.
 
@@ -199,7 +200,16 @@ def episode_metrics(
         "speed_mean_ms": float(moving.mean()) if moving.size else float("nan"),
         "speed_max_ms": float(speed.max()) if speed.size else float("nan"),
         "terminal_active_share": terminal_active_share(df, terminal, terminal_tol, success),
-        **_cost(df, x_ref, q if cost_q is None else cost_q, input_weight, u_max, ts, cost_steps),
+        **_cost(
+            df,
+            x_ref,
+            q if cost_q is None else cost_q,
+            input_weight,
+            u_max,
+            ts,
+            cost_steps,
+            hold_cost and result == "success",
+        ),
         "solve_ms_mean": stat(np.mean),
         "solve_ms_p50": stat(np.median),
         "solve_ms_p99": stat(lambda a: np.percentile(a, 99)),
@@ -226,17 +236,22 @@ def terminal_active_share(df: pd.DataFrame, terminal: str, tol: float, success: 
     return float((np.isfinite(margin) & (margin <= tol)).mean())
 
 
-def _cost(df: pd.DataFrame, x_ref: np.ndarray, q, input_weight: float, u_max: float, ts: float, steps) -> dict:
-    """``cost_J`` over the first ``steps`` steps (all without a window), NaN when fewer were flown."""
+def _cost(df: pd.DataFrame, x_ref: np.ndarray, q, input_weight: float, u_max: float, ts: float, steps,
+          hold: bool = False) -> dict:  # fmt: skip
+    """``cost_J`` over the first ``steps`` steps (all without a window), NaN when fewer were flown, unless
+    ``hold``: a flight that stopped once settled at its goal has its last step's cost for each step left."""
     from vk.control.oracle import closed_loop_cost
 
     k = len(df) if steps is None else int(steps)
     inputs = [f"u_{j}" for j in range(6)]
-    if not len(df) or len(df) < k or k <= 0 or not set(inputs) <= set(df.columns):
+    if not len(df) or k <= 0 or not set(inputs) <= set(df.columns) or (len(df) < k and not hold):
         return {"cost_J": float("nan"), "cost_steps": k}
     X = df[STATE_COLUMNS].to_numpy(dtype=float)[:k]
     U = df[inputs].to_numpy(dtype=float)[:k]
-    return {"cost_J": float(closed_loop_cost(X, U, x_ref, q, input_weight, u_max, ts)), "cost_steps": k}
+    J = float(closed_loop_cost(X, U, x_ref, q, input_weight, u_max, ts))
+    if len(X) < k:
+        J += (k - len(X)) * float(closed_loop_cost(X[-1:], U[-1:], x_ref, q, input_weight, u_max, ts))
+    return {"cost_J": J, "cost_steps": k}
 
 
 def _rates(rows: pd.DataFrame) -> dict:
