@@ -168,3 +168,23 @@ def test_an_episode_that_settles_at_its_goal_stops_and_keeps_its_cost(tmp_path):
     assert b["time_to_goal_s"] == a["time_to_goal_s"]  # the same flight up to the stop
     # the rest of the window is the held cost of a vehicle at rest at its goal: within 1 % of flying it
     assert b["cost_J"] == pytest.approx(a["cost_J"], rel=0.01)
+
+
+def test_recursive_feasibility_failures_go_to_their_own_table(tmp_path):
+    from vk.control.abort import RF_COLUMNS
+    from vk.service.evaluate import _write_rf_failures
+
+    row = {c: float(i) for i, c in enumerate(RF_COLUMNS)} | {"step": 4, "stage": 15, "reason": "terminal"}
+    table = pd.DataFrame(
+        [
+            {"episode_id": "a__kernel", "variant": "kernel", "layout": "a", "rf_states": json.dumps([row, row])},
+            {"episode_id": "b__kernel", "variant": "kernel", "layout": "b", "rf_states": ""},
+        ]
+    )
+    _write_rf_failures(tmp_path, table)
+    rf = pd.read_parquet(tmp_path / "rf_failures.parquet")
+    assert len(rf) == 2 and set(rf["episode_id"]) == {"a__kernel"}
+    assert {*RF_COLUMNS, "reason", "variant", "layout"} <= set(rf.columns)
+    assert rf["step"].tolist() == [4, 4] and rf["x_0"].iloc[0] == row["x_0"]
+    _write_rf_failures(tmp_path / "none", table.iloc[1:])  # no failure: no file
+    assert not (tmp_path / "none" / "rf_failures.parquet").exists()
