@@ -435,9 +435,26 @@ def _pair_row(episodes: pd.DataFrame, a: str, b: str) -> list[str]:
     return [a, b, *cells, f"{routable(ra)} / {routable(rb)}", f"{ttg(ra)} / {ttg(rb)}"]
 
 
+#: a study with more cells than this draws its worst episodes per variant (the cell name before ``@``), not per cell
+MAX_CELLS_DRAWN = 8
+
+
 def worst_episodes(episodes: pd.DataFrame, k: int = 3) -> pd.DataFrame:
-    """Per variant the ``k`` episodes with the smallest min clearance, collisions first (NaN clearance last)."""
+    """Per variant the ``k`` episodes with the smallest min clearance, collisions first (NaN clearance last).
+
+    A study of more than :data:`MAX_CELLS_DRAWN` cells groups its cells by variant (``kernel@N15@v4`` ->
+    ``kernel``): k per variant, so that the figures stay a handful."""
     episodes = _check(episodes)
+    cells = _variants(episodes)
+    if len(cells) > MAX_CELLS_DRAWN:
+        base = episodes["variant"].astype(str).str.split("@").str[0]
+        key = episodes.assign(
+            _c=(episodes["outcome"] != "collision").astype(int),
+            _m=pd.to_numeric(episodes["min_clearance_m"], errors="coerce"),
+            _b=base,
+        ).sort_values(["_c", "_m"], kind="stable", na_position="last")
+        out = [key[key["_b"] == b].head(k) for b in dict.fromkeys(base)]
+        return pd.concat(out).drop(columns=["_c", "_m", "_b"]).reset_index(drop=True)
     key = episodes.assign(
         _c=(episodes["outcome"] != "collision").astype(int),
         _m=pd.to_numeric(episodes["min_clearance_m"], errors="coerce"),
