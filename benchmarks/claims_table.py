@@ -39,7 +39,7 @@ def main(argv: list[str] | None = None) -> int:
     episodes = pd.concat(frames).drop_duplicates("episode_id")
     table = claims_table(episodes)
     print("| target | measured | verdict |\n|---|---|---|")
-    for c in claims_checks(table):
+    for c in claims_checks(table, episodes=episodes):
         print(f"| {c['target']} | {c['result']} | {({True: 'met', False: '**not met**', None: 'n/a'})[c['met']]} |")
     print()
     print("| N | v [m/s] | variant | n | collisions | success | mean / max speed [m/s] | time to goal [s] "

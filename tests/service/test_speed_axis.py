@@ -88,6 +88,7 @@ def _episodes(kernel_t, eq_t, none_collisions, n=20):
             rows.append(
                 {
                     "variant": f"{variant}@N15@v4",
+                    "layout": f"layout-{i}",
                     "horizon": 15,
                     "speed": 4.0,
                     "outcome": "collision" if collide else "success",
@@ -113,6 +114,9 @@ def test_claims_checks_say_met_and_missed():
     assert checks["none collides in >= 10 % of its episodes at some speed, N = 15"]["met"] is True
     faster = [c for t, c in checks.items() if t.startswith("kernel faster")]
     assert faster and all(c["met"] for c in faster)
+    paired = {c["target"]: c for c in claims_checks(table, episodes=ep) if c["target"].startswith("paired")}
+    assert len(paired) == 2 and all(c["met"] for c in paired.values())  # 1 s sooner on every layout
+    assert "+1.00 s" in next(iter(paired.values()))["result"]
     # the other way round: equilibrium faster, none never collides
     table = claims_table(_episodes(4.0, 3.0, none_collisions=0))
     checks = {c["target"]: c for c in claims_checks(table)}

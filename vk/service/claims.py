@@ -145,9 +145,26 @@ def _cell(table: pd.DataFrame, variant: str, n: int, v: float):
     return None if r.empty else r.iloc[0]
 
 
+def paired_difference(episodes: pd.DataFrame, a: str, b: str, n: int, v: float) -> tuple[int, float, float, float]:
+    """(layouts, median, lo, hi): the time to goal of variant ``b`` minus ``a``'s on the layouts where both
+    succeeded at N = ``n`` and speed ``v``, its median and 95 % bootstrap interval (> 0: ``a`` is faster)."""
+    frame = episodes.assign(_base=episodes["variant"].map(_base))
+    cell = frame[
+        (frame["horizon"] == n) & np.isclose(frame["speed"].astype(float), v) & (frame["outcome"] == "success")
+    ]
+    ta = cell[cell["_base"] == a].set_index("layout")["time_to_goal_s"]
+    tb = cell[cell["_base"] == b].set_index("layout")["time_to_goal_s"]
+    both = ta.index.intersection(tb.index)
+    m, lo, hi = median_ci((tb[both] - ta[both]).to_numpy(dtype=float))
+    return len(both), m, lo, hi
+
+
 def claims_checks(table: pd.DataFrame, kernel: str = "kernel", equilibrium: str = "equilibrium",
-                  none: str = "none") -> list[dict]:  # fmt: skip
-    """The claims preset's targets, each {target, result, met} (met None: not measurable on this table)."""
+                  none: str = "none", episodes: pd.DataFrame | None = None) -> list[dict]:  # fmt: skip
+    """The claims preset's targets, each {target, result, met} (met None: not measurable on this table).
+
+    With ``episodes`` also the paired comparison of time to goal (kernel against equilibrium on the layouts
+    both completed, :func:`paired_difference`), which removes the spread between layouts."""
     out = []
     ker = table[table["variant"] == kernel]
     if len(ker):
@@ -207,6 +224,18 @@ def claims_checks(table: pd.DataFrame, kernel: str = "kernel", equilibrium: str 
                           f"{e['time_to_goal_ci'][1]:.2f}]",
                 "met": bool(sep),
             })  # fmt: skip
+    if episodes is not None:
+        for n in (15, 25):
+            for _, e in table[(table["variant"] == equilibrium) & (table["horizon"] == n)].iterrows():
+                k, m, lo, hi = paired_difference(episodes, kernel, equilibrium, n, float(e["speed"]))
+                if k == 0:
+                    continue
+                out.append({
+                    "target": f"paired: {kernel} sooner than {equilibrium} on the same layouts (N = {n}, "
+                              f"v = {e['speed']:g})",
+                    "result": f"median {equilibrium} - {kernel} = {m:+.2f} s [{lo:+.2f}, {hi:+.2f}] on {k} layouts",
+                    "met": bool(lo > 0),
+                })  # fmt: skip
     default = ker[np.isclose(ker["speed"], DEFAULT_SPEED)] if len(ker) else ker
     if len(default):
         low = default.sort_values("success_rate_routed").iloc[0]

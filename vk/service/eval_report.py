@@ -583,7 +583,7 @@ def _claims_blocks(out: Path, episodes: pd.DataFrame, files: dict) -> list[tuple
         for r in table.sort_values(["horizon", "speed", "variant"]).itertuples()
     ]  # fmt: skip
     checks = [[c["target"], c["result"], {True: "met", False: "NOT met", None: "n/a"}[c["met"]]]
-              for c in claims_checks(table)]  # fmt: skip
+              for c in claims_checks(table, episodes=episodes)]  # fmt: skip
     return [
         ("h2", "The claims: safe and less conservative, against speed"),
         (
