@@ -171,17 +171,25 @@ def test_a_longer_replanned_route_grows_the_budget():
     assert first.found and first.length == pytest.approx(4.0)
     assert ctrl.budget_s(7.0) == 7.0  # 4 m / 1 m/s + 2 s < 7 s
     assert ctrl.budget_s(5.0) == pytest.approx(6.0) == route_budget(5.0, first, cfg)
-    # at step 100 (t = 2 s) a wall between the vehicle and the goal: the new route goes around it
+    # after 1 m of flight a wall between the vehicle and the goal: the new route goes around it
+    ctrl._travelled = 1.0
     wall = ObstacleSet.from_specs([{"center": [2.5, 0.0, 0.0], "size": [0.3, 2.0, 2.0]}])
-    again = ctrl.plan(np.array([1.0, 0, 0]), wall, "blocked", 100)
+    again = ctrl.plan(np.array([1.0, 0, 0]), wall, "blocked", 50)
     assert again.found and again.length > 3.5
-    t = 100 * ctrl.mpc.cfg.ts
-    assert ctrl.budget_s(5.0) == pytest.approx(t + again.length / cfg.speed + cfg.settle)
-    assert ctrl.budget_s(5.0) > route_budget(5.0, first, cfg)  # the fixed budget of the first route
-    # a plan that finds nothing adds nothing; scale_duration: false keeps the duration
-    ctrl.plan(np.array([2.5, 0, 0]), wall, "off-route", 200)
+    assert ctrl.plans[-1].travelled == 1.0
+    grown = (1.0 + again.length) / cfg.speed + cfg.settle
+    assert ctrl.budget_s(5.0) == pytest.approx(grown) and grown > route_budget(5.0, first, cfg)
+    # a stuck vehicle replanning in place (nothing flown since) does not grow it further
+    ctrl.plan(np.array([1.0, 0, 0]), wall, "off-route", 200)
+    assert ctrl.budget_s(5.0) == pytest.approx(grown)
+    # a plan that finds nothing adds nothing
+    ctrl.plan(np.array([2.5, 0, 0]), wall, "off-route", 250)
     assert not ctrl.plans[-1].found and ctrl.plans[-1].status is RouteStatus.REFUSED_START
-    assert ctrl.budget_s(5.0) == pytest.approx(t + again.length + 2.0)
+    assert ctrl.budget_s(5.0) == pytest.approx(grown)
+    # the growth is capped at budget_growth x the first route's budget (every flight ends)
+    ctrl._travelled = 100.0
+    ctrl.plan(np.array([1.0, 0, 0]), wall, "off-route", 300)
+    assert ctrl.budget_s(5.0) == pytest.approx(cfg.budget_growth * 6.0)
     ctrl.cfg = cfg.model_copy(update={"scale_duration": False})
     assert ctrl.budget_s(5.0) == 5.0
 

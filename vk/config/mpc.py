@@ -145,6 +145,8 @@ class GuidanceConfig(Frozen):
     ``max(duration, route length / speed + settle)`` s (``scale_duration: false``: the duration).
     ``velocity_feedforward``: the reference state's velocity is the reference point's own velocity (its
     motion over the last step) instead of zero, so that the vehicle cruises with it (:meth:`at_speed`).
+    ``budget_growth``: a replanned, longer route extends the budget (the path flown plus the new route, at
+    ``speed``, plus ``settle``), to at most this many times the first route's budget.
     """
 
     kind: Literal["none", "route"] = "none"
@@ -158,6 +160,7 @@ class GuidanceConfig(Frozen):
     settle: NonNegReal = 2.0
     scale_duration: bool = True
     velocity_feedforward: bool = False
+    budget_growth: Annotated[float, Field(strict=True, ge=1.0, le=100.0, allow_inf_nan=False)] = 2.0
 
     def at_speed(self, v: float) -> GuidanceConfig:
         """This guidance asked to cruise at ``v`` m/s: the reference moves along the route at v

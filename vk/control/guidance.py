@@ -66,6 +66,7 @@ class PlanRecord:
     reason: str | None
     no_route: bool = False  # the planner concluded that no route exists (:func:`no_route_proven`)
     status: RouteStatus | None = None  # None only for records made without a route
+    travelled: float = 0.0  # m the vehicle had flown when the plan ran (its path length since the flight began)
 
 
 #: The statuses that settle an episode: a proof that no route exists, or a goal that is not admissible
@@ -302,6 +303,7 @@ class RouteGuidance:
         self._ref: np.ndarray | None = None
         self._box_ms = 0.0
         self._k = 0
+        self._travelled, self._last_p = 0.0, None
 
     def reset(self) -> None:
         self.supervisor.reset()
@@ -343,7 +345,8 @@ class RouteGuidance:
             world, start, self.goal[:3], self.radius, self.mpc.cfg.box_margin, self.cfg, shape=self.mpc.box_cfg.shape
         )
         ms = (time.perf_counter() - t0) * 1e3
-        rec = PlanRecord(step, cause, ms, route.found, route.length, route.reason, no_route_proven(route), route.status)
+        rec = PlanRecord(step, cause, ms, route.found, route.length, route.reason, no_route_proven(route), route.status,
+                         self._travelled)  # fmt: skip
         self.plans.append(rec)
         if route.found:
             self._adopt(route)
@@ -352,18 +355,23 @@ class RouteGuidance:
 
     def budget_s(self, duration: float) -> float:
         """The episode's time budget (s) after the plans so far: at least ``duration``, and for every plan
-        that found a route, ``t + length / speed + settle`` with t = max(step, 0) * ts the time the plan
-        ran at (0 for the plan before the flight) and ``length`` that route's, which starts at the vehicle's
-        position then.  With ``scale_duration: false``: ``duration``.  It never decreases during a
-        flight (plans are only added); with only the initial plan it is :func:`route_budget`."""
+        that found a route, ``(travelled + length) / speed + settle``, ``travelled`` the path the vehicle had
+        flown when the plan ran and ``length`` the new route's from there: the budget grows when a replanned
+        route makes the whole way longer, not while a stuck vehicle replans in place.  At most
+        ``budget_growth`` times the first route's budget (so every flight ends).  With ``scale_duration:
+        false``: ``duration``.  It never decreases during a flight (plans are only added); with only the
+        initial plan it is :func:`route_budget`."""
         budget = float(duration)
         if not self.cfg.scale_duration:
             return budget
-        ts = self.mpc.cfg.ts
+        first = next((p for p in self.plans if p.found), None)
+        if first is None:
+            return budget
+        cap = self.cfg.budget_growth * max(budget, first.length / self.cfg.speed + self.cfg.settle)
         for p in self.plans:
             if p.found:
-                budget = max(budget, max(p.step, 0) * ts + p.length / self.cfg.speed + self.cfg.settle)
-        return budget
+                budget = max(budget, (p.travelled + p.length) / self.cfg.speed + self.cfg.settle)
+        return min(budget, cap)
 
     @property
     def plan_count(self) -> int:
@@ -466,6 +474,9 @@ class RouteGuidance:
 
     def step(self, x: np.ndarray, world: ObstacleSet) -> tuple[np.ndarray, StepInfo]:
         x = np.asarray(x, dtype=float)
+        if self._last_p is not None:
+            self._travelled += float(np.linalg.norm(x[:3] - self._last_p))
+        self._last_p = x[:3].copy()
         n_plans = len(self.plans)
         t_plan = 0.0
         t0 = time.perf_counter()
