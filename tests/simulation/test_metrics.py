@@ -78,6 +78,15 @@ def test_outcome_order_and_classes():
     moving = final.copy()
     moving[6] = 1.0
     assert outcome(df_ab, moving, goal) == "abort-failed"
+    # an abort that resumed its mission is judged as a flight once it no longer ends in the abort
+    modes = ["nominal"] * 5 + ["backup"] * 5 + ["abort"] * 5 + ["hold"] * 4 + ["nominal"] * 10
+    df_re, _ = flight(path, modes=modes)
+    df_re["transition"] = ""
+    df_re.loc[19, "transition"] = "hold->nominal"
+    assert outcome(df_re, moving, goal) == "timeout"
+    assert outcome(df_re, final, path[-1]) == "success"
+    df_re.loc[25:, "mode"] = "hold"  # a second abort that holds to the end
+    assert outcome(df_re, final, goal) == "abort-triggered"
     assert outcome(df, final, goal, error="FloatingPointError: nan") == "error"
     m = episode_metrics(df_inf, final, goal, Q, 0.02)
     assert m["infeasible_steps"] == 4 and m["max_consecutive_infeasible"] == 4

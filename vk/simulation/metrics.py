@@ -8,7 +8,8 @@ An episode's outcome, first match wins:
 * ``collision``: the r-sphere overlapped an obstacle at some plant substep (clearance < 0);
 * ``abort-failed``: the abort was triggered but did not end at rest (or its OCP failed);
 * ``abort-triggered``: the abort was triggered and the vehicle ended at rest (a flight whose abort
-  resumed the mission, ``abort.resume``, and that ended at the goal is a ``success``);
+  resumed the mission, ``abort.resume``, and that does not end in an abort is judged by the rules below:
+  ``success`` at the goal, else ``infeasible-stop`` or ``timeout``);
 * ``success``: the final state is at the goal by :func:`at_goal` (the one definition of success,
   :class:`vk.config.SuccessConfig`: within ``position`` m of it, twist norm at most ``speed``);
 * ``infeasible-stop``: not at the goal and the last MPC solve was infeasible;
@@ -119,9 +120,9 @@ def outcome(
         return "collision"
     final_speed = float(np.linalg.norm(final_state[6:12]))
     resumed = len(df) and "transition" in df and (df["transition"].astype(str) == "hold->nominal").any()
-    if resumed and at_goal(final_state, goal, success):  # an abort that resumed its mission and reached the goal
-        return "success"
-    if len(df) and df["mode"].isin(["abort", "hold"]).any():
+    # a flight whose abort resumed its mission and that does not end in an abort is judged as a flight
+    ends_aborting = len(df) and df["mode"].iloc[-1] in ("abort", "hold")
+    if len(df) and df["mode"].isin(["abort", "hold"]).any() and not (resumed and not ends_aborting):
         failed = "abort_status" in df and df["abort_status"].astype(str).str.startswith("error").any()
         return "abort-triggered" if final_speed <= REST_SPEED and not failed else "abort-failed"
     if at_goal(final_state, goal, success):
