@@ -4,8 +4,11 @@ from __future__ import annotations
 
 import argparse
 import sys
+from typing import get_args
 
 import numpy as np
+
+from vk.config.mpc import TerminalKind
 
 __all__ = [
     "JSON_HELP",
@@ -267,7 +270,7 @@ def workers_option(c: argparse.ArgumentParser) -> None:
 
 
 #: every terminal kind (``TerminalConfig.kind``)
-TERMINAL_KINDS = ("kernel", "equilibrium", "none", "soft", "receding")
+TERMINAL_KINDS = get_args(TerminalKind)
 
 
 def flight_options(c: argparse.ArgumentParser) -> None:

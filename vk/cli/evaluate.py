@@ -62,38 +62,28 @@ def _eval_config(args: argparse.Namespace):
     return _replace(cfg, [*layouts, *((o, p, v) for o, (p, v) in options.items() if v is not None)])
 
 
+def _number_list(text: str, option: str, convert, what: str, example: str) -> list:
+    """``text`` as a comma-separated list of ``convert``-ed values, or a :class:`UsageError` naming ``option``."""
+    try:
+        return [convert(t.strip()) for t in text.split(",")]
+    except ValueError:
+        raise UsageError(f"{option}: expected a comma-separated list of {what}, e.g. {example}; got {text!r}") from None
+
+
 def _horizons(text: str) -> list[int]:
     """``--horizons 15,25,40``: a comma-separated list of integers (their range is the config's check)."""
-    items = [t.strip() for t in text.split(",")]
-    try:
-        values = [int(t) for t in items]
-    except ValueError:
-        raise UsageError(
-            f"--horizons: expected a comma-separated list of integers, e.g. 15,25,40; got {text!r}"
-        ) from None
-    return values
+    return _number_list(text, "--horizons", int, "integers", "15,25,40")
 
 
 def _ranges(text: str) -> list[float]:
     """``--sensing-ranges 1,1.5,2``: a comma-separated list of numbers (m; their range is the config's check)."""
-    try:
-        return [float(t.strip()) for t in text.split(",")]
-    except ValueError:
-        raise UsageError(
-            f"--sensing-ranges: expected a comma-separated list of numbers (m), e.g. 1.5,2,3; got {text!r}"
-        ) from None
+    return _number_list(text, "--sensing-ranges", float, "numbers (m)", "1.5,2,3")
 
 
 def _speeds(text: str) -> list[float]:
     """``--speeds 1,2,4,6``: a comma-separated list of cruise speeds (m/s), each finite and > 0, no duplicates."""
-    items = [t.strip() for t in text.split(",")]
-    try:
-        values = [float(t) for t in items]
-    except ValueError:
-        raise UsageError(
-            f"--speeds: expected a comma-separated list of numbers (m/s), e.g. 1,2,4,6; got {text!r}"
-        ) from None
-    bad = [t for t, v in zip(items, values, strict=True) if not (math.isfinite(v) and v > 0)]
+    values = _number_list(text, "--speeds", float, "numbers (m/s)", "1,2,4,6")
+    bad = [t.strip() for t, v in zip(text.split(","), values, strict=True) if not (math.isfinite(v) and v > 0)]
     if bad:
         raise UsageError(f"--speeds: every speed must be a finite number > 0 (m/s); got {', '.join(bad)} in {text!r}")
     if len(set(values)) != len(values):

@@ -12,6 +12,7 @@ from typing import Annotated, Any, Literal
 from pydantic import BeforeValidator, Field, ValidationInfo, field_validator, model_validator
 
 from vk.config.base import Frozen, Name, PosInt, PosReal, context_base
+from vk.config.mpc import TerminalKind
 from vk.config.platform import PlatformConfig, PlatformRef
 from vk.config.scenario import BoxConfig, SuccessConfig
 from vk.config.train import MlflowConfig
@@ -82,7 +83,7 @@ class VariantSpec(Frozen):
     """
 
     name: Name
-    terminal: Literal["kernel", "equilibrium", "none", "soft", "receding"]
+    terminal: TerminalKind
     abort: bool = True
     plant: str = "nominal"
     mpc: str | None = None

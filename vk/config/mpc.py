@@ -12,10 +12,21 @@ from pydantic import AliasChoices, Field
 from vk.config.base import Fraction, Frozen, NonNegReal, PosInt, PosReal, Weights12
 from vk.config.route import RouteConfig
 
+#: The terminal sets an MPC (and an evaluation variant) may name (:class:`TerminalConfig`)
+TerminalKind = Literal["kernel", "equilibrium", "none", "soft", "receding"]
+
 #: s: how far ahead (in time at the cruise speed) the reference leads the vehicle when no route point is in the box
 LEAD_TIME = 0.25
 
-__all__ = ["AbortConfig", "FeasibilityConfig", "GuidanceConfig", "MpcConfig", "SolverConfig", "TerminalConfig"]
+__all__ = [
+    "AbortConfig",
+    "FeasibilityConfig",
+    "GuidanceConfig",
+    "MpcConfig",
+    "SolverConfig",
+    "TerminalConfig",
+    "TerminalKind",
+]
 
 
 class TerminalConfig(Frozen):
@@ -33,7 +44,7 @@ class TerminalConfig(Frozen):
     :mod:`vk.control.mpc`).  Both use the same kernel as ``kernel``.
     """
 
-    kind: Literal["kernel", "equilibrium", "none", "soft", "receding"] = "kernel"
+    kind: TerminalKind = "kernel"
     alpha: Fraction = 0.05
     model: str | None = None
     norm_eps: PosReal = 1e-3

@@ -270,14 +270,10 @@ class MpcController:
         res = self.solver.solve(x0, box, self._take_warm_start(x0) if guess is None else guess, iters, stage=r)
         self._w = res.w
         self.steps += 0 if retry else 1
-        t_sol = time.perf_counter()
-        _, U = pb.unpack(res.w)
-        U = np.clip(U, 0.0, 1.0)
-        X = self.solver.rollout(x0, U)
-        reason, margin, safe = res.status if not res.success else "feasible", float("nan"), pb.horizon
-        if res.success:
-            reason, margin, safe = self._check(X, box, r)
-        iterations = res.iterations
+        timings, iterations = dict(res.timings), res.iterations
+        t_check = time.perf_counter()
+        U, X, reason, margin, safe = self._verdict(x0, res, box, r)
+        check_ms = (time.perf_counter() - t_check) * 1e3
         for _ in range(0 if cold else self.cfg.solver.recover_iterations):
             # a real-time iteration's rollout can miss a nonlinear constraint (the kernel's) that the QP's
             # linearisation met: iterate on before calling the problem infeasible
@@ -285,14 +281,13 @@ class MpcController:
                 break
             res = self.solver.solve(x0, box, res.w, 1, stage=r)
             self._w, iterations = res.w, iterations + res.iterations
-            _, U = pb.unpack(res.w)
-            U = np.clip(U, 0.0, 1.0)
-            X = self.solver.rollout(x0, U)
-            reason, margin, safe = res.status if not res.success else "feasible", float("nan"), pb.horizon
-            if res.success:
-                reason, margin, safe = self._check(X, box, r)
+            for k, v in res.timings.items():
+                timings[k] = timings.get(k, 0.0) + v
+            t_check = time.perf_counter()
+            U, X, reason, margin, safe = self._verdict(x0, res, box, r)
+            check_ms += (time.perf_counter() - t_check) * 1e3
         t_end = time.perf_counter()
-        timings = {"box": (t_box - t0) * 1e3, **res.timings, "check": (t_end - t_sol) * 1e3}
+        timings = {"box": (t_box - t0) * 1e3, **timings, "check": check_ms}
         feasible = reason == "feasible"
         accepted = feasible and uses_kernel(pb.terminal) and margin >= -self.cfg.feasibility.terminal_tol
         plan = Plan(
@@ -310,6 +305,16 @@ class MpcController:
             terminal_accepted=bool(accepted),
         )
         return self.move_stage(plan)
+
+    def _verdict(self, x0: np.ndarray, res, box: Box, stage: int):
+        """(U normalised and clipped, its rollout X, reason, margin, safe stage) of the SQP result ``res``."""
+        pb = self.problem
+        _, U = pb.unpack(res.w)
+        U = np.clip(U, 0.0, 1.0)
+        X = self.solver.rollout(x0, U)
+        if not res.success:
+            return U, X, res.status, float("nan"), pb.horizon
+        return (U, X, *self._check(X, box, stage))
 
     def move_stage(self, plan: Plan) -> Plan:
         """Move the receding constraint after this step's solve, by ``plan``'s verdict (see

@@ -170,7 +170,7 @@ class EpisodeRunner:
         self._plants: dict[tuple[str, float], object] = {}
         self._cells = {v.name: (v, n) for v, n in eval_cells(cfg)}
         # J is measured with the evaluation's MPC cost for every variant (not a variant's scaled weights)
-        self._cost_cfg = load_mpc(cfg.mpc)
+        self.cost_cfg = load_mpc(cfg.mpc)
 
     def cell(self, name: str):
         """The variant of the cell ``name`` (a variant's name, or ``<variant>@N<N>`` with ``horizons``)."""
@@ -274,9 +274,9 @@ class EpisodeRunner:
                 no_route,
                 terminal=variant.terminal,
                 terminal_tol=mpc_cfg.feasibility.terminal_tol,
-                input_weight=self._cost_cfg.input_weight,
+                input_weight=self.cost_cfg.input_weight,
                 u_max=self.cfg.platform.u_max,
-                cost_q=self._cost_cfg.q,
+                cost_q=self.cost_cfg.q,
                 cost_steps=round((cost_s if cost_s is not None else self.cfg.duration) / mpc_cfg.ts),
                 hold_cost=self.cfg.stop_settled is not None,
             ),
@@ -301,6 +301,7 @@ class EpisodeRunner:
         error, final, trace, guidance, budget = None, np.zeros(12), None, None, self.cfg.duration
         cost_budget = budget
         sensor: Sensor | None = None
+        sup = None
         try:
             eid = episode_id(layout, variant.name)
             if eid in self.faults:
@@ -348,8 +349,7 @@ class EpisodeRunner:
         row, df = self.row(layout, variant, seed, records, final, error, t0, guidance, budget, cost_budget)
         if sensor is not None:
             row["sensed_obstacles"] = int(sensor.known.sum())
-        ctrl = self._controllers.get(self.mpc_config(variant).model_dump_json()) if records else None
-        row.update(_supervisor_fields(ctrl))
+        row.update(_supervisor_fields(sup if records else None))
         if trace:
             row["traceback"] = trace
         return row, df
@@ -656,7 +656,7 @@ def evaluate(
     table = table.drop(columns=["traceback"], errors="ignore")
     _write_rf_failures(out, table)
     table = table.drop(columns=["rf_states"], errors="ignore")
-    table = _with_oracle(cfg, out, table, checker, address, progress)
+    table = _with_oracle(cfg, out, table, checker, {lay.name: lay for lay in layouts}, address, progress)
     with atomic_path(out / "episodes.parquet") as tmp:
         table.to_parquet(tmp, index=False)
     summary = aggregate(table)
@@ -725,7 +725,9 @@ def _oracle_jobs(table: pd.DataFrame) -> dict[str, dict]:
     return jobs
 
 
-def _with_oracle(cfg: EvalConfig, out: Path, table: pd.DataFrame, runner, address, progress) -> pd.DataFrame:
+def _with_oracle(
+    cfg: EvalConfig, out: Path, table: pd.DataFrame, runner, layouts: dict[str, Layout], address, progress
+) -> pd.DataFrame:
     """The table with ``oracle_J`` and ``cost_ratio`` = cost_J / oracle_J: the oracle OCP
     (:func:`vk.control.oracle.solve_oracle`) solved once per (layout, speed) as Ray tasks, each stored as
     ``oracle/<layout>@v<speed>.json`` (a re-run reuses them)."""
@@ -749,8 +751,7 @@ def _with_oracle(cfg: EvalConfig, out: Path, table: pd.DataFrame, runner, addres
         from vk.service.pool import ensure_ray, vk_env_options
 
         ensure_ray(address, cfg.workers)
-        layouts = {lay.name: lay for lay in build_layouts(cfg)}
-        mpc_cfg = load_mpc(cfg.mpc)  # the cost every episode's J is measured with
+        mpc_cfg = runner.cost_cfg  # the cost every episode's J is measured with
         task = ray.remote(num_cpus=1)(_oracle_task).options(**vk_env_options())
         refs = {task.remote(layouts[jobs[k]["layout"]].model_dump_json(), jobs[k], mpc_cfg.model_dump_json(),
                             cfg.platform.model_dump_json()): k for k in todo}  # fmt: skip
