@@ -1,6 +1,7 @@
 """Helpers shared by several test modules (on the path via pytest's ``pythonpath``)."""
 
 import re
+from dataclasses import replace
 from pathlib import Path
 
 
@@ -46,3 +47,29 @@ def tiny_eval(tmp_path, name: str, **over):
         "mlflow": {"tracking_uri": f"sqlite:///{tmp_path}/mlflow.db", "experiment": "vk-eval-test"},
     }
     return EvalConfig.model_validate(data | over)
+
+
+class InfeasibleSteps:
+    """The MPC with chosen steps reported infeasible: ``infeasible(k)`` for its k-th solve since the last
+    reset (retries of a step keep k; the cold start before the loop is k = -1).  Everything else is the MPC's."""
+
+    def __init__(self, mpc, infeasible):
+        self._mpc, self._infeasible = mpc, infeasible
+
+    def __getattr__(self, name):
+        return getattr(self._mpc, name)
+
+    def _verdict(self, plan):
+        if self._infeasible(self._mpc.steps - 1):
+            return self._mpc.move_stage(replace(plan, feasible=False, reason="forced infeasible (test double)"))
+        return plan
+
+    def solve(self, *args, **kwargs):
+        return self._verdict(self._mpc.solve(*args, **kwargs))
+
+    def prepare(self, *args, **kwargs):
+        return self._verdict(self._mpc.prepare(*args, **kwargs))
+
+    def step(self, state, obstacles):
+        plan = self.solve(state, obstacles)
+        return plan.U[0], plan.step_info()

@@ -6,6 +6,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from helpers import InfeasibleSteps
 
 from vk.config import PlantConfig, load_mpc, load_scenario
 from vk.control.abort import RF_COLUMNS, Mode, SafeAbort
@@ -16,32 +17,6 @@ from vk.service.flight import with_terminal
 from vk.service.models import load_kernel
 from vk.simulation import Plant
 from vk.simulation import fly as fly_loop
-
-
-class InfeasibleSteps:
-    """The MPC with chosen steps reported infeasible: ``infeasible(k)`` for its k-th solve since the last
-    reset (retries of a step keep k; the cold start before the loop is k = -1).  Everything else is the MPC's."""
-
-    def __init__(self, mpc: MpcController, infeasible):
-        self._mpc, self._infeasible = mpc, infeasible
-
-    def __getattr__(self, name):
-        return getattr(self._mpc, name)
-
-    def _verdict(self, plan):
-        if self._infeasible(self._mpc.steps - 1):
-            return self._mpc.move_stage(replace(plan, feasible=False, reason="forced infeasible (test double)"))
-        return plan
-
-    def solve(self, *args, **kwargs):
-        return self._verdict(self._mpc.solve(*args, **kwargs))
-
-    def prepare(self, *args, **kwargs):
-        return self._verdict(self._mpc.prepare(*args, **kwargs))
-
-    def step(self, state, obstacles):
-        plan = self.solve(state, obstacles)
-        return plan.U[0], plan.step_info()
 
 
 @pytest.fixture(scope="module")

@@ -26,7 +26,7 @@ def test_without_horizons_the_config_hash_is_unchanged(tmp_path):
     # the hash as it was computed before the study axes (``horizons``, ``sensing_ranges``, ``speeds``), the oracle
     # and a variant's ``sensing``, ``position_weight``, ``speed`` and ``resume`` existed
     content = cfg.model_dump(mode="json", exclude={"root", "workers", "inflight_per_worker", "mlflow", "layout_file"})
-    for field in ("horizons", "sensing_ranges", "speeds", "oracle", "stop_settled"):
+    for field in ("horizons", "sensing_ranges", "speeds", "oracle", "stop_settled", "plants"):
         content.pop(field)
     for v in content["variants"]:
         for field in ("sensing", "position_weight", "speed", "resume"):

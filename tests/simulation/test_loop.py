@@ -65,7 +65,7 @@ def test_the_trajectory_table_has_the_documented_columns():
     df = fly(Hover(), plant(), WALL, 2, radius=0.3).to_frame()
     boxes = [f"box_{s}_{ax}" for ax in "xyz" for s in ("lo", "hi")]
     tail = ["status", "reason", "mode", "counter", "transition", "solve_ms", "late", "iterations", "terminal_margin"]
-    tail += ["abort_ms", "abort_status", "safe_index", "row_stage", "rf_failure", "clearance"]
+    tail += ["abort_ms", "abort_status", "safe_index", "row_stage", "rf_failure", "tracking_error", "clearance"]
     assert list(df.columns) == ["step", "t", *STATE_COLUMNS, *(f"u_{i}" for i in range(6)), *boxes, *tail]
     assert (df["status"] == "feasible").all() and (df["mode"] == "nominal").all() and df["abort_ms"].isna().all()
     assert df["box_lo_x"].iloc[0] == -1.0 and df["counter"].dtype.kind == "i"

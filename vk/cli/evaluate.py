@@ -25,8 +25,8 @@ from vk.cli.common import (
 
 
 def _eval_config(args: argparse.Namespace):
-    """The evaluation config from --config, narrowed by --layouts, --terminal, --horizons, --speeds, --model,
-    --workers."""
+    """The evaluation config from --config, narrowed by --layouts, --terminal, --horizons, --speeds, --plants,
+    --model, --workers."""
     from pathlib import Path
 
     from vk.config import load_eval
@@ -53,6 +53,8 @@ def _eval_config(args: argparse.Namespace):
         options["--sensing-ranges"] = ("sensing_ranges", _ranges(args.sensing_ranges))
     if args.speeds is not None:
         options["--speeds"] = ("speeds", _speeds(args.speeds))
+    if args.plants is not None:
+        options["--plants"] = ("plants", _plants(args.plants))
     options |= {
         "--model": ("model", args.model),
         "--workers": ("workers", args.workers),
@@ -89,6 +91,26 @@ def _speeds(text: str) -> list[float]:
     if len(set(values)) != len(values):
         raise UsageError(f"--speeds: duplicate speeds in {text!r}")
     return values
+
+
+def _plants(text: str) -> list[str]:
+    """``--plants nominal,mismatch,input_delay=1``: a comma-separated list of plants (presets, YAML files or inline
+    specs ``<base>+<field>=<value>``), each loaded here, no empty entries, no duplicates."""
+    from vk.config import ConfigError, load_plant
+
+    names = [t.strip() for t in text.split(",")]
+    if not any(names) or "" in names:
+        raise UsageError(f"--plants: expected a comma-separated list of plants, e.g. nominal,mismatch,wind_x=2; "
+                         f"got {text!r}")  # fmt: skip
+    if len(set(names)) != len(names):
+        raise UsageError(f"--plants: duplicate plants in {text!r}")
+    for name in names:
+        try:
+            load_plant(name)
+        except ConfigError as exc:
+            reasons = "; ".join(f"{path}: {why}" if path else why for path, why in exc.errors)
+            raise UsageError(f"--plants: plant {name!r}: {reasons}") from None
+    return names
 
 
 def bench_study(cfg, progress=print) -> dict:
@@ -250,6 +272,10 @@ def add_parser(sub) -> None:
     ev.add_argument("--speeds", metavar="V,V,...",
                     help="run every variant at each requested cruise speed v (m/s; route guidance) on the same "
                          "layouts, e.g. 1,2,4,6")  # fmt: skip
+    ev.add_argument("--plants", metavar="P,P,...",
+                    help="run every variant at each simulated plant on the same layouts: presets, YAML files or "
+                         "inline specs <base>+<field>=<value>[+...] (a bare <field>=<value> means nominal+...), "
+                         "e.g. nominal,mismatch,mismatch+input_delay=1,wind_x=2")  # fmt: skip
     ev.add_argument("--bench", action="store_true",
                     help="before the sweep, time the MPC step (vk bench mpc) at each horizon and terminal; stored as "
                          "bench.json in the evaluation folder and drawn in the report")  # fmt: skip

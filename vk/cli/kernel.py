@@ -1,4 +1,4 @@
-"""``vk kernel predict | info | export`` (use a trained kernel) and ``vk train`` (a training sweep)."""
+"""``vk kernel predict | info | export | falsesafe`` (use or check a trained kernel) and ``vk train`` (a sweep)."""
 
 from __future__ import annotations
 
@@ -6,7 +6,9 @@ import argparse
 import json
 
 from vk.cli.common import (
+    UsageError,
     _check_free_output,
+    _count,
     _presets,
     address_option,
     command,
@@ -15,6 +17,7 @@ from vk.cli.common import (
     model_options,
     set_option,
     tracking_option,
+    workers_option,
 )
 
 
@@ -97,6 +100,47 @@ def _cmd_kernel_export(args: argparse.Namespace) -> int:
     return 0
 
 
+#: the check's arguments by their service names (``CheckInputError.argument``), as the user typed them
+_FALSESAFE_ARGS = {"eval_dir": "EVAL_DIR", "samples": "--samples", "models": "--models", "variants": "--variants",
+                   "model": "--model", "vboc": "--vboc", "shard_size": "--shard-size"}  # fmt: skip
+
+
+def _names(text: str | None) -> list[str] | None:
+    return None if text is None else [t.strip() for t in text.split(",") if t.strip()]
+
+
+def _cmd_kernel_falsesafe(args: argparse.Namespace) -> int:
+    from vk.service.falsesafe import CheckInputError, check_evaluation
+
+    try:
+        result = check_evaluation(
+            args.eval_dir,
+            args.samples,
+            _names(args.models),
+            args.seed,
+            args.out,
+            variants=_names(args.variants),
+            modes=_names(args.modes),
+            vboc=args.vboc,
+            model=args.model,
+            shard_size=args.shard_size,
+            address=args.address,
+            workers=args.workers,
+            progress=(lambda _: None) if args.json else print,
+        )
+    except CheckInputError as exc:
+        raise UsageError(f"{_FALSESAFE_ARGS.get(exc.argument, exc.argument)}: {exc}") from None
+    if args.json:
+        print(json.dumps({k: v for k, v in result.items() if k != "table"}, indent=2, default=str))
+        return 0
+    print(result["table"], end="")
+    r = result["run"]
+    rate = f", {r['states_per_s']:.2f} states/s" if r["states_per_s"] else ""
+    print(f"{result['states']} checks ({r['states_solved']} solved in this run, {r['wall_s']:.1f} s{rate}) -> "
+          f"{result['out_dir']} (falsesafe.parquet, falsesafe.json, falsesafe.md)")  # fmt: skip
+    return 0
+
+
 def add_parser(sub, which: tuple[str, ...] = ("train", "kernel")) -> None:
     """The group's commands, those of ``which`` (in ``vk --help``, train and kernel are not side by side)."""
     if "train" in which:
@@ -118,7 +162,7 @@ def _add_train(sub) -> None:
 
 
 def _add_kernel(sub) -> None:
-    kn = sub.add_parser("kernel", help="use a trained kernel: predict, info, export")
+    kn = sub.add_parser("kernel", help="use or check a trained kernel: predict, info, export, falsesafe")
     ksub = kn.add_subparsers(dest="kernel", required=True, metavar="WHAT")
     kp = command(ksub, "predict", _cmd_kernel_predict, "add a phi column to a Parquet file with the 15 input columns")
     kp.add_argument("--input", required=True, metavar="FILE",
@@ -135,3 +179,38 @@ def _add_kernel(sub) -> None:
     ke.add_argument("--out", required=True, metavar="DIR", help="new or empty folder")
     model_options(ke)
     json_option(ke, always=True)
+    kf = command(ksub, "falsesafe", _cmd_kernel_falsesafe,
+                 "re-solve VBOC on an evaluation's visited states the kernel called viable: the false-safe rate "
+                 "per variant, plant and model, on Ray")  # fmt: skip
+    kf.add_argument("eval_dir", metavar="EVAL_DIR", help="an evaluation folder (`vk evaluate --out`)")
+    kf.add_argument(
+        "--samples",
+        type=_count,
+        default=200,
+        metavar="N",
+        help="states per cell (variant, plant), drawn among the kernel-viable ones (default: 200)",
+    )
+    kf.add_argument(
+        "--models",
+        default="nominal,mismatch",
+        metavar="M,M",
+        help="models to re-solve with: nominal (the controller's platform) and plant presets or "
+        "files, e.g. mismatch (default: nominal,mismatch)",
+    )
+    kf.add_argument("--seed", type=int, default=0, help="the sample's seed (default: 0)")
+    kf.add_argument("--out", metavar="DIR", help="output folder (default: EVAL_DIR/falsesafe; a re-run resumes)")
+    kf.add_argument("--variants", metavar="V,V", help="variants to check (default: every variant of the evaluation)")
+    kf.add_argument(
+        "--modes",
+        default="nominal",
+        metavar="MODE,MODE",
+        help="supervisor modes whose steps are sampled (default: nominal, the MPC's own steps)",
+    )
+    kf.add_argument("--vboc", default="paper", help=_presets("vboc", "paper") + ": the OCP re-solved")
+    kf.add_argument("--shard-size", type=_count, default=25, metavar="N", help="states per Ray task (default: 25)")
+    kf.add_argument(
+        "--model", metavar="REF", help="the kernel, when not the evaluation's own (its config's model; default)"
+    )
+    address_option(kf)
+    workers_option(kf)
+    json_option(kf)

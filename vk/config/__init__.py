@@ -45,7 +45,7 @@ from vk.config.load import (
     load_train,
     load_vboc,
 )
-from vk.config.mpc import AbortConfig, FeasibilityConfig, MpcConfig, SolverConfig, TerminalConfig
+from vk.config.mpc import AbortConfig, FeasibilityConfig, MpcConfig, SolverConfig, TerminalConfig, TubeConfig
 from vk.config.plant import PlantConfig
 from vk.config.platform import PlatformConfig, PlatformRef
 from vk.config.route import RouteConfig
@@ -97,6 +97,7 @@ __all__ = [
     "TrainConfig",
     "TrialConfig",
     "TrialSpec",
+    "TubeConfig",
     "VariantSpec",
     "VbocDatasetConfig",
     "VbocOcpConfig",

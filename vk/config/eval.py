@@ -7,6 +7,7 @@ validation context).
 
 from __future__ import annotations
 
+import re
 from typing import Annotated, Any, Literal
 
 from pydantic import BeforeValidator, Field, ValidationInfo, field_validator, model_validator
@@ -17,7 +18,15 @@ from vk.config.platform import PlatformConfig, PlatformRef
 from vk.config.scenario import BoxConfig, SuccessConfig
 from vk.config.train import MlflowConfig
 
-__all__ = ["SPEED_MAX", "EvalConfig", "LayoutFamilySpec", "SensingConfig", "VariantSpec", "sensing_problem"]
+__all__ = [
+    "SPEED_MAX",
+    "EvalConfig",
+    "LayoutFamilySpec",
+    "SensingConfig",
+    "VariantSpec",
+    "plant_label",
+    "sensing_problem",
+]
 
 #: m/s: the fastest cruise speed a cell may request (the hexarotor's thrust limits it well below this)
 SPEED_MAX = 20.0
@@ -94,6 +103,12 @@ class VariantSpec(Frozen):
     resume: bool | None = None
 
 
+def plant_label(plant: str) -> str:
+    """A plant's name as it appears in cell names (``@P<label>``) and so in episode ids and file names: every
+    character other than a letter, digit or ``_ . + = -`` (a YAML path's ``/``) becomes ``_``."""
+    return re.sub(r"[^A-Za-z0-9_.+=-]", "_", plant)
+
+
 def horizon_range() -> tuple[int, int]:
     """The smallest and largest MPC horizon an MPC config accepts (``MpcConfig.horizon``'s bounds)."""
     from vk.config.mpc import MpcConfig
@@ -129,6 +144,12 @@ class EvalConfig(Frozen):
     long (it stays there: the MPC holds the goal at rest), and its cost J over the rest of the window is the
     last step's cost held (:func:`vk.simulation.metrics.episode_metrics`); None (default): every episode
     flies its whole budget.
+    ``plants``: simulated vehicles (plant presets, YAML files or inline specs such as ``mismatch+input_delay=1``,
+    :func:`vk.config.load.plant_from_spec`) to run every variant (and horizon, range, speed) at, each cell with
+    ``plant`` set (it replaces the variant's own; cells named ``...@P<plant>``, after the other suffixes, the
+    name's characters outside ``[A-Za-z0-9_.+=-]`` as ``_``: :func:`plant_label`).
+    Names unique and non-empty; that each loads is checked by the evaluation before it writes.  None (the
+    default): every variant at its own plant, and the hash is the one it had before this field existed.
     """
 
     name: Name
@@ -156,6 +177,23 @@ class EvalConfig(Frozen):
     speeds: tuple[Annotated[float, Field(strict=True, allow_inf_nan=False)], ...] | None = None
     oracle: bool = False
     stop_settled: Annotated[float | None, Field(strict=True, gt=0, le=60, allow_inf_nan=False)] = None
+    plants: tuple[Annotated[str, Field(strict=True)], ...] | None = None
+
+    @field_validator("plants")
+    @classmethod
+    def _plants(cls, value: tuple[str, ...] | None) -> tuple[str, ...] | None:
+        if value is None:
+            return value
+        blank = [p for p in value if not p.strip() or p != p.strip()]
+        if not value or blank:
+            raise ValueError(f"every plant must be a non-empty name without surrounding spaces, got {blank or '[]'}")
+        if len(set(value)) != len(value):
+            raise ValueError(f"duplicate plants in {list(value)}")
+        labels = [plant_label(p) for p in value]
+        if len(set(labels)) != len(labels):
+            raise ValueError(f"plants {list(value)} give the same cell names {labels} (characters other than "
+                             "letters, digits and _.+=- become _)")  # fmt: skip
+        return value
 
     @field_validator("speeds")
     @classmethod

@@ -5,6 +5,7 @@ terminal set, the SQP/HPIPM solver, the feasibility tolerances and the safe-abor
 
 from __future__ import annotations
 
+import math
 from typing import Annotated, Literal
 
 from pydantic import AliasChoices, Field
@@ -26,6 +27,7 @@ __all__ = [
     "SolverConfig",
     "TerminalConfig",
     "TerminalKind",
+    "TubeConfig",
 ]
 
 
@@ -123,6 +125,11 @@ class AbortConfig(Frozen):
     at rest (twist norm <= ``resume_speed``) inside the abort's box, the MPC is cold-started
     from there and, if feasible, nominal flight resumes; an infeasible cold start is retried every
     ``resume_interval`` steps while holding.
+    ``replan`` (the strict abort): when the abort begins, the vehicle is where the stored plan brought it, not
+    exactly at the state the abort plan was solved from.  ``never`` (the paper): the plan is flown as solved;
+    ``deviation``: it is solved again from the actual state when that differs from the plan's start by more
+    than ``replan_tol`` (position, m; and ten times it in twist, m/s or rad/s); ``always``: solved again from
+    the actual state every time.  A re-plan that fails keeps the first plan (counted).
     """
 
     enabled: bool = True
@@ -135,6 +142,8 @@ class AbortConfig(Frozen):
     resume: bool = False
     resume_speed: PosReal = 0.05
     resume_interval: PosInt = 10
+    replan: Literal["never", "deviation", "always"] = "never"
+    replan_tol: PosReal = 0.005
 
 
 class GuidanceConfig(Frozen):
@@ -187,6 +196,36 @@ class GuidanceConfig(Frozen):
         )
 
 
+class TubeConfig(Frozen):
+    """Constraint tightening for a vehicle that is not the model (tube MPC; off by default: the paper).
+
+    The plan of a solve is tracked with an error that starts at 0 (the state is measured) and grows toward a
+    bound: at stage k (k Ts after the solve) the position error is taken as at most
+    e_k = ``position_error`` (1 - exp(-k Ts / ``time_constant``)), and the input the tracking feedback adds as
+    at most rho_k = ``input_reserve`` (1 - exp(-k Ts / ``time_constant``)) of u_max.  The solver keeps stage k's
+    positions in the box eroded by r + box_margin + e_k and its inputs in [rho_k, 1 - rho_k]; the feasibility
+    check asks the rollout to keep r + e_k; the kernel (and ``equilibrium``'s rest) is certified in the box
+    shrunk by ``position_error`` (the whole bound: the abort that may follow flies after the horizon); and the
+    abort OCP keeps r + ``position_error`` (hard) and the full ``input_reserve``.
+    The bound is an assumption about the vehicle and its tracking (``abort.backup: feedback``): declare it
+    from a measurement (``vk evaluate`` on the mismatch set reports ``tracking_error_max``, the largest
+    distance between the vehicle and the stored or abort plan it was flying).
+    """
+
+    position_error: NonNegReal = 0.0
+    input_reserve: Annotated[float, Field(strict=True, ge=0, lt=0.5, allow_inf_nan=False)] = 0.0
+    time_constant: PosReal = 0.2
+
+    @property
+    def enabled(self) -> bool:
+        return self.position_error > 0 or self.input_reserve > 0
+
+    def profile(self, horizon: int, ts: float) -> tuple[list[float], list[float]]:
+        """(e_k for k = 0..N, rho_k for k = 0..N-1): the tube's position margin and input reserve per stage."""
+        grow = [1.0 - math.exp(-k * ts / self.time_constant) for k in range(horizon + 1)]
+        return [self.position_error * g for g in grow], [self.input_reserve * g for g in grow[:horizon]]
+
+
 class MpcConfig(Frozen):
     """The terminal-constraint MPC (paper eq. 9-10) and its solver.
 
@@ -202,6 +241,7 @@ class MpcConfig(Frozen):
     ``realtime``: a step whose controller time exceeds ``ts`` applies the stored plan's next input
     instead of its own, as a vehicle would, and is counted (:mod:`vk.control.realtime`); off by
     default (the simulation waits for every solve).
+    ``tube``: constraint tightening against model error (:class:`TubeConfig`; off by default).
     """
 
     name: str = "paper"
@@ -219,3 +259,4 @@ class MpcConfig(Frozen):
     abort: AbortConfig = AbortConfig()
     guidance: GuidanceConfig = GuidanceConfig()
     realtime: bool = False
+    tube: TubeConfig = TubeConfig()

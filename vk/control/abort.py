@@ -102,9 +102,12 @@ class AbortOcp:
     hover input.  Positions keep to the greedy box eroded by r + ``box_margin`` (the MPC's margin;
     a face whose margin band holds the start position relaxes to it, see :meth:`position_bounds`)
     as a soft constraint with an exact (l1 + quadratic) penalty on slacks, inside the hard box
-    eroded by r + margin / 2.  The margin is kept whenever that is possible; where the stored plan's terminal
-    state sits on the margin face moving outward (the kernel's box is the one eroded by r, so the
-    MPC may plan to there), the stop uses the band instead of making the OCP infeasible.
+    eroded by r + margin / 2.  The margin is kept whenever that is possible; where the stored plan's
+    terminal state sits on the margin face moving outward (the kernel's box is the one eroded by r, so
+    the MPC may plan to there), the stop uses the band instead of making the OCP infeasible.
+    With a tube (:class:`vk.config.TubeConfig`) the soft bound keeps its whole position bound more (kept
+    wherever possible, as the margin; the hard box stays r + margin / 2, so that an abort re-planned from a
+    vehicle already inside the tube's band still has a solution), and the inputs keep its whole reserve.
     IPOPT (exact), built once.
     """
 
@@ -148,7 +151,7 @@ class AbortOcp:
         the MPC could plan to.
         """
         pb = self.problem
-        inner, outer = box.eroded(pb.radius + pb.margin), box.eroded(pb.radius)
+        inner, outer = box.eroded(pb.radius + pb.margin + pb.tube_bound), box.eroded(pb.radius)
         p0 = np.asarray(x0, dtype=float)[:3]
         return np.minimum(inner.lo, np.maximum(p0, outer.lo)), np.maximum(inner.hi, np.minimum(p0, outer.hi))
 
@@ -171,7 +174,7 @@ class AbortOcp:
         lb[Xi[1:, 0:3]], ub[Xi[1:, 0:3]] = hard_lo, hard_hi
         lb[Xi[1:, 3:5]], ub[Xi[1:, 3:5]] = -pb.attitude_max, pb.attitude_max
         lb[Xi[0]], ub[Xi[0]] = x0, x0
-        lb[nX : nX + nU], ub[nX : nX + nU] = 0.0, 1.0
+        lb[nX : nX + nU], ub[nX : nX + nU] = pb.reserve_bound, 1.0 - pb.reserve_bound  # the tube's reserve
         lb[nX + nU :] = 0.0  # slacks
         ref = np.zeros(NX)
         ref[0:3], ref[5] = x0[0:3], x0[5]
@@ -196,7 +199,8 @@ class AbortOcp:
 class AbortRecord:
     """One abort of a flight: the step it began, the stored plan's safe stage it started from, its plan's
     success and status, and, once its M steps are flown, the vehicle's twist norm then and whether it was
-    at rest (<= ``rest_speed``; None while the abort is still flying)."""
+    at rest (<= ``rest_speed``; None while the abort is still flying).  ``deviation`` and ``replan``: how far the
+    vehicle was from the plan's start state and what the strict abort (``abort.replan``) did about it."""
 
     step: int
     stage: int
@@ -205,6 +209,8 @@ class AbortRecord:
     at_rest: bool | None = None
     final_speed: float = float("nan")
     resumed_step: int | None = None  # the step nominal flight resumed (``abort.resume``), if it did
+    deviation: float = float("nan")  # m: the vehicle's distance from the abort plan's start when the abort began
+    replan: str = ""  # ``abort.replan``: "" (not asked), "kept" (within tolerance), "replanned", "failed"
 
 
 #: the columns of :meth:`RfFailure.as_row`: step, stage, margin, x_0..x_11, box lo/hi, kernel inputs z_0..z_14,
@@ -284,6 +290,16 @@ class SafeAbort:
         return len(self.abort_log)
 
     @property
+    def abort_replans(self) -> int:
+        """Aborts whose plan was solved again from the vehicle's actual state (``abort.replan``)."""
+        return sum(1 for a in self.abort_log if a.replan == "replanned")
+
+    @property
+    def abort_replan_failures(self) -> int:
+        """Aborts whose re-plan from the actual state failed (the first plan was flown)."""
+        return sum(1 for a in self.abort_log if a.replan == "failed")
+
+    @property
     def aborts_at_rest(self) -> int:
         """Aborts after whose M steps the vehicle was at rest (twist norm <= ``rest_speed``)."""
         return sum(1 for a in self.abort_log if a.at_rest)
@@ -346,7 +362,8 @@ class SafeAbort:
         s = prev.safe_stage
         x, box = prev.X[s].copy(), prev.box
         kernel = self.mpc.problem.kernel
-        z = kernel_inputs(x, box.lo, box.hi, kernel.b_max) if kernel is not None else np.full(15, np.nan)
+        klo, khi = self.mpc.problem.kernel_box(box.lo, box.hi)
+        z = kernel_inputs(x, klo, khi, kernel.b_max) if kernel is not None else np.full(15, np.nan)
         self.rf_failures.append(
             RfFailure(k, s, x, box.lo.copy(), box.hi.copy(), z, float(prev.terminal_margin), state.copy(), plan.reason)
         )
@@ -403,9 +420,31 @@ class SafeAbort:
         u = U[j] if K is None else U[j] + self.mpc.u_max * (K[j] @ (X[j] - state))
         return np.clip(u, 0.0, self.mpc.u_max)
 
+    def _replan_abort(self, state: np.ndarray) -> tuple[float, str, float]:
+        """The strict abort (``abort.replan``), as the abort begins: (deviation of the vehicle from the abort plan's
+        start, m; what was done; the re-plan's solve time, ms, NaN without one)."""
+        X0 = self.abort_plan.X[0]
+        dp = float(np.linalg.norm(state[0:3] - X0[0:3]))
+        dv = float(np.linalg.norm(state[6:12] - X0[6:12]))
+        mode, tol = self.cfg.replan, self.cfg.replan_tol
+        if mode == "never":
+            return dp, "", float("nan")
+        if mode == "deviation" and dp <= tol and dv <= 10 * tol:
+            return dp, "kept", float("nan")
+        try:
+            new = self.abort_ocp.solve(np.asarray(state, dtype=float).copy(), self.abort_plan.box)
+        except Exception:  # a failed re-plan keeps the first plan (counted), never crashes the loop
+            return dp, "failed", float("nan")
+        if not new.success:
+            return dp, "failed", new.solve_ms
+        self.abort_plan, self._abort_gains = new, None
+        return dp, "replanned", new.solve_ms
+
     def _abort_input(self, state: np.ndarray) -> np.ndarray:
         j = self._abort_index
         self._abort_index += 1
+        X = self.abort_plan.X
+        self._tracking_error = float(np.linalg.norm(state[0:3] - X[min(j, len(X) - 1), 0:3]))
         feedback = self.cfg.backup == "feedback"
         if feedback and self._abort_gains is None:
             self._abort_gains = self._tracking_gains(self.abort_plan.X, self.abort_plan.U)
@@ -424,6 +463,7 @@ class SafeAbort:
     def step(self, state: np.ndarray, obstacles: ObstacleSet) -> tuple[np.ndarray, StepInfo]:
         before = self.mode
         abort_ms = float("nan")
+        self._tracking_error = float("nan")
         k = self._k
         self._k += 1
         if self.abort_ocp is None:  # supervisor off: the plain MPC
@@ -488,6 +528,7 @@ class SafeAbort:
                     if self.cfg.backup == "feedback" and self._plan_gains is None:
                         self._plan_gains = self._tracking_gains(self.plan.X, self.plan.U)
                     u = self._tracked(self.plan.U, self.plan.X, self._plan_gains, self.counter, state)
+                    self._tracking_error = float(np.linalg.norm(state[0:3] - self.plan.X[self.counter, 0:3]))
                     info = replace(
                         info,
                         box=self.plan.box,
@@ -497,7 +538,13 @@ class SafeAbort:
                     )
                 else:
                     self.mode, self._abort_index = Mode.ABORT, 0
-                    self.abort_log.append(AbortRecord(k, safe, self.abort_plan.success, self.abort_plan.status))
+                    deviation, replan, replan_ms = self._replan_abort(np.asarray(state, dtype=float))
+                    if np.isfinite(replan_ms):
+                        abort_ms = replan_ms if not np.isfinite(abort_ms) else abort_ms + replan_ms
+                    self.abort_log.append(
+                        AbortRecord(k, safe, self.abort_plan.success, self.abort_plan.status,
+                                    deviation=deviation, replan=replan)
+                    )  # fmt: skip
                     u = self._abort_input(state)
                     info = replace(info, box=self.abort_plan.box, predicted=self.abort_plan.X, safe_index=-1)
         pending = self._abort_future is not None and self.abort_plan is None
@@ -509,5 +556,6 @@ class SafeAbort:
             abort_ms=abort_ms,
             abort_status="pending" if pending else ("" if self.abort_plan is None else self.abort_plan.status),
             rf_failure=rf,
+            tracking_error=self._tracking_error,
         )
         return np.asarray(u, dtype=float), info

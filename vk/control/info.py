@@ -38,6 +38,9 @@ class StepInfo:
     this step's solve (N, or r for ``receding``; -1 without one).  ``rf_failure``: a recursive-feasibility
     failure: the previous step's plan was feasible and its safe state passed the kernel check (kernel-type
     terminal, mode nominal), and this step's problem is infeasible (:attr:`vk.control.abort.SafeAbort.rf_failures`).
+    ``tracking_error``: m, in ``backup``, ``abort`` and ``hold``: the distance from the vehicle to the state of the
+    plan it is flying at this step (the stored plan's, the abort plan's); NaN otherwise (a new plan starts
+    at the vehicle).  The model error a tube (:class:`vk.config.TubeConfig`) must cover.
     """
 
     verdict: str
@@ -58,6 +61,7 @@ class StepInfo:
     safe_index: int = -1
     row_stage: int = -1
     rf_failure: bool = False
+    tracking_error: float = NAN
 
     @property
     def feasible(self) -> bool:

@@ -337,29 +337,35 @@ class MpcController:
         pb, fc = self.problem, self.cfg.feasibility
         N = pb.horizon
         P = X[1:, 0:3]  # against the box eroded by r (no Box built: the same arithmetic, fewer calls)
-        over = float(max(np.max((box.lo + pb.radius) - P), np.max(P - (box.hi - pb.radius))))
+        if pb.tube is None:
+            over = float(max(np.max((box.lo + pb.radius) - P), np.max(P - (box.hi - pb.radius))))
+        else:  # and by the tube's e_k at stage k (relaxed, as the QP's bounds, where the vehicle already is)
+            lo, hi = pb.position_limits(X[0], box, 0.0)
+            over = float(max(np.max(lo - P), np.max(P - hi)))
         if over > fc.position_tol:
-            return f"position leaves the box by {over:.3f} m", float("nan"), N
+            what = "box" if pb.tube is None else "box less the tube"
+            return f"position leaves the {what} by {over:.3f} m", float("nan"), N
         att = float(np.abs(X[1:, 3:5]).max()) - pb.attitude_max
         if att > fc.attitude_tol:
             return f"attitude exceeds its bound by {att:.3f} rad", float("nan"), N
         margin = float("inf")
         kernel = self.solver.terminal  # the kernel's compiled evaluator
+        klo, khi = pb.kernel_box(box.lo, box.hi)  # with a tube, shrunk by its bound
         if pb.terminal == "kernel":
-            margin = kernel.margin(X[-1], box.lo, box.hi)
+            margin = kernel.margin(X[-1], klo, khi)
         elif pb.terminal == "equilibrium":
             margin = -float(np.linalg.norm(X[-1, 6:12]))
         elif pb.terminal == "soft":
-            return "feasible", kernel.margin(X[-1], box.lo, box.hi), N
+            return "feasible", kernel.margin(X[-1], klo, khi), N
         elif pb.terminal == "receding":
             r = N if stage is None else stage
-            margin = kernel.margin(X[r], box.lo, box.hi)
+            margin = kernel.margin(X[r], klo, khi)
             if margin < -fc.terminal_tol:
                 return f"receding constraint at stage {r} violated by {-margin:.3f} m/s", margin, r
             found = {}
 
             def safe(i: int) -> bool:
-                found[i] = kernel.margin(X[i], box.lo, box.hi)
+                found[i] = kernel.margin(X[i], klo, khi)
                 return found[i] >= -fc.terminal_tol
 
             s = self.receding.safe_stage(r, safe)

@@ -71,6 +71,10 @@ class OcpProblem:
     kernel: KernelTerminal | None = None
     rest_band: float = 1e-3  # |nu_N| per component for "equilibrium" (an interior point needs a band)
     soft: SoftTerminal | None = None  # the penalty weights of "soft"
+    tube: np.ndarray | None = None  # (N+1,): the tube's position margin e_k per stage (m; None: no tube)
+    reserve: np.ndarray | None = None  # (N,): the tube's input reserve rho_k per stage (fraction of u_max)
+    tube_bound: float = 0.0  # m: the whole position bound (the kernel's box shrink, the abort's margin)
+    reserve_bound: float = 0.0  # the whole input reserve (the abort's)
 
     @classmethod
     def build(
@@ -91,6 +95,12 @@ class OcpProblem:
         x_ref[: target.size] = target
         u_ref = hover_input(model) / model.u_max if cfg.input_reference == "hover" else np.zeros(model.nu)
         q = np.array(cfg.q, dtype=float)
+        tube = reserve = None
+        if cfg.tube.enabled:
+            e, rho = cfg.tube.profile(cfg.horizon, cfg.ts)
+            tube, reserve = np.array(e), np.array(rho)
+            tube.setflags(write=False)
+            reserve.setflags(write=False)
         return cls(
             model=model,
             horizon=cfg.horizon,
@@ -111,6 +121,10 @@ class OcpProblem:
                 if cfg.terminal.kind == "soft"
                 else None
             ),
+            tube=tube,
+            reserve=reserve,
+            tube_bound=float(cfg.tube.position_error),
+            reserve_bound=float(cfg.tube.input_reserve),
         )
 
     def with_target(self, target: np.ndarray) -> OcpProblem:
@@ -167,21 +181,38 @@ class OcpProblem:
         """lbw, ubw: x_0 fixed, inputs in [0, 1], attitude, position in the box eroded by r + margin on x_1..x_N.
 
         A face whose margin band already holds the vehicle is relaxed to the vehicle's position
-        (never past the box eroded by r).
+        (never past the box eroded by r).  With a tube (:class:`vk.config.TubeConfig`), stage k's positions
+        keep r + margin + e_k and its inputs [rho_k, 1 - rho_k].
         """
         lb, ub = self._static_bounds(inf)
         xi = self.x_index()
-        # positions in the box eroded by r + margin; where the vehicle already is inside the margin
-        # band (pushed there by a disturbance), the bound on that face relaxes to where it is, never
-        # beyond the box eroded by r: the QP stays feasible and the MPC keeps closed-loop control
-        # (the arithmetic of Box.eroded on the raw corners: no Box objects in the MPC's step)
-        r, rm = self.radius, self.radius + self.margin
-        p0 = np.asarray(x0, dtype=float)[:3]
-        lo = np.minimum(box.lo + rm, np.maximum(p0, box.lo + r))
-        hi = np.maximum(box.hi - rm, np.minimum(p0, box.hi - r))
+        lo, hi = self.position_limits(x0, box, self.margin)
         lb[xi[1:, 0:3]], ub[xi[1:, 0:3]] = lo, hi
         lb[xi[0]], ub[xi[0]] = x0, x0
         return lb, ub
+
+    def position_limits(self, x0: np.ndarray, box: Box, margin: float) -> tuple[np.ndarray, np.ndarray]:
+        """Position bounds of x_1..x_N: the box eroded by r + ``margin`` (+ e_k with a tube); a face whose band
+        already holds the vehicle relaxes to where it is, never beyond the box eroded by r.
+
+        (lo, hi) of shape (3,) without a tube, (N, 3) with one.  Where the vehicle already is inside the band
+        (pushed there by a disturbance), the relaxed bound keeps the QP feasible and the MPC in closed-loop
+        control (the arithmetic of Box.eroded on the raw corners: no Box objects in the MPC's step).
+        """
+        r, rm = self.radius, self.radius + margin
+        p0 = np.asarray(x0, dtype=float)[:3]
+        if self.tube is not None:
+            rm = rm + self.tube[1:, None]
+        lo = np.minimum(box.lo + rm, np.maximum(p0, box.lo + r))
+        hi = np.maximum(box.hi - rm, np.minimum(p0, box.hi - r))
+        return lo, hi
+
+    def kernel_box(self, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The box the terminal constraint is certified in: the box shrunk by the tube's whole position bound
+        (the abort that may follow keeps it), the box itself without a tube."""
+        if self.tube_bound <= 0:
+            return lo, hi
+        return lo + self.tube_bound, hi - self.tube_bound
 
     def _static_bounds(self, inf: float) -> tuple[np.ndarray, np.ndarray]:
         """Copies of the bounds that do not depend on the state or the box (inputs, attitude, rest band)."""
@@ -190,6 +221,8 @@ class OcpProblem:
             lb, ub = np.full(self.nw, -inf), np.full(self.nw, inf)
             xi, ui = self.x_index(), self.u_index()
             lb[ui], ub[ui] = 0.0, 1.0
+            if self.reserve is not None:  # the tube's input reserve: room for the tracking feedback
+                lb[ui], ub[ui] = self.reserve[:, None], 1.0 - self.reserve[:, None]
             lb[xi[1:, 3:5]], ub[xi[1:, 3:5]] = -self.attitude_max, self.attitude_max
             if self.terminal == "equilibrium":
                 lb[xi[-1, 6:12]], ub[xi[-1, 6:12]] = -self.rest_band, self.rest_band
@@ -280,7 +313,7 @@ class IpoptReference:
         lbx, ubx = np.concatenate([lbw, np.zeros(self._ns)]), np.concatenate([ubw, np.full(self._ns, np.inf)])
         t0 = time.perf_counter()
         sol = nlp(
-            x0=np.concatenate([w0, np.zeros(self._ns)]), p=np.concatenate([box.lo, box.hi]),
+            x0=np.concatenate([w0, np.zeros(self._ns)]), p=np.concatenate(pb.kernel_box(box.lo, box.hi)),
             lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg,
         )  # fmt: skip
         ms = (time.perf_counter() - t0) * 1e3

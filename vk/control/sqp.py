@@ -257,7 +257,7 @@ class SqpSolver:
         sh.args[0][:] = X[:N].ravel()
         sh.args[1][:] = U.ravel()
         sh()
-        h = self.terminal.value(X[stage], box.lo, box.hi) if self.has_kernel_row else 0.0
+        h = self.terminal.value(X[stage], *self.problem.kernel_box(box.lo, box.hi)) if self.has_kernel_row else 0.0
         return self._violation_of(w, sh.res[0] - X[1:].ravel(), h, lbw, ubw), self._penalty(h)
 
     def _violation(self, w: np.ndarray, lbw: np.ndarray, ubw: np.ndarray, box: Box, stage: int | None = None) -> float:
@@ -297,7 +297,7 @@ class SqpSolver:
             ocp.lbw[:] = lbw
             ocp.ubw[:] = ubw
             ocp.scal[2] = r
-        lo, hi = box.lo, box.hi
+        lo, hi = pb.kernel_box(box.lo, box.hi)  # with a tube, the kernel's box is shrunk by its bound
         times = {"linearize": 0.0, "kernel": 0.0, "qp": 0.0}
         step, status, done = np.inf, "ok", 0
         nA, nB = NX * NX * N, NX * NU * N

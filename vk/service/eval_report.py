@@ -601,6 +601,65 @@ def _claims_blocks(out: Path, episodes: pd.DataFrame, files: dict) -> list[tuple
     ]
 
 
+def _robustness_blocks(out: Path, episodes: pd.DataFrame, files: dict) -> list[tuple]:
+    """The mismatch-sweep section of an evaluation with more than one plant (:mod:`vk.service.robustness`):
+    the largest safe level per variant and axis, the sweep table, ``robustness_vs_level.png`` and
+    ``robustness.json``."""
+    from vk.service.robustness import (
+        axis_label,
+        format_level,
+        has_plant_axis,
+        largest_safe_levels,
+        plot_sweep,
+        sweep_table,
+    )
+
+    if not has_plant_axis(episodes):
+        return []
+    table = sweep_table(episodes)
+    safe = largest_safe_levels(table)
+    plt.close(plot_sweep(table, out / "robustness_vs_level.png"))
+    files["robustness_vs_level.png"] = out / "robustness_vs_level.png"
+    record = {"table": table.to_dict(orient="records"), "largest_safe_levels": safe.to_dict(orient="records")}
+    atomic_write_text(out / "robustness.json", json.dumps(record, indent=1, default=str) + "\n")
+    axes = list(dict.fromkeys(safe["axis"]))
+    variants = list(dict.fromkeys(safe["variant"]))
+    by = {(r.variant, r.axis): r for r in safe.itertuples()}
+
+    def level(v: str, a: str) -> str:
+        r = by.get((v, a))
+        if r is None:
+            return "–"
+        if r.largest_safe_level is None:
+            return "none (first: " + format_level(a, r.first_unsafe_level) + ")"
+        more = "" if r.first_unsafe_level is None else f" (collides at {format_level(a, r.first_unsafe_level)})"
+        return format_level(a, r.largest_safe_level) + more
+
+    safe_rows = [[v, *(level(v, a) for a in axes)] for v in variants]
+    rows = [
+        [r.variant, axis_label(r.axis), format_level(r.axis, r.level), r.plant, r.episodes, r.collisions,
+         f"{100 * r.collision_rate:.0f} % [{100 * r.collision_ci[0]:.0f}, {100 * r.collision_ci[1]:.0f}]",
+         _num(r.min_clearance_m), f"{100 * r.success_rate:.0f} %", r.aborts]
+        for r in table.itertuples()
+    ]  # fmt: skip
+    head = ["variant", "axis", "level", "plant", "episodes", "collisions", "collision rate [95 % CI]",
+            "min clearance [m]", "success", "aborts"]  # fmt: skip
+    blocks: list[tuple] = [
+        ("h2", "Mismatch sweep: the simulated vehicle against the controller's model"),
+        (
+            "p",
+            "Every variant on the same layouts at each plant; a plant that changes one field against the nominal "
+            "vehicle is a level of that axis (the nominal plant is the first level of every axis), one that changes "
+            "several (e.g. mismatch) is a combined row. Largest safe level: the level farthest from nominal such that "
+            "it and every level nearer nominal had 0 collisions (none: even the nearest collided).",
+        ),
+    ]
+    if axes:
+        blocks.append(("table", ["variant", *(f"largest safe {axis_label(a)}" for a in axes)], safe_rows))
+    blocks += [("table", head, rows), ("img", "robustness_vs_level.png")]
+    return blocks
+
+
 def write_report(
     out_dir: str | Path,
     episodes: pd.DataFrame,
@@ -614,7 +673,9 @@ def write_report(
 
     A study (more than one horizon or sensing range, :func:`study_axes`) also gets the outcome rates against
     each axis (``rates_vs_<axis>.png`` and a table) and, along N, the MPC step time: from ``bench``
-    (``bench.json``, ``vk evaluate --bench``) when given, else the sweep's own solve times.
+    (``bench.json``, ``vk evaluate --bench``) when given, else the sweep's own solve times.  An evaluation with
+    more than one plant gets the mismatch sweep (:mod:`vk.service.robustness`: ``robustness_vs_level.png``,
+    ``robustness.json`` and the largest safe level per variant and axis).
     """
     episodes = _check(episodes)
     out, steps_dir = Path(out_dir), Path(steps_dir)
@@ -688,6 +749,7 @@ def write_report(
     blocks += [("img", "outcomes.png")]
     blocks += _study_blocks(out, episodes, summary, bench, files)
     blocks += _claims_blocks(out, episodes, files)
+    blocks += _robustness_blocks(out, episodes, files)
     blocks += [("h2", "Clearance, solve times, time to goal")]
 
     def stat(v: str, key: str, q: str | None = None, fmt: str = ".3f") -> str:

@@ -40,13 +40,22 @@ import numpy as np
 import pandas as pd
 
 from vk.config import ConfigError, EvalConfig, VariantSpec, load_mpc, load_plant
-from vk.config.eval import SensingConfig
+from vk.config.eval import SensingConfig, plant_label
 from vk.control.terminal import uses_kernel
 from vk.files import atomic_path, atomic_write_text, json_default
 from vk.geometry.layouts import Layout, load_layouts, write_layouts
 from vk.simulation.metrics import aggregate, episode_metrics
 
-__all__ = ["EpisodeRunner", "build_layouts", "episode_id", "eval_cells", "eval_dir", "evaluate", "fly_layout"]
+__all__ = [
+    "EpisodeRunner",
+    "build_layouts",
+    "check_plants",
+    "episode_id",
+    "eval_cells",
+    "eval_dir",
+    "evaluate",
+    "fly_layout",
+]
 
 MAX_RETRIES = 2
 _EMPTY_STEPS = ["step", "t", "clearance", "mode", "status", "solve_ms"]  # an episode that failed before its first step
@@ -57,35 +66,44 @@ def episode_id(layout: Layout, variant_name: str) -> str:
 
 
 def eval_cells(cfg: EvalConfig) -> list[tuple[VariantSpec, int | None]]:
-    """The evaluation's cells: (variant, horizon N or None), horizon-major, then sensing range, speed, variant.
+    """The evaluation's cells: (variant, horizon N or None), horizon-major, then sensing range, speed, plant,
+    variant.
 
     Without ``horizons`` and ``sensing_ranges``: the variants as given, N None (each at its MPC config's N).
     With ``horizons``: every variant at every N, as a copy of the variant named ``<variant>@N<N>``; with
     ``sensing_ranges``: every variant (at every N) at every range R, as a copy with ``sensing: {range: R}``
-    named ``...@R<R>``; with ``speeds``: at every cruise speed v, as a copy with ``speed: v`` named ``...@v<v>``
-    (e.g. ``kernel@N25@R1.5@v4``: the name of its episodes' ``variant`` column, episode ids and summary entries).
+    named ``...@R<R>``; with ``speeds``: at every cruise speed v, as a copy with ``speed: v`` named ``...@v<v>``;
+    with ``plants``: at every plant P, as a copy with ``plant: P`` named ``...@P<P>`` (the last suffix;
+    :func:`vk.config.eval.plant_label`: a YAML path's ``/`` as ``_``)
+    (e.g. ``kernel@N25@R1.5@v4@Pmismatch``: the name of its episodes' ``variant`` column, episode ids and
+    summary entries).
     """
     cells = []
     for n in cfg.horizons or (None,):
         for r in cfg.sensing_ranges or (None,):
             for s in cfg.speeds or (None,):
-                for v in cfg.variants:
-                    name = v.name + (f"@N{n}" if n is not None else "") + (f"@R{r:g}" if r else "")
-                    update: dict = {"name": name + (f"@v{s:g}" if s is not None else "")}
-                    if r is not None:
-                        update["sensing"] = SensingConfig(range=r)
-                    if s is not None:
-                        update["speed"] = float(s)
-                    changed = n is not None or r is not None or s is not None
-                    cells.append((v.model_copy(update=update) if changed else v, n))
+                for plant in cfg.plants or (None,):
+                    for v in cfg.variants:
+                        name = v.name + (f"@N{n}" if n is not None else "") + (f"@R{r:g}" if r else "")
+                        name += (f"@v{s:g}" if s is not None else "") + (f"@P{plant_label(plant)}" if plant else "")
+                        update: dict = {"name": name}
+                        if r is not None:
+                            update["sensing"] = SensingConfig(range=r)
+                        if s is not None:
+                            update["speed"] = float(s)
+                        if plant is not None:
+                            update["plant"] = plant
+                        changed = n is not None or r is not None or s is not None or plant is not None
+                        cells.append((v.model_copy(update=update) if changed else v, n))
     return cells
 
 
 def _hash_exclude(cfg: EvalConfig) -> set[str]:
-    """Fields that do not determine the results; ``horizons`` / ``sensing_ranges`` when unset (the hash they had
-    before the fields)."""
+    """Fields that do not determine the results; ``horizons`` / ``sensing_ranges`` / ``plants`` ... when unset (the
+    hash they had before the fields)."""
     exclude = {"root", "workers", "inflight_per_worker", "mlflow"}
     exclude |= {"horizons"} if cfg.horizons is None else set()
+    exclude |= {"plants"} if cfg.plants is None else set()
     exclude |= {"speeds"} if cfg.speeds is None else set()
     exclude |= set() if cfg.oracle else {"oracle"}
     exclude |= {"stop_settled"} if cfg.stop_settled is None else set()
@@ -424,6 +442,11 @@ def _supervisor_fields(ctrl) -> dict:
     return {
         "aborts": int(getattr(sup, "aborts", 0) or 0),
         "aborts_at_rest": int(getattr(sup, "aborts_at_rest", 0) or 0),
+        "abort_replans": int(getattr(sup, "abort_replans", 0) or 0),
+        "abort_replan_failures": int(getattr(sup, "abort_replan_failures", 0) or 0),
+        "abort_deviation_max_m": max(
+            (a.deviation for a in getattr(sup, "abort_log", []) if np.isfinite(a.deviation)), default=float("nan")
+        ),
         "resumes": int(getattr(sup, "resumes", 0) or 0),
         "rf_failures": len(rf),
         "rf_states": json.dumps([f.as_row() for f in rf], default=json_default) if rf else "",
@@ -494,6 +517,24 @@ def _ray_worker():
     return EpisodeWorker
 
 
+def check_plants(cfg: EvalConfig) -> None:
+    """Every plant the evaluation names loads (a preset, a YAML file or an inline spec): ``plants`` and each
+    variant's ``plant`` (unless ``plants`` replaces it), else a :class:`ConfigError` naming the field
+    (``plants.<i>``, ``variants.<i>.plant``) and the reason."""
+    named = [(f"plants.{i}", p) for i, p in enumerate(cfg.plants or ())]
+    if cfg.plants is None:
+        named = [(f"variants.{i}.plant", v.plant) for i, v in enumerate(cfg.variants)]
+    errors = []
+    for field, name in named:
+        try:
+            load_plant(name)
+        except ConfigError as exc:
+            reasons = "; ".join(f"{path}: {why}" if path else why for path, why in exc.errors)
+            errors.append((field, f"plant {name!r}: {reasons}"))
+    if errors:
+        raise ConfigError(cfg.name, errors)
+
+
 def _kernel_files(cfg: EvalConfig) -> tuple[dict[str, bytes] | None, dict | None]:
     if not any(uses_kernel(v.terminal) for v in cfg.variants):
         return None, None
@@ -561,9 +602,9 @@ def evaluate(
         checked_tracking_uri(cfg.mlflow.tracking_uri)
     load_mpc(cfg.mpc)
     checker = EpisodeRunner(cfg)  # builds no controller; also the bookkeeper of episodes lost with their worker
+    check_plants(cfg)
     cells = [v for v, _ in eval_cells(cfg)]
     for v in cells:
-        load_plant(v.plant)
         checker.mpc_config(v)  # the variant's MPC preset with its terminal and abort settings
     kernel_files, kernel_info = _kernel_files(cfg)  # the model reference resolves and loads
     out = Path(out_dir) if out_dir else eval_dir(cfg, layouts)
@@ -602,7 +643,8 @@ def evaluate(
     progress(
         f"[eval {cfg.name}] {out}: {len(layouts)} layouts x {len(cells)} variants"
         f"{f' (x {len(cfg.horizons)} horizons)' if cfg.horizons else ''}"
-        f"{f' (x {len(cfg.sensing_ranges)} sensing ranges)' if cfg.sensing_ranges else ''} = {len(episodes)} episodes, "
+        f"{f' (x {len(cfg.sensing_ranges)} sensing ranges)' if cfg.sensing_ranges else ''}"
+        f"{f' (x {len(cfg.plants)} plants)' if cfg.plants else ''} = {len(episodes)} episodes, "
         f"{len(episodes) - len(todo)} finished, {len(todo)} to run"
     )
     t0 = time.perf_counter()
@@ -823,6 +865,7 @@ def _log_mlflow(cfg: EvalConfig, out: Path, summary: dict) -> str:
         "variants": ",".join(v.name for v in cfg.variants),
         **({"horizons": ",".join(map(str, cfg.horizons))} if cfg.horizons else {}),
         **({"sensing_ranges": ",".join(f"{r:g}" for r in cfg.sensing_ranges)} if cfg.sensing_ranges else {}),
+        **({"plants": ",".join(cfg.plants)[:6000]} if cfg.plants else {}),
         "layouts": summary["layouts"],
         "episodes": summary["episodes"],
         "duration": cfg.duration,
@@ -833,7 +876,7 @@ def _log_mlflow(cfg: EvalConfig, out: Path, summary: dict) -> str:
     for k, v in params.items():
         if k not in existing:
             client.log_param(run_id, k, v)
-    if cfg.horizons or cfg.sensing_ranges:
+    if cfg.horizons or cfg.sensing_ranges or cfg.speeds or cfg.plants:  # cell names (``@v4``) are no metric names
         _log_cells(client, exp_id, run_id, cfg, out, summary)
     else:
         for variant, s in summary["variants"].items():
@@ -877,6 +920,10 @@ def _log_cells(client, exp_id: str, parent: str, cfg: EvalConfig, out: Path, sum
         params = {"variant": v.name.split("@", 1)[0], "horizon": n, "terminal": v.terminal, "n": s["n"]}
         if v.sensing is not None:
             params["sensing_range"] = v.sensing.range
+        if cfg.plants:
+            params["plant"] = v.plant
+        if v.speed is not None:
+            params["speed"] = v.speed
         for k, val in params.items():
             if k not in existing:
                 client.log_param(child, k, val)

@@ -101,6 +101,7 @@ def trajectory_frame(records: Sequence[StepRecord]) -> pd.DataFrame:
             safe_index=int(i.safe_index),
             row_stage=int(i.row_stage),
             rf_failure=bool(i.rf_failure),
+            tracking_error=float(i.tracking_error),
             clearance=float(r.clearance),
         )
         rows.append(row)

@@ -6,8 +6,10 @@ An episode's outcome, first match wins:
   (the episode is not flown; ``reason`` says why);
 * ``error``: the episode raised (solver exception, NaN input); ``reason`` says what;
 * ``collision``: the r-sphere overlapped an obstacle at some plant substep (clearance < 0);
-* ``abort-failed``: the abort was triggered but did not end at rest (or its OCP failed);
-* ``abort-triggered``: the abort was triggered and the vehicle ended at rest (a flight whose abort
+* ``abort-failed``: the abort was triggered but did not end at rest (or its OCP failed), or an abort left the
+  vehicle above ``REST_SPEED`` when its M steps ended (the strict abort: at rest within the abort horizon);
+* ``abort-triggered``: the abort was triggered, every abort had the vehicle at rest (twist norm <=
+  ``REST_SPEED``) when its horizon ended, and the vehicle ended at rest (a flight whose abort
   resumed the mission, ``abort.resume``, and that does not end in an abort is judged by the rules below:
   ``success`` at the goal, else ``infeasible-stop`` or ``timeout``);
 * ``success``: the final state is at the goal by :func:`at_goal` (the one definition of success,
@@ -30,6 +32,7 @@ from vk.simulation.plant import STATE_COLUMNS
 __all__ = [
     "OUTCOMES",
     "REST_SPEED",
+    "abort_speeds",
     "aggregate",
     "at_goal",
     "deadline_metrics",
@@ -103,6 +106,15 @@ def deadline_metrics(df: pd.DataFrame, ts: float) -> dict:
     return {"deadline_misses": int((over > 0).sum()), "max_overrun_ms": float(max(over.max(), 0.0)), "late_steps": late}
 
 
+def abort_speeds(df: pd.DataFrame) -> np.ndarray:
+    """The vehicle's twist norm at the end of each flown abort (the step its M abort steps ended: the first
+    ``hold`` step after an ``abort`` step; the state before it is the state after the M steps)."""
+    if not len(df) or "transition" not in df:
+        return np.zeros(0)
+    ended = df["transition"].astype(str) == "abort->hold"
+    return np.linalg.norm(df.loc[ended, STATE_COLUMNS[6:12]].to_numpy(dtype=float), axis=1)
+
+
 def outcome(
     df: pd.DataFrame,
     final_state: np.ndarray,
@@ -124,7 +136,8 @@ def outcome(
     ends_aborting = len(df) and df["mode"].iloc[-1] in ("abort", "hold")
     if len(df) and df["mode"].isin(["abort", "hold"]).any() and not (resumed and not ends_aborting):
         failed = "abort_status" in df and df["abort_status"].astype(str).str.startswith("error").any()
-        return "abort-triggered" if final_speed <= REST_SPEED and not failed else "abort-failed"
+        late = abort_speeds(df) > REST_SPEED  # the strict abort: at rest within its horizon, every time
+        return "abort-triggered" if final_speed <= REST_SPEED and not failed and not late.any() else "abort-failed"
     if at_goal(final_state, goal, success):
         return "success"
     if len(df) and df["status"].iloc[-1] == "infeasible":
@@ -198,6 +211,7 @@ def episode_metrics(
         "final_position_error_m": float(err[-1]),
         "final_speed": float(spd[-1]),
         "steps": len(df),
+        "tracking_error_max_m": _nanmax(df, "tracking_error"),
         "speed_mean_ms": float(moving.mean()) if moving.size else float("nan"),
         "speed_max_ms": float(speed.max()) if speed.size else float("nan"),
         "terminal_active_share": terminal_active_share(df, terminal, terminal_tol, success),
@@ -217,6 +231,15 @@ def episode_metrics(
         "solve_ms_max": stat(np.max),
         **deadline_metrics(df, ts),
     }
+
+
+def _nanmax(df: pd.DataFrame, column: str) -> float:
+    """The largest finite value of a per-step column (NaN when it has none, or the table lacks it)."""
+    if not len(df) or column not in df:
+        return float("nan")
+    v = pd.to_numeric(df[column], errors="coerce").to_numpy(dtype=float)
+    v = v[np.isfinite(v)]
+    return float(v.max()) if v.size else float("nan")
 
 
 def terminal_active_share(df: pd.DataFrame, terminal: str, tol: float, success: SuccessConfig) -> float:

@@ -2,23 +2,34 @@
 
 The plant integrates the true vehicle (optionally mismatched against the controller's model:
 mass, inertia, rotor coefficients) by RK4 at ``dt`` = 0.1 ms with the input held over each
-control sample (zero-order hold), optionally with Gaussian input noise.  It returns the
+control sample (zero-order hold), optionally with Gaussian input noise, an input delay of one
+or two samples and a constant wind force (:class:`vk.config.PlantConfig`).  It returns the
 state at the end of the sample and the positions at every substep, so a collision between
 two samples is not missed.
+
+Delay and wind live in the plant only: the controller's model and its compiled functions are
+never touched.  The wind is an extra world-frame force in the plant's own integrator
+(:class:`WindyModel`, the same RK4 built by :func:`vk.model.dynamics.discretize`); without wind
+the integrator is exactly the one the plant always had, so a nominal plant flies bit for bit
+as before.
 """
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
 
+import casadi as ca
 import numpy as np
 
 from vk.config import PlantConfig, PlatformConfig
 from vk.geometry.boxes import ObstacleSet
-from vk.model.dynamics import discretize
+from vk.model.dynamics import RigidBodyModel, discretize
 from vk.model.hexarotor import hexarotor_model
 
-__all__ = ["STATE_COLUMNS", "Plant", "path_clearance", "replace_platform"]
+__all__ = ["STATE_COLUMNS", "Plant", "WindyModel", "path_clearance", "replace_platform"]
 
 #: Names of the 12 state components in tables (trajectories, episodes): x = [p, eta, v, omega].
 STATE_COLUMNS = [
@@ -26,27 +37,69 @@ STATE_COLUMNS = [
 ]  # fmt: skip
 
 
+@dataclass(frozen=True, eq=False)
+class WindyModel(RigidBodyModel):
+    """A rigid-body model with a constant external force ``wind`` (N, world frame) added to its translational
+    dynamics, v_dot += wind / m: the simulated vehicle of a windy plant (the controller never sees it)."""
+
+    wind: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    @classmethod
+    def of(cls, model: RigidBodyModel, wind: Sequence[float]) -> WindyModel:
+        """``model`` with the force ``wind`` on it."""
+        fields = {k: getattr(model, k) for k in ("mass", "inertia", "F", "M", "u_max", "gravity", "attitude_max")}
+        return cls(**fields, wind=tuple(float(w) for w in wind))
+
+    def _acceleration(self) -> np.ndarray:
+        return np.r_[np.zeros(6), np.asarray(self.wind, dtype=float) / self.mass, np.zeros(3)]
+
+    def f(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        return super().f(x, u) + self._acceleration()
+
+    def f_casadi(self, x: Any, u: Any) -> Any:
+        return super().f_casadi(x, u) + ca.DM(self._acceleration())
+
+
 class Plant:
-    """The true vehicle: ``step(u)`` advances one control sample of ``ts`` seconds."""
+    """The true vehicle: ``step(u)`` advances one control sample of ``ts`` seconds.
+
+    ``u_applied``: the input the vehicle flew during the last sample (delayed, noisy, clipped), Hz^2.
+    """
 
     def __init__(self, platform: PlatformConfig, cfg: PlantConfig, ts: float, x0: np.ndarray):
         true = replace_platform(platform, cfg)
         self.model = hexarotor_model(true)
+        if any(cfg.wind):  # the wind is the plant's alone: its own integrator, the model of the controller unchanged
+            self.model = WindyModel.of(self.model, cfg.wind)
         self.cfg, self.ts = cfg, ts
         self.substeps = max(1, round(ts / cfg.dt))
         self._f = discretize(self.model, ts, self.substeps, trajectory=True, name="plant")  # states at every substep
         self.reset(x0, cfg.seed)
 
     def reset(self, x0: np.ndarray, seed: int | Sequence[int] | None = None) -> None:
-        """Start again at ``x0`` (the noise stream restarts from ``seed``, default the config's)."""
+        """Start again at ``x0`` (the noise stream restarts from ``seed``, default the config's; the delay line
+        empties)."""
         self._rng = np.random.default_rng(self.cfg.seed if seed is None else seed)
         self.x = np.asarray(x0, dtype=float).copy()
         self.t = 0.0
         self.path = self.x[None, :3].copy()  # positions at every substep of the last sample
+        self._pending: deque[np.ndarray] = deque()  # commands not yet applied (input delay)
+        self.u_applied = np.zeros(self.model.nu)
+
+    def _delayed(self, u: np.ndarray) -> np.ndarray:
+        """The command to apply now: the one given ``input_delay`` samples ago (the first one until then)."""
+        k = self.cfg.input_delay
+        if k == 0:
+            return u
+        if not self._pending:  # the first command stands in for the ones before the episode
+            self._pending.extend(u.copy() for _ in range(k))
+        self._pending.append(u.copy())
+        return self._pending.popleft()
 
     def step(self, u: np.ndarray) -> np.ndarray:
-        """Apply u (Hz^2; clipped to [0, u_max], plus noise) for one sample; returns the new state."""
-        u = np.asarray(u, dtype=float)
+        """Apply u (Hz^2; delayed by ``input_delay`` samples, plus noise, clipped to [0, u_max]) for one sample;
+        returns the new state."""
+        u = self._delayed(np.asarray(u, dtype=float))
         if self.cfg.input_noise > 0:
             u = u + self._rng.normal(0.0, self.cfg.input_noise * self.model.u_max, u.shape)
         u = np.clip(u, 0.0, self.model.u_max)
@@ -54,21 +107,14 @@ class Plant:
         self.path = np.vstack([self.x[None, :3], traj[:3].T])
         self.x = traj[:, -1].copy()
         self.t += self.ts
+        self.u_applied = u
         return self.x.copy()
 
 
 def replace_platform(platform: PlatformConfig, cfg: PlantConfig) -> PlatformConfig:
-    """The true vehicle's parameters: the platform scaled by the plant's mismatch factors."""
-    if (cfg.mass_scale, cfg.inertia_scale, cfg.thrust_scale) == (1.0, 1.0, 1.0):
-        return platform
-    return platform.model_copy(
-        update={
-            "mass": platform.mass * cfg.mass_scale,
-            "inertia": tuple(j * cfg.inertia_scale for j in platform.inertia),
-            "thrust_coefficient": platform.thrust_coefficient * cfg.thrust_scale,
-            "torque_coefficient": platform.torque_coefficient * cfg.thrust_scale,
-        }
-    )
+    """The true vehicle's parameters: the platform scaled by the plant's mismatch factors
+    (:meth:`vk.config.PlantConfig.true_platform`)."""
+    return cfg.true_platform(platform)
 
 
 def path_clearance(path: np.ndarray, obstacles: ObstacleSet, r: float) -> float:
