@@ -350,3 +350,33 @@ def test_a_study_report_has_the_curves_and_the_step_time_from_the_bench_record(t
     # a plain evaluation has no study section
     md = write_report(tmp_path / "p", _episodes(), _summary(_episodes()), {}, tmp_path / "x", r=R)["report.md"]
     assert "Against" not in md.read_text() and not (tmp_path / "p" / "rates_vs_horizon.png").exists()
+
+
+def test_model_error_table_reports_tracking_errors_and_the_strict_abort():
+    import numpy as np
+    import pandas as pd
+
+    from vk.service.eval_report import _model_error_blocks, model_error_table
+
+    nan = float("nan")
+    ep = pd.DataFrame({
+        "variant": ["robust", "robust", "robust", "kernel"],
+        "plant": ["mismatch"] * 3 + ["nominal"],
+        "collision": [False, False, False, True],
+        "min_clearance_m": [0.03, 0.05, 0.04, -0.01],
+        "tracking_error_max_m": [0.01, nan, 0.03, nan],
+        "aborts": [1, 0, 1, 0],
+        "aborts_at_rest": [1, 0, 0, 0],
+        "abort_replans": [1, 0, 0, 0],
+        "abort_replan_failures": [0, 0, 1, 0],
+        "abort_deviation_max_m": [0.02, nan, 0.06, nan],
+    })  # fmt: skip
+    t = model_error_table(ep).set_index("variant")
+    assert t.loc["robust", "tracked_episodes"] == 2 and t.loc["robust", "tracking_error_max_m"] == 0.03
+    assert t.loc["robust", "tracking_error_p50_m"] == pytest.approx(0.02)
+    assert (t.loc["robust", "aborts"], t.loc["robust", "aborts_at_rest"]) == (2, 0 + 1)
+    assert (t.loc["robust", "abort_replans"], t.loc["robust", "abort_replan_failures"]) == (1, 1)
+    assert t.loc["robust", "abort_deviation_max_m"] == 0.06
+    assert t.loc["kernel", "collisions"] == 1 and np.isnan(t.loc["kernel", "tracking_error_max_m"])
+    assert _model_error_blocks(ep)[0][0] == "h2"
+    assert _model_error_blocks(ep.assign(plant="nominal")) == []  # only where a plant differs from the model

@@ -1,4 +1,4 @@
-"""``vk kernel predict | info | export | falsesafe`` (use or check a trained kernel) and ``vk train`` (a sweep)."""
+"""``vk kernel predict | info | export | falsesafe | uncertain`` (use or check a trained kernel) and ``vk train``."""
 
 from __future__ import annotations
 
@@ -141,6 +141,30 @@ def _cmd_kernel_falsesafe(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_kernel_uncertain(args: argparse.Namespace) -> int:
+    from vk.config import ConfigError
+    from vk.service.uncertain import summary_table, uncertain_margin
+
+    if args.out is not None:
+        _check_free_output(args.out, "--out", "file")
+    if not 0 <= args.alpha < 1:
+        raise UsageError(f"--alpha: must be in [0, 1), got {args.alpha:g}")
+    try:
+        summary = uncertain_margin(
+            args.plant, args.vboc, args.problems, args.seed, args.alpha, args.out,
+            progress=None if args.json else print,
+        )  # fmt: skip
+    except ConfigError as exc:
+        raise UsageError(f"--plant / --vboc: {exc}") from None
+    except ValueError as exc:
+        raise UsageError(f"--plant: {exc}") from None
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        print(summary_table(summary), end="")
+    return 0
+
+
 def add_parser(sub, which: tuple[str, ...] = ("train", "kernel")) -> None:
     """The group's commands, those of ``which`` (in ``vk --help``, train and kernel are not side by side)."""
     if "train" in which:
@@ -162,7 +186,7 @@ def _add_train(sub) -> None:
 
 
 def _add_kernel(sub) -> None:
-    kn = sub.add_parser("kernel", help="use or check a trained kernel: predict, info, export, falsesafe")
+    kn = sub.add_parser("kernel", help="use or check a trained kernel: predict, info, export, falsesafe, uncertain")
     ksub = kn.add_subparsers(dest="kernel", required=True, metavar="WHAT")
     kp = command(ksub, "predict", _cmd_kernel_predict, "add a phi column to a Parquet file with the 15 input columns")
     kp.add_argument("--input", required=True, metavar="FILE",
@@ -214,3 +238,17 @@ def _add_kernel(sub) -> None:
     address_option(kf)
     workers_option(kf)
     json_option(kf)
+    ku = command(ksub, "uncertain", _cmd_kernel_uncertain,
+                 "VBOC labels for the nominal model and every vertex of a plant's mismatch on sampled problems: "
+                 "kappa = uncertain / nominal label and the kernel margin alpha_u it implies")  # fmt: skip
+    ku.add_argument(
+        "--plant", default="mismatch", help="the uncertain set: a plant preset, file or spec (default: mismatch)"
+    )
+    ku.add_argument(
+        "--vboc", default="paper", help=_presets("vboc", "paper") + ": the OCP and its problem distribution"
+    )
+    ku.add_argument("--problems", type=_count, default=200, metavar="N", help="problems to sample (default: 200)")
+    ku.add_argument("--seed", type=int, default=0, help="problem i is drawn from default_rng([seed, i]) (default: 0)")
+    ku.add_argument("--alpha", type=float, default=0.05, help="the nominal kernel's calibration margin (default: 0.05)")
+    ku.add_argument("--out", metavar="FILE", help="write the per-problem table (Parquet; never overwritten)")
+    json_option(ku)

@@ -601,6 +601,69 @@ def _claims_blocks(out: Path, episodes: pd.DataFrame, files: dict) -> list[tuple
     ]
 
 
+def model_error_table(episodes: pd.DataFrame) -> pd.DataFrame:
+    """Per variant: its plant, episodes, collisions, min clearance, the tracking error (per episode the largest
+    distance from the vehicle to the stored or abort plan it was flying: median, p95 and max over the episodes
+    that flew one), aborts (at rest within the horizon) and the strict abort's re-plans.  The measurement that
+    sizes a tube's ``position_error`` (:class:`vk.config.TubeConfig`)."""
+    rows = []
+    for v in _variants(episodes):
+        g = episodes[episodes["variant"] == v]
+        t = pd.to_numeric(g.get("tracking_error_max_m", pd.Series(dtype=float)), errors="coerce").dropna()
+
+        def col(name: str, g=g) -> pd.Series:
+            return pd.to_numeric(g[name], errors="coerce") if name in g else pd.Series(0, index=g.index)
+
+        rows.append({
+            "variant": v,
+            "plant": ", ".join(sorted(set(map(str, g["plant"])))) if "plant" in g else "",
+            "n": len(g),
+            "collisions": int(g["collision"].sum()),
+            "min_clearance_m": float(g["min_clearance_m"].min()),
+            "tracked_episodes": len(t),
+            "tracking_error_p50_m": float(t.median()) if len(t) else float("nan"),
+            "tracking_error_p95_m": float(t.quantile(0.95)) if len(t) else float("nan"),
+            "tracking_error_max_m": float(t.max()) if len(t) else float("nan"),
+            "aborts": int(col("aborts").sum()),
+            "aborts_at_rest": int(col("aborts_at_rest").sum()),
+            "abort_replans": int(col("abort_replans").sum()),
+            "abort_replan_failures": int(col("abort_replan_failures").sum()),
+            "abort_deviation_max_m": float(col("abort_deviation_max_m").max()) if "abort_deviation_max_m" in g
+            else float("nan"),
+        })  # fmt: skip
+    return pd.DataFrame(rows)
+
+
+def _model_error_blocks(episodes: pd.DataFrame) -> list[tuple]:
+    """The model-error section: shown when a variant flew a plant other than the nominal one."""
+    if "plant" not in episodes or set(map(str, episodes["plant"])) <= {"nominal"}:
+        return []
+    table = model_error_table(episodes)
+    head = ["variant", "plant", "n", "collisions", "min clearance [m]", "episodes that flew a stored / abort plan",
+            "tracking error p50 / p95 / max [m]", "aborts (at rest)", "abort re-plans (failed)",
+            "abort start deviation max [m]"]  # fmt: skip
+    rows = [
+        [r.variant, r.plant, r.n, r.collisions, _num(r.min_clearance_m), r.tracked_episodes,
+         f"{_num(r.tracking_error_p50_m)} / {_num(r.tracking_error_p95_m)} / {_num(r.tracking_error_max_m)}",
+         f"{r.aborts} ({r.aborts_at_rest})", f"{r.abort_replans} ({r.abort_replan_failures})",
+         _num(r.abort_deviation_max_m)]
+        for r in table.itertuples()
+    ]  # fmt: skip
+    return [
+        ("h2", "Model error: tracking the stored and abort plans"),
+        (
+            "p",
+            "Tracking error: per episode, the largest distance between the vehicle and the state of the stored or "
+            "abort plan it was flying (backup, abort, hold); the bound a tube's position_error must cover "
+            "(experiments/mpc/robust.yaml). Aborts at rest: the vehicle was below the rest speed when the abort "
+            "horizon ended (the strict abort). Abort start deviation: the vehicle's distance from the state the "
+            "abort plan was solved from, when the abort began (re-planned from the actual state with "
+            "abort.replan).",
+        ),
+        ("table", head, rows),
+    ]
+
+
 def _robustness_blocks(out: Path, episodes: pd.DataFrame, files: dict) -> list[tuple]:
     """The mismatch-sweep section of an evaluation with more than one plant (:mod:`vk.service.robustness`):
     the largest safe level per variant and axis, the sweep table, ``robustness_vs_level.png`` and
@@ -750,6 +813,7 @@ def write_report(
     blocks += _study_blocks(out, episodes, summary, bench, files)
     blocks += _claims_blocks(out, episodes, files)
     blocks += _robustness_blocks(out, episodes, files)
+    blocks += _model_error_blocks(episodes)
     blocks += [("h2", "Clearance, solve times, time to goal")]
 
     def stat(v: str, key: str, q: str | None = None, fmt: str = ".3f") -> str:
