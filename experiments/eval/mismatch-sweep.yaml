@@ -1,7 +1,7 @@
 # The mismatch sweep (issue 22): how far the simulated vehicle may stray from the controller's model before a
-# controller collides. The mismatch study's families (mismatch.yaml, same seed) with 10 layouts each, two
-# variants -- the robust MPC (experiments/mpc/robust.yaml) and the kernel MPC with the feedback backup
-# (paper-feedback) -- each flown at every plant below on the same layouts. Each plant changes one axis alone
+# controller collides. The mismatch study's families (mismatch.yaml, same seed) with 10 layouts each, the
+# robust MPC (experiments/mpc/robust.yaml) and the paper's kernel MPC, each flown at every plant below on the
+# same layouts. Each plant changes one axis alone
 # against the nominal vehicle (inline specs <field>=<value>, vk.config.load.plant_from_spec): mass, inertia,
 # rotor thrust coefficient (scales), input delay (samples of 20 ms), a constant wind along x (N, world frame),
 # input noise (std, fraction of u_max); plus nominal and the combined mismatch preset. The report's mismatch
@@ -15,7 +15,7 @@ families:
   - {family: ceiling, count: 10}
 variants:
   - {name: robust, terminal: kernel, abort: true, mpc: robust}
-  - {name: kernel, terminal: kernel, abort: true, mpc: paper-feedback}
+  - {name: kernel, terminal: kernel, abort: true, mpc: paper}
 plants:
   - nominal
   - mismatch
