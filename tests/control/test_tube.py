@@ -197,3 +197,17 @@ def test_robust_preset_flies_the_paper_scene_under_mismatch_without_collision():
     assert row["outcome"] != "collision" and row["min_clearance_m"] > 0
     assert row["plant"] == "mismatch" and len(steps) >= 150
     assert "tracking_error" in steps
+
+
+@pytest.mark.parametrize("plant", ["nominal", "mismatch"])
+def test_the_paper_flight_with_the_robust_preset_reaches_its_target(tmp_path, plant):
+    """The paper's 5 s flight (no guidance) with the robust preset: at the target, without collision, keeping
+    more clearance than the tube's growth leaves the paper's scheme on the same plant."""
+    from vk.config import load_plant
+    from vk.service.flight import run_flight
+
+    scene = load_scenario("paper")
+    robust = run_flight(scene, load_mpc("robust"), load_plant(plant), tmp_path / "robust", progress=False)
+    assert robust["reached_target"] and robust["collisions"] == 0 and robust["min_clearance_m"] > 0
+    paper = run_flight(scene, load_mpc("paper"), load_plant(plant), tmp_path / "paper", progress=False)
+    assert robust["min_clearance_m"] > paper["min_clearance_m"]
