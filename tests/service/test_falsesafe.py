@@ -123,6 +123,19 @@ def test_the_sample_holds_only_kernel_viable_nominal_steps_and_is_seeded(kernel)
     assert len(with_abort) > len(every) and set(with_abort["mode"]) == {"nominal", "abort"}
 
 
+def test_the_boundary_sample_takes_the_states_nearest_the_kernels_boundary(kernel):
+    rng = np.random.default_rng(2)
+    frames = [steps_frame(rng, 60, f"e{i}") for i in range(3)]
+    every = sample_visited(frames, kernel, 0.05, 1000, seed=0)
+    near = sample_visited(frames, kernel, 0.05, 10, seed=0, strategy="boundary")
+    rel = (every["margin"] / every["phi"]).sort_values()
+    assert len(near) == 10 and (near["margin"] >= 0).all()
+    assert sorted(near["margin"] / near["phi"]) == pytest.approx(list(rel.iloc[:10]))
+    assert (near["margin"] / near["phi"]).max() <= (every["margin"] / every["phi"]).median()
+    with pytest.raises(ValueError, match="strategy"):
+        sample_visited(frames, kernel, 0.05, 10, seed=0, strategy="worst")
+
+
 def test_wilson_interval_of_known_cases():
     lo, hi = wilson(5, 100)
     assert lo == pytest.approx(0.02154, abs=5e-5) and hi == pytest.approx(0.11175, abs=5e-5)

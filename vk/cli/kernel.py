@@ -101,7 +101,8 @@ def _cmd_kernel_export(args: argparse.Namespace) -> int:
 
 
 #: the check's arguments by their service names (``CheckInputError.argument``), as the user typed them
-_FALSESAFE_ARGS = {"eval_dir": "EVAL_DIR", "samples": "--samples", "models": "--models", "variants": "--variants",
+_FALSESAFE_ARGS = {"eval_dir": "EVAL_DIR", "samples": "--samples", "sample": "--sample", "models": "--models",
+                   "variants": "--variants",
                    "model": "--model", "vboc": "--vboc", "shard_size": "--shard-size"}  # fmt: skip
 
 
@@ -121,6 +122,7 @@ def _cmd_kernel_falsesafe(args: argparse.Namespace) -> int:
             args.out,
             variants=_names(args.variants),
             modes=_names(args.modes),
+            sample=args.sample,
             vboc=args.vboc,
             model=args.model,
             shard_size=args.shard_size,
@@ -229,6 +231,12 @@ def _add_kernel(sub) -> None:
         default="nominal",
         metavar="MODE,MODE",
         help="supervisor modes whose steps are sampled (default: nominal, the MPC's own steps)",
+    )
+    kf.add_argument(
+        "--sample",
+        choices=("uniform", "boundary"),
+        default="uniform",
+        help="which kernel-viable states: drawn uniformly, or the N nearest the kernel's boundary (smallest h / phi)",
     )
     kf.add_argument("--vboc", default="paper", help=_presets("vboc", "paper") + ": the OCP re-solved")
     kf.add_argument("--shard-size", type=_count, default=25, metavar="N", help="states per Ray task (default: 25)")

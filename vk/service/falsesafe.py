@@ -325,8 +325,9 @@ def _report(result: dict, table: pd.DataFrame) -> str:
     return (
         f"# Kernel false-safe check: {result['eval_dir']}\n\n"
         f"Kernel {k['name']} ({k['ref']}), b_max {k['b_max']} m. For each cell (variant, plant) up to "
-        f"{result['samples_per_cell']} visited states with h(x, box) >= 0 (modes {', '.join(result['modes'])}; seed "
-        f"{result['seed']}) re-solved by VBOC (M = {o['horizon']}, dt = {o['dt']} s, {o['solver']}) with each model "
+        f"{result['samples_per_cell']} visited states with h(x, box) >= 0 (modes {', '.join(result['modes'])}; "
+        f"{result.get('sample', 'uniform')} sample, seed {result['seed']}) re-solved by VBOC (M = {o['horizon']}, "
+        f"dt = {o['dt']} s, {o['solver']}) with each model "
         f"({', '.join(result['models'])}). False-safe: VBOC finds the state not viable (gamma* < ||nu|| and no "
         f"trajectory from it comes to rest in the eroded box). Rate over the states VBOC decided, 95 % Wilson "
         f"interval; failed (solver) and outside (position outside its box) are not counted in the rate; the worst "
@@ -347,6 +348,7 @@ def check_evaluation(
     *,
     variants: Sequence[str] | None = None,
     modes: Sequence[str] = ("nominal",),
+    sample: str = "uniform",
     vboc: str | VbocOcpConfig = "paper",
     model: str | None = None,
     confirm: bool = True,
@@ -359,7 +361,9 @@ def check_evaluation(
     (also ``<out>/falsesafe.json``).  See the module docstring.
 
     ``models``: ``nominal`` and plant presets or files; ``variants``: the cells to check (default: all);
-    ``modes``: the supervisor modes whose steps count (default ``nominal``); ``vboc``: a VBOC preset or file
+    ``modes``: the supervisor modes whose steps count (default ``nominal``); ``sample``: ``uniform`` or
+    ``boundary`` (the states nearest the kernel's boundary, :func:`vk.viability.certify.sample_visited`);
+    ``vboc``: a VBOC preset or file
     (its ``ocp``) or an OCP config; ``model``: the kernel, when not the evaluation's; ``confirm``: look for a
     witness before calling a state not viable (:func:`vk.viability.certify.viability_gap`).
     """
@@ -371,6 +375,8 @@ def check_evaluation(
         raise CheckInputError("samples", f"samples per cell must be >= 1, got {samples_per_cell}")
     if shard_size < 1:
         raise CheckInputError("shard_size", f"shard size must be >= 1, got {shard_size}")
+    if sample not in ("uniform", "boundary"):
+        raise CheckInputError("sample", f"must be uniform or boundary, got {sample!r}")
     cfg, episodes, summary = _read_evaluation(eval_dir)
     model_list = _models(list(models), cfg)
     kernel, kernel_ref = _kernel(cfg, summary, model)
@@ -404,7 +410,8 @@ def check_evaluation(
             frames.append(pd.read_parquet(path).assign(episode_id=eid))
         alpha = _alpha(cfg, variant)
         cell_seed = [seed, zlib.crc32(f"{variant}\0{plant}".encode())]
-        s = sample_visited(frames, kernel, alpha, samples_per_cell, cell_seed, modes=modes, b_max=b_max)
+        s = sample_visited(frames, kernel, alpha, samples_per_cell, cell_seed, modes=modes, b_max=b_max,
+                           strategy=sample)  # fmt: skip
         keep = ["episode_id", "step", *STATE_NAMES, *BOX_COLUMNS, "mode", "margin", "phi", "speed"]
         s2 = s[[c for c in keep if c in s.columns]].copy()
         s2.insert(0, "sample_id", np.arange(len(s2)))
@@ -435,6 +442,7 @@ def check_evaluation(
         "b_max": b_max,
         "confirm": confirm,
         "shard_size": shard_size,
+        **({"sample": sample} if sample != "uniform" else {}),
     }
     config_hash = json_digest(content)
     out = Path(out) if out is not None else eval_dir / "falsesafe"
@@ -545,6 +553,7 @@ def check_evaluation(
         "samples_per_cell": samples_per_cell,
         "seed": seed,
         "modes": list(modes),
+        "sample": sample,
         "cells": table.astype(object).where(table.notna(), None).to_dict(orient="records"),  # NaN: null
         "states": len(rows),
         "run": {

@@ -183,8 +183,12 @@ def sample_visited(
     *,
     modes: Sequence[str] | None = ("nominal",),
     b_max: float | None = None,
+    strategy: str = "uniform",
 ) -> pd.DataFrame:
-    """Up to ``n`` visited states where the kernel said viable, drawn uniformly without replacement.
+    """Up to ``n`` visited states where the kernel said viable, drawn uniformly without replacement
+    (``strategy="uniform"``), or the ``n`` nearest the kernel's boundary (``"boundary"``: the smallest relative
+    margin h / phi, i.e. ||nu|| nearest (1 - alpha) phi; ties in table order): the states where a false-safe
+    kernel would show, most of the uniform sample being near hover, far inside.
 
     ``steps``: per-step tables (one episode each, or already concatenated) with the 12 state columns
     (:data:`STATE_NAMES`), the step's box (:data:`BOX_COLUMNS`) and ``mode``.  Eligible: steps with a
@@ -214,9 +218,15 @@ def sample_visited(
     else:
         df = df.assign(margin=np.empty(0), phi=np.empty(0), speed=np.empty(0))
     eligible = len(df)
+    if strategy not in ("uniform", "boundary"):
+        raise ValueError(f"strategy must be 'uniform' or 'boundary', got {strategy!r}")
     if eligible > n:
-        rng = np.random.default_rng(seed)
-        pick = np.sort(rng.choice(eligible, size=n, replace=False))
+        if strategy == "boundary":
+            rel = df["margin"].to_numpy(dtype=float) / np.maximum(df["phi"].to_numpy(dtype=float), 1e-12)
+            pick = np.sort(np.argsort(rel, kind="stable")[:n])
+        else:
+            rng = np.random.default_rng(seed)
+            pick = np.sort(rng.choice(eligible, size=n, replace=False))
         df = df.iloc[pick].reset_index(drop=True)
     df.attrs.update(eligible=eligible, steps=total)
     return df
