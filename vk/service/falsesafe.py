@@ -467,10 +467,10 @@ def check_evaluation(
                    indent=2, default=json_default) + "\n",
     )  # fmt: skip
     shards = []  # (path, cell slug, model, index, the shard's sample rows)
-    for slug, sample in zip(slugs, samples, strict=True):
+    for slug, cell_sample in zip(slugs, samples, strict=True):
         for m in model_list:
-            for i, start in enumerate(range(0, len(sample), shard_size)):
-                rows = sample.iloc[start : start + shard_size]
+            for i, start in enumerate(range(0, len(cell_sample), shard_size)):
+                rows = cell_sample.iloc[start : start + shard_size]
                 path = shard_dir / f"{slug}-{_slug(m.name)}-{i:03d}.parquet"
                 shards.append((path, slug, m, i, rows))
     done = {}
