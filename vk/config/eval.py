@@ -89,6 +89,8 @@ class VariantSpec(Frozen):
     it.  None (default): the MPC config's guidance as it is.
     ``resume``: after an abort has brought the vehicle to rest, the mission resumes from rest
     (``mpc.abort.resume``); None (default): the MPC config's setting.
+    ``input_delay``: the actuator delay (samples) the controller compensates (``mpc.input_delay``,
+    :mod:`vk.control.delay`); None (default): the MPC config's.
     """
 
     name: Name
@@ -101,6 +103,7 @@ class VariantSpec(Frozen):
     position_weight: PosReal = 1.0
     speed: Annotated[float | None, Field(strict=True, gt=0, le=SPEED_MAX, allow_inf_nan=False)] = None
     resume: bool | None = None
+    input_delay: Annotated[int | None, Field(strict=True, ge=0, le=10)] = None
 
 
 def plant_label(plant: str) -> str:

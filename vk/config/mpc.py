@@ -242,6 +242,9 @@ class MpcConfig(Frozen):
     instead of its own, as a vehicle would, and is counted (:mod:`vk.control.realtime`); off by
     default (the simulation waits for every solve).
     ``tube``: constraint tightening against model error (:class:`TubeConfig`; off by default).
+    ``input_delay``: samples by which the vehicle's actuators apply each command late, compensated: the controller
+    plans from the state predicted that far ahead with its model and the inputs already sent
+    (:mod:`vk.control.delay`); 0 (default, the paper): none.
     """
 
     name: str = "paper"
@@ -260,3 +263,4 @@ class MpcConfig(Frozen):
     guidance: GuidanceConfig = GuidanceConfig()
     realtime: bool = False
     tube: TubeConfig = TubeConfig()
+    input_delay: Annotated[int, Field(strict=True, ge=0, le=10)] = 0

@@ -112,7 +112,7 @@ def _hash_exclude(cfg: EvalConfig) -> set[str]:
 
 #: Variant fields added after evaluations were first stored, at their defaults: left out of the config's content
 #: (hash, stored-config check) so that an evaluation without them keeps its folder.
-_NEW_VARIANT_DEFAULTS = {"sensing": None, "position_weight": 1.0, "speed": None, "resume": None}
+_NEW_VARIANT_DEFAULTS = {"sensing": None, "position_weight": 1.0, "speed": None, "resume": None, "input_delay": None}
 
 
 def _without_new_defaults(content: dict) -> dict:
@@ -211,6 +211,8 @@ class EpisodeRunner:
                 q = tuple(w * variant.position_weight if i < 3 else w for i, w in enumerate(cfg.q))
                 cfg = cfg.model_copy(update={"q": q})
             abort = {"enabled": variant.abort} | ({"resume": variant.resume} if variant.resume is not None else {})
+            if variant.input_delay is not None:
+                cfg = cfg.model_copy(update={"input_delay": variant.input_delay})
             self._mpc_cfgs[variant.name] = cfg.model_copy(update={"abort": cfg.abort.model_copy(update=abort)})
         return self._mpc_cfgs[variant.name]
 
@@ -310,6 +312,7 @@ class EpisodeRunner:
         """One episode: (episodes-table row, per-step table)."""
         from vk.control.guidance import RouteGuidance, route_budget
         from vk.control.realtime import Realtime
+        from vk.service.flight import compensated
         from vk.simulation.loop import StepRecord, fly
         from vk.simulation.sensing import Sensor
 
@@ -346,7 +349,8 @@ class EpisodeRunner:
                 r = self.cfg.platform.safety_radius
                 # the records go out step by step: an episode that raises keeps the steps it flew
                 on_step = lambda k, rec: records.append(rec)  # noqa: E731
-                ctrl = Realtime(sup, sup.mpc.cfg.ts) if sup.mpc.cfg.realtime else sup  # late steps: the stored plan
+                ctrl = compensated(sup, sup.mpc)  # a declared input delay (mpc.input_delay)
+                ctrl = Realtime(ctrl, sup.mpc.cfg.ts) if sup.mpc.cfg.realtime else ctrl  # late steps: the stored plan
                 grown = None
                 if guidance is not None:  # a longer replanned route extends the episode ("slower", not "stuck")
                     ts, g = sup.mpc.cfg.ts, guidance

@@ -49,6 +49,7 @@ from vk.simulation.metrics import DEFAULT_SUCCESS, at_goal, deadline_metrics, de
 __all__ = [
     "FLIGHT_FILES",
     "build_controller",
+    "compensated",
     "guidance_columns",
     "guidance_summary",
     "plan_layout_route",
@@ -157,6 +158,7 @@ def build_controller(
 ):
     """(controller, kernel or None): the MPC for the scenario's target inside the abort supervisor,
     inside :class:`~vk.control.guidance.RouteGuidance` when ``cfg.guidance.kind`` is ``route``, inside
+    :class:`~vk.control.delay.DelayCompensation` when ``cfg.input_delay``, inside
     :class:`~vk.control.realtime.Realtime` when ``cfg.realtime``.
 
     ``wrap_mpc(mpc)``, when given, returns what the supervisor gets instead of the MPC (an object
@@ -171,9 +173,21 @@ def build_controller(
     controller = SafeAbort(mpc if wrap_mpc is None else wrap_mpc(mpc), cfg.abort)
     if cfg.guidance.kind == "route":
         controller = RouteGuidance(controller, cfg.guidance, np.array(scenario.target), scenario.platform.safety_radius)
+    controller = compensated(controller, mpc)
     if cfg.realtime:
         controller = Realtime(controller, cfg.ts)
     return controller, kernel
+
+
+def compensated(controller, mpc: MpcController):
+    """``controller`` inside :class:`~vk.control.delay.DelayCompensation` when the MPC's config declares an
+    ``input_delay``; itself otherwise."""
+    d = mpc.cfg.input_delay
+    if not d:
+        return controller
+    from vk.control.delay import DelayCompensation
+
+    return DelayCompensation(controller, mpc.problem.model, mpc.cfg.ts, d, mpc.cfg.substeps)
 
 
 def _stats(ms: np.ndarray) -> dict:
