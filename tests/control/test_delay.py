@@ -49,3 +49,16 @@ def test_compensation_keeps_the_paper_flight_on_a_two_sample_delay(tmp_path, sce
                        progress=False)  # fmt: skip
     assert aware["reached_target"] and aware["collisions"] == 0 and aware["min_clearance_m"] > 0
     assert aware["final_position_error_m"] < blind["final_position_error_m"] or blind["collisions"] > 0
+
+
+def test_an_evaluation_variant_declares_the_delay_its_controller_compensates():
+    from vk.config import load_eval
+    from vk.service.evaluate import EpisodeRunner, config_content, eval_cells
+
+    cfg = load_eval("delay")
+    runner = EpisodeRunner(cfg)
+    by_name = {v.name: v for v, _ in eval_cells(cfg)}
+    assert runner.mpc_config(by_name["robust-aware-d2"]).input_delay == 2
+    assert runner.mpc_config(by_name["robust-blind-d2"]).input_delay == 0
+    # a variant without the field keeps the content (and hash) it had before the field existed
+    assert all("input_delay" not in v for v in config_content(load_eval("mismatch"))["variants"])
