@@ -29,7 +29,7 @@ def test_without_horizons_the_config_hash_is_unchanged(tmp_path):
     for field in ("horizons", "sensing_ranges", "speeds", "oracle", "stop_settled", "plants"):
         content.pop(field)
     for v in content["variants"]:
-        for field in ("sensing", "position_weight", "speed", "resume"):
+        for field in ("sensing", "position_weight", "speed", "resume", "input_delay"):
             v.pop(field)
     old = json_digest({"config": content, "layouts": [lay.model_dump(mode="json") for lay in layouts]})
     assert eval_hash(cfg, layouts) == old
