@@ -12,7 +12,7 @@ from pydantic import Field
 from vk.config.base import Frozen, PosReal, Real
 from vk.config.platform import PlatformConfig
 
-__all__ = ["MISMATCH_FIELDS", "PlantConfig"]
+__all__ = ["MISMATCH_FIELDS", "MODEL_FIELDS", "PlantConfig"]
 
 
 class PlantConfig(Frozen):
@@ -50,7 +50,7 @@ class PlantConfig(Frozen):
     def true_platform(self, platform: PlatformConfig) -> PlatformConfig:
         """The true vehicle's parameters: ``platform`` scaled by this plant's mass, inertia and rotor factors
         (thrust and drag torque coefficients together); ``platform`` itself when none differs from 1."""
-        if (self.mass_scale, self.inertia_scale, self.thrust_scale) == (1.0, 1.0, 1.0):
+        if all(getattr(self, f) == 1.0 for f in MODEL_FIELDS):
             return platform
         return platform.model_copy(
             update={
@@ -62,6 +62,8 @@ class PlantConfig(Frozen):
         )
 
 
+#: The plant's factors on the model's own parameters (:meth:`PlantConfig.true_platform`; a VBOC model has them).
+MODEL_FIELDS = ("mass_scale", "inertia_scale", "thrust_scale")
+
 #: The fields that make a plant differ from the nominal vehicle (the axes of a mismatch sweep).
-MISMATCH_FIELDS = ("mass_scale", "inertia_scale", "thrust_scale", "input_delay", "wind_x", "wind_y", "wind_z",
-                   "input_noise")  # fmt: skip
+MISMATCH_FIELDS = (*MODEL_FIELDS, "input_delay", "wind_x", "wind_y", "wind_z", "input_noise")

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from vk.viability.kernel import Kernel
+from vk.viability.kernel import Kernel, kernel_b_max, kernel_inputs
 
 __all__ = ["KERNEL_KINDS", "KernelTerminal", "RecedingConstraint", "SoftTerminal", "kernel_inputs", "uses_kernel"]
 
@@ -38,17 +38,6 @@ KERNEL_KINDS = frozenset({"kernel", "soft", "receding"})
 def uses_kernel(kind: str) -> bool:
     """Whether ``terminal.kind`` ``kind`` needs a kernel (kernel, soft, receding)."""
     return kind in KERNEL_KINDS
-
-
-def kernel_inputs(x: np.ndarray, lo: np.ndarray, hi: np.ndarray, b_max: float, eps: float = 0.0) -> np.ndarray:
-    """The kernel's 15 inputs [eta, d, b] at state x in the box [lo, hi] (eps: smooth norm)."""
-    nu = x[6:12]
-    s = np.sqrt(nu @ nu + eps * eps)
-    d = nu / s if s > 0 else np.zeros(6)
-    b = np.empty(6)
-    b[0::2] = np.maximum(lo - x[0:3], -b_max)
-    b[1::2] = np.minimum(hi - x[0:3], b_max)
-    return np.concatenate([x[3:6], d, b])
 
 
 @dataclass(frozen=True, eq=False)
@@ -63,8 +52,7 @@ class KernelTerminal:
     @classmethod
     def from_kernel(cls, kernel: Kernel, alpha: float, eps: float) -> KernelTerminal:
         """The kernel's own sampling range b_max (from its dataset record) bounds the face distances."""
-        b_max = float((kernel.meta.get("dataset") or {}).get("b_max", 2.0))
-        return cls(kernel, alpha, eps, b_max)
+        return cls(kernel, alpha, eps, kernel_b_max(kernel))
 
     def value_and_grad(self, x: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[float, np.ndarray]:
         """h and dh/dx (12,) at x with the smooth norm (the solver's linearisation)."""

@@ -25,6 +25,7 @@ import numpy as np
 
 __all__ = [
     "NX",
+    "STATE_COLUMNS",
     "RigidBodyModel",
     "discretize",
     "euler_rate_matrix",
@@ -33,6 +34,11 @@ __all__ = [
 ]
 
 NX = 12
+
+#: Names of the 12 state components in tables (trajectories, episodes): x = [p, eta, v, omega].
+STATE_COLUMNS = [
+    "p_x", "p_y", "p_z", "eta_phi", "eta_theta", "eta_psi", "v_x", "v_y", "v_z", "omega_x", "omega_y", "omega_z",
+]  # fmt: skip
 
 _NP = SimpleNamespace(sin=np.sin, cos=np.cos, tan=np.tan, mat=lambda rows: np.array(rows, dtype=float))
 _CA = SimpleNamespace(sin=ca.sin, cos=ca.cos, tan=ca.tan, mat=lambda rows: ca.vertcat(*[ca.horzcat(*r) for r in rows]))

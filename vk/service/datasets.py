@@ -31,6 +31,7 @@ __all__ = [
     "dataset_dir",
     "load_dataset",
     "read_manifest",
+    "read_table",
     "shard_ranges",
     "solve_shard",
     "verify_shard",
@@ -132,14 +133,21 @@ def solve_shard(solver: VbocSolver, cfg: VbocDatasetConfig, index: int, out_dir:
     return _shard_entry(index, path, table, seconds)
 
 
-def verify_shard(cfg: VbocDatasetConfig, index: int, out_dir: Path) -> dict | None:
-    """The manifest entry of an existing complete shard, or None if missing or corrupt."""
-    path = out_dir / shard_name(index)
+def read_table(path: Path) -> pa.Table | None:
+    """The Parquet table at ``path``, or None when it is missing or unreadable (a shard to solve again)."""
     if not path.is_file():
         return None
     try:
-        table = pq.read_table(path)
+        return pq.read_table(path)
     except (OSError, pa.ArrowException):
+        return None
+
+
+def verify_shard(cfg: VbocDatasetConfig, index: int, out_dir: Path) -> dict | None:
+    """The manifest entry of an existing complete shard, or None if missing or corrupt."""
+    path = out_dir / shard_name(index)
+    table = read_table(path)
+    if table is None:
         return None
     ids = shard_ranges(cfg)[index]
     meta = table.schema.metadata or {}

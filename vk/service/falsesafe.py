@@ -42,7 +42,7 @@ import ray
 
 from vk.config import ConfigError, EvalConfig, PlatformConfig, VbocOcpConfig, load_plant, load_vboc
 from vk.files import atomic_path, atomic_write_text, json_default, sha256_file
-from vk.service.datasets import json_digest
+from vk.service.datasets import json_digest, read_table
 from vk.service.generate import _fmt_eta
 from vk.simulation.metrics import wilson
 from vk.simulation.plant import replace_platform
@@ -216,11 +216,8 @@ def _alpha(cfg: EvalConfig, variant: str) -> float:
 
 
 def _shard_ok(path: Path, config_hash: str, ids: list[int]) -> pd.DataFrame | None:
-    if not path.is_file():
-        return None
-    try:
-        table = pq.read_table(path)
-    except (OSError, pa.ArrowException):
+    table = read_table(path)
+    if table is None:
         return None
     meta = table.schema.metadata or {}
     if meta.get(b"config_hash") != config_hash.encode() or table.column("sample_id").to_pylist() != ids:

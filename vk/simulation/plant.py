@@ -26,15 +26,10 @@ import numpy as np
 
 from vk.config import PlantConfig, PlatformConfig
 from vk.geometry.boxes import ObstacleSet
-from vk.model.dynamics import RigidBodyModel, discretize
+from vk.model.dynamics import STATE_COLUMNS, RigidBodyModel, discretize
 from vk.model.hexarotor import hexarotor_model
 
 __all__ = ["STATE_COLUMNS", "Plant", "WindyModel", "path_clearance", "replace_platform"]
-
-#: Names of the 12 state components in tables (trajectories, episodes): x = [p, eta, v, omega].
-STATE_COLUMNS = [
-    "p_x", "p_y", "p_z", "eta_phi", "eta_theta", "eta_psi", "v_x", "v_y", "v_z", "omega_x", "omega_y", "omega_z",
-]  # fmt: skip
 
 
 @dataclass(frozen=True, eq=False)

@@ -2,7 +2,7 @@
 
 For a state x = [p, eta, nu] (12) in a box [lo, hi] the kernel is asked about (eta, d, b) with
 d = nu / ||nu|| and b = [lo - p, hi - p] per axis, faces farther than the kernel's sampling range
-b_max clipped to it: the inputs of :func:`vk.control.terminal.kernel_inputs` (a smaller box is a
+b_max clipped to it: the inputs of :func:`vk.viability.kernel.kernel_inputs` (a smaller box is a
 subset, so the clipped problem is the one the kernel answered, and viable there is viable in the
 box).  :func:`state_problem` builds that VBOC problem and :func:`viability_gap` solves it with a
 :class:`vk.viability.vboc.VbocSolver` of the nominal platform or of a mismatched one (the true
@@ -32,7 +32,8 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from vk.viability.kernel import Kernel
+from vk.model.dynamics import STATE_COLUMNS
+from vk.viability.kernel import Kernel, kernel_b_max, kernel_inputs
 from vk.viability.vboc import VbocProblem, VbocSolver
 
 __all__ = [
@@ -51,29 +52,16 @@ __all__ = [
 VERDICTS = ("viable", "not_viable", "failed", "outside")
 
 #: the 12 state columns of a per-step table (the names of ``vk.simulation.plant.STATE_COLUMNS``)
-STATE_NAMES = [
-    "p_x", "p_y", "p_z", "eta_phi", "eta_theta", "eta_psi", "v_x", "v_y", "v_z", "omega_x", "omega_y", "omega_z",
-]  # fmt: skip
+STATE_NAMES = STATE_COLUMNS
 #: the step's box: lo then hi, per axis x, y, z
 BOX_COLUMNS = [f"box_lo_{a}" for a in "xyz"] + [f"box_hi_{a}" for a in "xyz"]
 
 _AT_REST = np.array([1.0, 0, 0, 0, 0, 0])  # the direction a state at rest is posed along
 
 
-def kernel_b_max(kernel: Kernel) -> float:
-    """The kernel's sampling range b_max (its dataset record; 2 m when it has none), as the MPC clips to it."""
-    return float((kernel.meta.get("dataset") or {}).get("b_max", 2.0))
-
-
 def _inputs(X: np.ndarray, lo: np.ndarray, hi: np.ndarray, b_max: float) -> tuple[np.ndarray, np.ndarray]:
-    """(kernel inputs (n, 15), ||nu|| (n,)) of states (n, 12) in boxes (n, 3): ``kernel_inputs`` row by row."""
-    nu = X[:, 6:12]
-    speed = np.linalg.norm(nu, axis=1)
-    d = np.divide(nu, speed[:, None], out=np.zeros_like(nu), where=speed[:, None] > 0)
-    b = np.empty((len(X), 6))
-    b[:, 0::2] = np.maximum(lo - X[:, 0:3], -b_max)
-    b[:, 1::2] = np.minimum(hi - X[:, 0:3], b_max)
-    return np.concatenate([X[:, 3:6], d, b], axis=1), speed
+    """(kernel inputs (n, 15), ||nu|| (n,)) of states (n, 12) in boxes (n, 3)."""
+    return kernel_inputs(X, lo, hi, b_max), np.linalg.norm(X[:, 6:12], axis=1)
 
 
 def kernel_margins(

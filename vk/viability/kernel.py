@@ -52,6 +52,8 @@ __all__ = [
     "KernelFormatError",
     "activation_casadi",
     "feature_params",
+    "kernel_b_max",
+    "kernel_inputs",
     "n_features",
     "physics_features",
 ]
@@ -158,3 +160,30 @@ class Kernel(NetworkMixin, CasadiTwinMixin, StorageMixin):
             "dt": self.dt,
             **self.meta,
         }
+
+
+def kernel_b_max(kernel) -> float:
+    """The kernel's sampling range b_max (its dataset record; 2 m when it has none): the face distances its inputs
+    are clipped to."""
+    return float((kernel.meta.get("dataset") or {}).get("b_max", 2.0))
+
+
+def kernel_inputs(x: np.ndarray, lo: np.ndarray, hi: np.ndarray, b_max: float, eps: float = 0.0) -> np.ndarray:
+    """The kernel's 15 inputs [eta, d, b] at state x in the box [lo, hi] (eps: smooth norm; d = 0 at rest), the
+    face distances clipped to ``b_max``.  x (12,) with lo, hi (3,), or a batch: x (n, 12) with lo, hi (n, 3)."""
+    x = np.asarray(x, dtype=float)
+    if x.ndim == 1:
+        nu = x[6:12]
+        s = np.sqrt(nu @ nu + eps * eps)
+        d = nu / s if s > 0 else np.zeros(6)
+        b = np.empty(6)
+        b[0::2] = np.maximum(lo - x[0:3], -b_max)
+        b[1::2] = np.minimum(hi - x[0:3], b_max)
+        return np.concatenate([x[3:6], d, b])
+    nu = x[:, 6:12]
+    s = np.sqrt(np.sum(nu * nu, axis=1) + eps * eps)
+    d = np.divide(nu, s[:, None], out=np.zeros_like(nu), where=s[:, None] > 0)
+    b = np.empty((len(x), 6))
+    b[:, 0::2] = np.maximum(lo - x[:, 0:3], -b_max)
+    b[:, 1::2] = np.minimum(hi - x[:, 0:3], b_max)
+    return np.concatenate([x[:, 3:6], d, b], axis=1)

@@ -26,12 +26,10 @@ import numpy as np
 import pandas as pd
 
 from vk.config import PlantConfig, PlatformConfig, VbocOcpConfig, VbocSamplingConfig
+from vk.config.plant import MODEL_FIELDS
 from vk.viability.vboc import VbocSolver, roll_pitch_range, sample_problem
 
 __all__ = ["MODEL_FIELDS", "label_ratios", "model_vertices", "uncertain_alpha", "vertex_name"]
-
-#: the plant's model-parameter factors a VBOC model has (delay, noise and wind are not parameters of it)
-MODEL_FIELDS = ("mass_scale", "inertia_scale", "thrust_scale")
 
 
 def model_vertices(plant: PlantConfig) -> list[PlantConfig]:
