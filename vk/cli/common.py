@@ -9,6 +9,7 @@ from typing import get_args
 import numpy as np
 
 from vk.config.mpc import TerminalKind
+from vk.config.override import OverrideError, override_labelled, parse_value
 
 __all__ = [
     "JSON_HELP",
@@ -91,35 +92,10 @@ def _override(cfg, options: dict[str, tuple[str, object]]):
 def _replace(cfg, changes: list[tuple[str, str, object]]):
     """``cfg`` with ``(option, dotted field path, value)`` applied in order (a later one wins).  A path the
     config lacks, or a value it refuses, is a :class:`UsageError` naming the option."""
-    from pydantic import ValidationError
-
-    if not changes:
-        return cfg
-    data = cfg.model_dump()
-    for option, path, value in changes:
-        *parents, leaf = path.split(".")
-        node = data
-        for depth, key in enumerate([*parents, leaf]):
-            where = ".".join([*parents, leaf][:depth]) or "the config"
-            if isinstance(node, list) and key.isdigit() and int(key) < len(node):
-                key = int(key)
-            elif not isinstance(node, dict):
-                raise UsageError(f"{option}: {where} is a value, not a section (no field {key!r} in it)")
-            elif key not in node:
-                known = ", ".join(sorted(node)) or "none"
-                raise UsageError(f"{option}: no field {key!r} in {where} (fields: {known})")
-            if depth < len(parents):
-                node = node[key]
-        node[key] = value
     try:
-        return type(cfg).model_validate(data)
-    except ValidationError as exc:
-        reasons = []
-        for err in exc.errors():
-            loc = ".".join(str(p) for p in err["loc"])
-            option = next((o for o, path, _ in reversed(changes) if loc == path or loc.startswith(path + ".")), loc)
-            reasons.append(f"{option}: {err['msg'].removeprefix('Value error, ')} (got {err.get('input')!r})")
-        raise UsageError("; ".join(reasons)) from None
+        return override_labelled(cfg, changes)
+    except OverrideError as exc:
+        raise UsageError(str(exc)) from None
 
 
 # --- --set KEY=VALUE: any field of a command's config ------------------------------------------------
@@ -136,13 +112,10 @@ _assignment.__name__ = "KEY=VALUE"
 
 
 def _yaml_value(key: str, text: str):
-    import yaml
-
     try:
-        return yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        reason = str(exc).splitlines()[0]
-        raise UsageError(f"--set {key}: {text!r} is not a YAML value ({reason})") from None
+        return parse_value(f"--set {key}", text)
+    except OverrideError as exc:
+        raise UsageError(str(exc)) from None
 
 
 def _sets(args: argparse.Namespace) -> list[tuple[str, str, object]]:
