@@ -1,11 +1,11 @@
 # Two commands do all set-up on a fresh machine:
 #   make run    the main job on embedded defaults
-#   make test   lint, format check, layer contracts (import-linter) and the test suite
+#   make test   lint, format check, layer contracts (import-linter), the docs site and the test suite
 PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 
-.PHONY: run test test-cluster lint format install clean bench-peer
+.PHONY: run test test-cluster lint docs format install clean bench-peer
 
 $(BIN)/.installed: pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -24,7 +24,12 @@ lint: $(BIN)/.installed
 	$(BIN)/ruff format --check .
 	$(BIN)/lint-imports
 
-test: lint
+# The docs site (mkdocs.yml, docs/): its reference pages are generated from the CLI's parsers and the
+# config models (docs/hooks.py); --strict makes a broken link or a missing reference an error.
+docs: $(BIN)/.installed
+	$(BIN)/mkdocs build --strict --site-dir site
+
+test: lint docs
 	$(BIN)/python -m pytest
 
 test-cluster: $(BIN)/.installed
