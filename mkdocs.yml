@@ -30,17 +30,37 @@ markdown_extensions:
       base_path: ["."]
       check_paths: true
 
+# docs/hooks.py: the CLI and config references (docs/cli.md, docs/config.md) are generated from the
+# argparse parsers and the pydantic models at build time, and the Results nav entry lists every page
+# that `vk docs results` wrote under docs/results/.
+hooks:
+  - docs/hooks.py
+exclude_docs: |
+  hooks.py
+  __pycache__/
+
 plugins:
   - search
   - mkdocstrings:
+      default_handler: python
       handlers:
         python:
           paths: ["."]
           options:
             show_source: false
+            # the docstrings are reStructuredText prose with ``code`` and :class:`roles`, not
+            # sections: parsed as sphinx, without a warning for a parameter they do not document
             docstring_style: sphinx
+            docstring_options:
+              warn_unknown_params: false
             show_root_heading: true
+            show_root_full_path: true
+            show_if_no_docstring: false
+            show_signature_annotations: true
+            separate_signature: true
+            filters: ["!^_"]
             members_order: source
+            heading_level: 3
 
 nav:
   - Home: index.md
