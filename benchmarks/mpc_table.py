@@ -17,8 +17,8 @@ import sys
 
 import numpy as np
 
-from vk.cli.bench import bench_mpc
 from vk.config import load_mpc, load_scenario
+from vk.service.bench import bench_mpc
 from vk.service.models import load_kernel
 
 BACKENDS = {

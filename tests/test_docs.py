@@ -93,10 +93,19 @@ def test_cli_reference_walks_nested_groups_and_renders_defaults_and_choices():
     assert [c.name for c in commands(p)] == ["tool", "tool outer", "tool outer mid", "tool outer mid leaf"]
 
 
-def test_exit_codes_are_read_from_main():
-    codes = {code: names for code, _, names in exit_codes()}
-    assert set(codes) >= {0, 1, 2, 3}
-    assert "ConfigError" in codes[2] and "FileExistsError" in codes[1] and "Unreachable" in codes[3]
+def test_the_exit_codes_are_those_main_returns():
+    from vk import cli
+    from vk.config import ConfigError
+    from vk.service.reach import Unreachable
+
+    codes = {code: kinds for code, _, kinds in exit_codes()}
+    assert set(codes) == {0, 1, 2, 3, 141}
+    assert ConfigError in codes[2] and FileExistsError in codes[1] and Unreachable in codes[3]
+    assert [(c, k) for c, k in cli.ERRORS] == [(c, tuple(codes[c])) for c, _ in cli.ERRORS]
+    # main maps an error to its code by that table
+    page = cli_reference()
+    for code in codes:
+        assert f"| {code} |" in page
 
 
 # --- the config reference ----------------------------------------------------------------------------

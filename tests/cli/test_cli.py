@@ -69,7 +69,7 @@ def test_scene_writes_summary_and_png_and_never_overwrites(tmp_path, capsys):
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
     before = (out / "summary.json").read_text()
     assert main(["scene", "--out", str(out)]) == 1
-    assert "already holds a run" in capsys.readouterr().err
+    assert "is not empty" in capsys.readouterr().err
     assert (out / "summary.json").read_text() == before
 
 

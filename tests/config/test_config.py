@@ -65,7 +65,11 @@ obstacles:
         ("  - {center: [5, 0, 0], size: [1, -1, 1]}", "obstacles.1.size.1", "greater than 0"),
         ("  - {center: [5, 0], size: [1, 1, 1]}", "obstacles.1.center.2", "required"),
         ("  - {centre: [5, 0, 0], size: [1, 1, 1]}", "obstacles.1.centre", "unknown key"),
-        ("  - {center: [0, 0, 0], size: [1, 1, 1]}", "", "start [0.0, 0.0, 0.0] lies inside obstacles[1]"),
+        ("  - {center: [0, 0, 0], size: [1, 1, 1]}", "start", "start [0.0, 0.0, 0.0] lies inside obstacles[1]"),
+        ("  - {center: [1.0e308, 0, 0], size: [1, 1, 1]}", "obstacles.1.center.0", "less than or equal to 10000"),
+        ("  - {center: [5, 0, 0], size: [1, 20000, 1]}", "obstacles.1.size.1", "less than or equal to 10000"),
+        ("start: [0, 0, -1.0e5]", "start.2", "greater than or equal to -10000"),
+        ("box: {half_width: 1.0e6}", "box.half_width", "less than or equal to 10000"),
         ("platform: {mass: 0}", "platform.mass", "greater than 0"),
         ("box: {method: fastest}", "box.method", "'robust' or 'paper'"),
         ("box: {half_width: [1, 2]}", "box.half_width", ""),
@@ -120,3 +124,16 @@ def test_scientific_notation_is_a_number(tmp_path):
     text = "name: p\nextends: alpha-ted6r\nthrust_coefficient: 1.5e-3\ntorque_coefficient: 5e-5\nmass: 3\n"
     cfg = load_platform(write(tmp_path, text))
     assert cfg.torque_coefficient == 5e-5 and cfg.mass == 3.0
+
+
+def test_a_rule_between_eval_fields_is_reported_at_its_field(tmp_path):
+    from vk.config import load_eval
+
+    text = "name: e\nfamilies: [{family: clutter, count: 1}]\nsensing_ranges: [0.5]\n"
+    with pytest.raises(ConfigError) as info:
+        load_eval(write(tmp_path, text))
+    assert "smaller than box.half_width" in fields(info.value)["sensing_ranges"]
+    with pytest.raises(ConfigError) as info:
+        load_eval(write(tmp_path, "name: e\nvariants: [{name: a, terminal: none}, {name: a, terminal: kernel}]\n"))
+    errs = fields(info.value)
+    assert "give layouts" in errs["families"] and "names must be unique" in errs["variants"]

@@ -134,11 +134,12 @@ def test_the_input_weight_reads_r_or_input_weight(tmp_path):
 def test_dataset_config_hashes_are_unchanged():
     from vk.service.datasets import config_hash
 
-    # the hashes of the presets before the config module became a package (issue 14), with IPOPT
+    # the pinned hashes of the presets with the IPOPT VBOC solver: a dataset's identity, which the layout of the
+    # config code must not change
     ipopt = {"solver": "ipopt"}
     for name, digest in (("quick", "e2329b72b755"), ("paper", "1fd572141ada")):
         cfg = load_vboc(name)
         assert config_hash(cfg.model_copy(update={"ocp": cfg.ocp.model_copy(update=ipopt)})) == digest
-    # since the VBOC solver became fatrop (issue 16): another solver, another dataset
+    # with the default VBOC solver (fatrop): another solver, another dataset
     assert config_hash(load_vboc("quick")) == "bc44d320c9b3"
     assert config_hash(load_vboc("paper")) == "bd0de89765c7"

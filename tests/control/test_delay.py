@@ -8,7 +8,8 @@ import pytest
 from vk.config import PlantConfig, load_mpc, load_scenario
 from vk.control.delay import DelayCompensation
 from vk.geometry.boxes import ObstacleSet
-from vk.service.flight import build_controller, compensated, run_flight
+from vk.service.controller import compensated
+from vk.service.flight import flight_controller, run_flight
 from vk.simulation import Plant, fly
 
 
@@ -19,7 +20,7 @@ def scenario():
 
 def test_the_prediction_is_the_state_when_the_command_acts(scenario):
     cfg = load_mpc("paper").model_copy(update={"input_delay": 2})
-    ctrl, _ = build_controller(scenario, cfg)
+    ctrl = flight_controller(scenario, cfg)[0].outer
     assert isinstance(ctrl, DelayCompensation) and ctrl.delay == 2
     plant = Plant(scenario.platform, PlantConfig(input_delay=2), cfg.ts, np.zeros(12))
     preds = []
@@ -34,7 +35,7 @@ def test_the_prediction_is_the_state_when_the_command_acts(scenario):
 
 
 def test_no_declared_delay_is_no_wrapper(scenario):
-    ctrl, _ = build_controller(scenario, load_mpc("paper"))
+    ctrl = flight_controller(scenario, load_mpc("paper"))[0].outer
     assert not isinstance(ctrl, DelayCompensation)
     assert compensated(ctrl, ctrl.mpc) is ctrl
     with pytest.raises(ValueError, match="delay"):
@@ -60,5 +61,5 @@ def test_an_evaluation_variant_declares_the_delay_its_controller_compensates():
     by_name = {v.name: v for v, _ in eval_cells(cfg)}
     assert runner.mpc_config(by_name["robust-aware-d2"]).input_delay == 2
     assert runner.mpc_config(by_name["robust-blind-d2"]).input_delay == 0
-    # a variant without the field keeps the content (and hash) it had before the field existed
+    # a variant without the field leaves it out of its content: an unset input_delay does not change the hash
     assert all("input_delay" not in v for v in config_content(load_eval("mismatch"))["variants"])

@@ -3,6 +3,8 @@ an enclosed goal has no route, a route blocked by a new obstacle is replanned; t
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from pydantic import ValidationError
@@ -20,8 +22,8 @@ from vk.control.guidance import (
     route_budget,
 )
 from vk.geometry.boxes import Box, ObstacleSet
-from vk.geometry.route import RouteStatus, plan_route, route_blocked
-from vk.service.flight import build_controller, with_guidance
+from vk.geometry.route import Route, RouteStatus, plan_route, route_blocked
+from vk.service.flight import flight_controller, with_guidance
 from vk.simulation import Plant, fly
 from vk.simulation.metrics import at_goal
 
@@ -35,7 +37,7 @@ def _scenario(obstacles, target=GOAL, duration=5.0) -> ScenarioConfig:
 
 
 def _fly(scenario: ScenarioConfig, cfg: MpcConfig):
-    ctrl, _ = build_controller(scenario, cfg)
+    ctrl = flight_controller(scenario, cfg)[0].outer
     world = ObstacleSet.from_specs(scenario.obstacles)
     duration = scenario.duration
     if isinstance(ctrl, RouteGuidance):
@@ -75,7 +77,7 @@ def test_enclosed_goal_has_no_route(paper_cfg):
             size[a] = t
             shell.append({"center": centre.tolist(), "size": size.tolist()})
     scenario = _scenario(shell)
-    ctrl, _ = build_controller(scenario, with_guidance(paper_cfg, "route"))
+    ctrl = flight_controller(scenario, with_guidance(paper_cfg, "route"))[0].outer
     route = ctrl.plan(np.zeros(3), ObstacleSet.from_specs(scenario.obstacles))
     assert not route.found and no_route_proven(route), route.reason
     assert route.status is RouteStatus.NO_ROUTE and ctrl.plans[-1].status is RouteStatus.NO_ROUTE
@@ -84,7 +86,7 @@ def test_enclosed_goal_has_no_route(paper_cfg):
 
 def test_replans_when_a_new_obstacle_blocks_the_route(paper_cfg):
     scenario = _scenario([], target=(3.0, 0.0, 3.0, 0.0, 0.0, 0.0))
-    ctrl, _ = build_controller(scenario, with_guidance(paper_cfg, "route"))
+    ctrl = flight_controller(scenario, with_guidance(paper_cfg, "route"))[0].outer
     empty = ObstacleSet.from_specs([])
     x = np.zeros(12)
     ctrl.prepare(x, empty)
@@ -136,7 +138,7 @@ def test_budget_scales_with_the_route():
 
 def test_set_target_can_keep_the_warm_start(paper_cfg):
     scenario = _scenario([])
-    ctrl, _ = build_controller(scenario, with_guidance(paper_cfg, "route"))
+    ctrl = flight_controller(scenario, with_guidance(paper_cfg, "route"))[0].outer
     mpc, empty = ctrl.mpc, ObstacleSet.from_specs([])
     mpc.prepare(np.zeros(12), empty)
     w = mpc.save_guess()
@@ -214,3 +216,20 @@ def test_guided_planning_branches_on_the_status():
     tight = g.model_copy(update={"route": g.route.model_copy(update={"max_expansions": 1})})
     cut = plan_guided_route(world, [0.0, 0.0, 0.0], [0.0, 0.0, 4.0], r, margin, tight)
     assert cut.status is RouteStatus.BUDGET_EXHAUSTED and not no_route_proven(cut)
+
+
+def test_the_no_route_decision_reads_the_status_not_the_reason():
+    """Rewording a planner's message changes nothing: the decision is the status's alone."""
+    empty = np.empty((0, 3))
+    final = {RouteStatus.NO_ROUTE, RouteStatus.REFUSED_GOAL}
+    words = (None, "", "no route at resolution 0.1 m: the free cells do not reach the goal", "budget spent", "x")
+    for status in RouteStatus:
+        if status is RouteStatus.FOUND:
+            continue
+        decisions = {no_route_proven(Route(empty, np.inf, "grid", 0.1, False, w, status)) for w in words}
+        assert decisions == {status in final}, status
+    # a planned route whose reason is reworded keeps its decision
+    world = ObstacleSet.from_specs([{"center": [0.0, 0.0, 2.0], "size": [3.0, 3.0, 0.3]}])
+    goal = plan_guided_route(world, [0.0, 0.0, 0.0], [0.0, 0.0, 2.0], 0.3, 0.05, GuidanceConfig(kind="route"))
+    for reason in ("the planner gave up", "no route found within 10 iterations", None):
+        assert no_route_proven(replace(goal, reason=reason)) == no_route_proven(goal) is True

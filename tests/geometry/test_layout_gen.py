@@ -39,7 +39,7 @@ def test_deterministic_and_independent_of_count(drawn, family):
     assert dumps(again) == dumps(drawn[family])
     other = generate_layouts(family, N, seed=8, r=R, margin=MARGIN)
     assert all(a != b for a, b in zip(dumps(other, {"name"}), dumps(drawn[family], {"name"}), strict=True))
-    assert dumps(generate_layouts(family, 5, seed=3)) == dumps(generate_layouts(family, 10, seed=3)[:5])
+    assert dumps(generate_layouts(family, 5, seed=3, r=R)) == dumps(generate_layouts(family, 10, seed=3, r=R)[:5])
 
 
 @pytest.mark.parametrize("family", FAMILIES)
@@ -60,7 +60,7 @@ def test_paper_like_geometry(drawn):
             t = np.clip(c @ seg / (seg @ seg), 0, 1)
             assert np.linalg.norm(c - t * seg) <= 1.0 + 1e-9
             assert all(0.3 <= s <= 2.0 for s in o.size)
-    jittered = generate_layouts("paper-like", 10, seed=1, goal_jitter=0.0, obstacles=1)
+    jittered = generate_layouts("paper-like", 10, seed=1, r=R, goal_jitter=0.0, obstacles=1)
     assert all(lay.goal == PAPER_GOAL and len(lay.obstacles) == 1 for lay in jittered)
 
 
@@ -117,31 +117,31 @@ def test_gap_geometry_and_reachable(drawn):
         assert lay.reachable is bool(min(w, h) > 2 * R)
         flags.append(lay.reachable)
     assert True in flags and False in flags
-    moved = generate_layouts("gap", 3, seed=0, wall_x=2.0, opening=(1.5, 1.5))
+    moved = generate_layouts("gap", 3, seed=0, r=R, wall_x=2.0, opening=(1.5, 1.5))
     assert all(lay.reachable and lay.obstacles[0].center[0] == 2.0 for lay in moved)
     assert all(opening(lay) == pytest.approx((1.5, 1.5)) for lay in moved)
 
 
 def test_errors():
     with pytest.raises(ValueError, match="paper-like, clutter, gap, ceiling"):
-        generate_layouts("maze", 1, 0)
+        generate_layouts("maze", 1, 0, R)
     with pytest.raises(TypeError, match="bogus"):
-        generate_layouts("gap", 1, 0, bogus=1)
+        generate_layouts("gap", 1, 0, R, bogus=1)
     with pytest.raises(TypeError, match="height"):
-        generate_layouts("gap", 1, 0, height=(1, 2))  # a ceiling parameter
+        generate_layouts("gap", 1, 0, R, height=(1, 2))  # a ceiling parameter
     with pytest.raises(ValueError, match="count"):
-        generate_layouts("clutter", -1, 0)
+        generate_layouts("clutter", -1, 0, R)
     with pytest.raises(RuntimeError, match=r"clutter layout 0 .*start"):
-        generate_layouts("clutter", 1, 0, margin=10.0)
+        generate_layouts("clutter", 1, 0, R, margin=10.0)
     with pytest.raises(RuntimeError, match="gap layout 0"):
-        generate_layouts("gap", 1, 0, approach=0.2)
-    assert generate_layouts("ceiling", 0, 0) == []
+        generate_layouts("gap", 1, 0, R, approach=0.2)
+    assert generate_layouts("ceiling", 0, 0, R) == []
 
 
 def test_family_set():
     specs = [{"family": "gap", "count": 4, "wall_x": 2.0}, {"family": "ceiling", "count": 3}]
     layouts = generate_family_set(specs, seed=5, r=R, margin=MARGIN)
-    assert dumps(layouts) == dumps(generate_layouts("gap", 4, 5, wall_x=2.0) + generate_layouts("ceiling", 3, 5))
+    assert dumps(layouts) == dumps(generate_layouts("gap", 4, 5, R, wall_x=2.0) + generate_layouts("ceiling", 3, 5, R))
     assert len({lay.name for lay in layouts}) == 7
     assert specs[0] == {"family": "gap", "count": 4, "wall_x": 2.0}  # not consumed
     with pytest.raises(ValueError, match="more than once"):

@@ -3,10 +3,10 @@ import pytest
 from hypothesis import assume, given
 from hypothesis import strategies as st
 
-from vk.cli.bench import can_grow
 from vk.config import load_scenario
 from vk.geometry.boxes import Box, ObstacleSet
 from vk.geometry.shrinking import PositionInObstacleError, greedy_box
+from vk.service.bench import can_grow
 
 R = 0.557
 H = 2.0
@@ -134,7 +134,7 @@ def _numpy_path(monkeypatch, *args, **kw):
 @pytest.mark.parametrize("method", ["robust", "paper"])
 def test_small_path_matches_numpy_path(monkeypatch, method):
     """The scalar path for <= SMALL_N obstacles gives the numpy path's box and moves exactly."""
-    from vk.cli.bench import free_position, random_scene
+    from vk.service.bench import free_position, random_scene
 
     rng = np.random.default_rng(16)
     for i in range(600):

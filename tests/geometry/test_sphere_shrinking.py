@@ -6,10 +6,10 @@ import pytest
 from hypothesis import assume, given
 from hypothesis import strategies as st
 
-from vk.cli.bench import free_position, random_scene
 from vk.geometry import shrinking
 from vk.geometry.boxes import Box, ObstacleSet
 from vk.geometry.shrinking import PositionInObstacleError, greedy_box, sphere_corner, sphere_cuts
+from vk.service.bench import free_position, random_scene
 
 R = 0.557
 H = 2.0

@@ -210,7 +210,7 @@ def test_report_md_content(evaluation):
 def test_the_reading_guide_names_the_criterion_it_is_given():
     from vk.service.eval_report import _how_to_read
 
-    via_config = {"config": {"success": {"position": 0.2, "speed": 0.5}}}  # an older summary: the config's
+    via_config = {"config": {"success": {"position": 0.2, "speed": 0.5}}}  # no success_criterion: the config's
     assert "within 0.2 m of the goal with twist norm <= 0.5" in _how_to_read(via_config)
     assert "within 0.1 m" in _how_to_read({"success_criterion": {"position": 0.1, "speed": 1.0}})
     assert "states no criterion" in _how_to_read({})
@@ -257,9 +257,9 @@ def test_plot_episode_colours_modes(evaluation, tmp_path):
 def test_validation(tmp_path):
     ep = _episodes()
     with pytest.raises(ValueError, match="min_clearance_m, time_to_goal_s"):
-        write_report(tmp_path, ep.drop(columns=["min_clearance_m", "time_to_goal_s"]), _summary(ep), {}, tmp_path)
+        write_report(tmp_path, ep.drop(columns=["min_clearance_m", "time_to_goal_s"]), _summary(ep), {}, tmp_path, r=R)
     with pytest.raises(ValueError, match="no episodes"):
-        write_report(tmp_path, ep.iloc[:0], _summary(ep), {}, tmp_path)
+        write_report(tmp_path, ep.iloc[:0], _summary(ep), {}, tmp_path, r=R)
     assert not list(tmp_path.iterdir())  # nothing written before the check
 
 
@@ -271,7 +271,7 @@ def test_report_shows_deadline_misses_per_variant(tmp_path):
     md = write_report(tmp_path / "report", ep, summary, layouts, tmp_path / "no-steps", r=R)["report.md"].read_text()
     assert "Deadline misses" in md and "worst overrun [ms]" in md
     assert "| kernel+abort | 9 | 1800 | 0.50 | 7.25 |" in md
-    # a summary without deadline entries (older runs) has no such section
+    # a summary without deadline entries has no such section
     assert (
         "Deadline misses"
         not in write_report(tmp_path / "old", ep, _summary(ep), layouts, tmp_path / "no-steps", r=R)[

@@ -51,7 +51,7 @@ def test_tiny_batch_writes_consistent_results_and_resumes(tmp_path, ray_session)
         steps.columns
     )
     assert steps["clearance"].min() == pytest.approx(good["min_clearance_m"].iloc[0])
-    # deadline misses (issue 16): per episode columns, per variant in the summary and the report
+    # deadline misses: per episode columns, per variant in the summary and the report
     assert {"deadline_misses", "max_overrun_ms"} <= set(eps.columns) and (eps["max_overrun_ms"] >= 0).all()
     for v, rows in eps.groupby("variant"):
         d = s["variants"][v]["deadline"]

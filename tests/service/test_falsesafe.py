@@ -1,4 +1,4 @@
-"""The kernel checked on visited states (issue 22, part 4): VBOC verdicts, the sample, the false-safe check on Ray."""
+"""The kernel checked on visited states: VBOC verdicts, the sample, the false-safe check on Ray."""
 
 from __future__ import annotations
 

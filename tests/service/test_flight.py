@@ -52,7 +52,7 @@ def test_paper_flight_files(paper_flight):
     on_disk = json.loads((out / "summary.json").read_text())
     assert on_disk["min_clearance_m"] == pytest.approx(df["clearance"].min())
     assert on_disk["success_criterion"] == s["success_criterion"] and on_disk["reached_target"] is True
-    # deadline misses (issue 16): steps whose solve took longer than Ts = 20 ms, and the longest overrun
+    # deadline misses: steps whose solve took longer than Ts = 20 ms, and the longest overrun
     over = df["solve_ms"].fillna(0.0) - 20.0
     assert on_disk["deadline_misses"] == int((over > 0).sum()) and on_disk["max_overrun_ms"] >= 0.0
     assert on_disk["max_overrun_ms"] == pytest.approx(max(float(over.max()), 0.0))

@@ -23,8 +23,8 @@ def test_without_horizons_the_config_hash_is_unchanged(tmp_path):
 
     cfg = tiny(tmp_path)
     layouts = generate_family_set([{"family": "clutter", "count": 1}], cfg.seed, cfg.platform.safety_radius, cfg.margin)
-    # the hash as it was computed before the study axes (``horizons``, ``sensing_ranges``, ``speeds``), the oracle
-    # and a variant's ``sensing``, ``position_weight``, ``speed`` and ``resume`` existed
+    # a config that sets none of the study axes (``horizons``, ``sensing_ranges``, ``speeds``, ``plants``), no oracle
+    # and no variant's ``sensing``, ``position_weight``, ``speed``, ``resume`` or ``input_delay`` is hashed without them
     content = cfg.model_dump(mode="json", exclude={"root", "workers", "inflight_per_worker", "mlflow", "layout_file"})
     for field in ("horizons", "sensing_ranges", "speeds", "oracle", "stop_settled", "plants"):
         content.pop(field)
@@ -112,7 +112,7 @@ def test_horizons_run_every_variant_at_each_n_and_resume(tmp_path, ray_session):
 
 
 #: clutter-7-008 (``generate_family_set([{"family": "clutter", "count": 9}], 7, r, 0.1)[8]``), pinned: at N = 15
-#: without route guidance the unconstrained terminal set collides and the kernel does not (issue 17's table)
+#: without route guidance the unconstrained terminal set collides and the kernel does not
 N15_LAYOUT = {
     "name": "clutter-7-008",
     "start": [1.4469625935708113, 2.1962348933680413, 0.5965015043438546],

@@ -151,7 +151,7 @@ def test_without_the_peer_it_is_none_with_the_message(tmp_path, monkeypatch, cap
     assert peer_python() is None
     assert run_peer(_steps(problem, 1), problem) is None
     assert NOT_INSTALLED in capsys.readouterr().err
-    from vk.cli.bench import _peer_part
+    from vk.service.bench import _peer_part
 
     cfg = load_mpc("paper")
     mpc = type("M", (), {"problem": problem})()

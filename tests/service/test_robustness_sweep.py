@@ -1,4 +1,4 @@
-"""Plants as an axis of an evaluation (issue 22): cells ``<variant>@P<plant>``, the ``plant`` column, the hash
+"""Plants as an axis of an evaluation: cells ``<variant>@P<plant>``, the ``plant`` column, the hash
 of a config without plants, bad plants refused before anything is written, and the mismatch-sweep table,
 largest safe levels and report section."""
 
@@ -71,7 +71,7 @@ def test_without_plants_the_config_hash_is_unchanged(tmp_path):
 
     cfg = tiny(tmp_path)
     layouts = _layouts(cfg)
-    # the hash as it was computed before ``plants`` (and the other axes) existed
+    # the hash of the config's content without the axes' fields: an axis left unset does not change it
     content = cfg.model_dump(mode="json", exclude={"root", "workers", "inflight_per_worker", "mlflow", "layout_file"})
     for field in ("horizons", "sensing_ranges", "speeds", "oracle", "stop_settled", "plants"):
         content.pop(field)

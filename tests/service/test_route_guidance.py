@@ -49,7 +49,7 @@ def test_enclosed_goal_is_no_route_and_not_flown(tmp_path):
     assert s["outcome"] == "no-route" and not s["reached_target"] and s["steps"] == 0
     assert "no route" in s["no_route_reason"] and not (tmp_path / "f" / "trajectory.parquet").exists()
     layout = Layout(name="shell", start=(0, 0, 0), goal=(0, 0, 4), obstacles=_shell([0, 0, 4]))
-    assert not plan_layout_route(layout).found
+    assert not plan_layout_route(layout, load_scenario("paper").platform).found
     row, _df = fly_layout(layout, terminal="equilibrium")
     assert row["outcome"] == "no-route" and row["steps"] == 0 and row["plans"] == 1 and "no route" in row["reason"]
     assert "no-route" in OUTCOMES
@@ -61,7 +61,7 @@ def test_enclosed_goal_is_no_route_and_not_flown(tmp_path):
 
 def test_fly_layout_wall_route_vs_none():
     layout = Layout(name="wall", start=(0, 0, 0), goal=(0, 0, 4), obstacles=WALL)
-    route = plan_layout_route(layout)
+    route = plan_layout_route(layout, load_scenario("paper").platform)
     assert route.found and route.length > 4.5
     guided, steps = fly_layout(layout, terminal="equilibrium", guidance="route")
     plain, _ = fly_layout(layout, terminal="equilibrium", guidance="none")

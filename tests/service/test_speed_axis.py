@@ -176,7 +176,7 @@ def test_an_episode_that_settles_at_its_goal_stops_and_keeps_its_cost(tmp_path):
 
 def test_recursive_feasibility_failures_go_to_their_own_table(tmp_path):
     from vk.control.abort import RF_COLUMNS
-    from vk.service.evaluate import _write_rf_failures
+    from vk.service.results_store import write_rf_failures as _write_rf_failures
 
     row = {c: float(i) for i, c in enumerate(RF_COLUMNS)} | {"step": 4, "stage": 15, "reason": "terminal"}
     table = pd.DataFrame(

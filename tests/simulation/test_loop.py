@@ -1,4 +1,4 @@
-"""The closed loop: fly's hooks and order, the step records, the trajectory table, the deprecated closed_loop."""
+"""The closed loop: fly's hooks and order, the step records, the trajectory table."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from vk.config import PlantConfig, PlatformConfig
 from vk.geometry.boxes import Box, ObstacleSet
 from vk.model.equilibria import hover_input
 from vk.model.hexarotor import hexarotor_model
-from vk.simulation import STATE_COLUMNS, Controller, Episode, Plant, StepInfo, closed_loop, fly
+from vk.simulation import STATE_COLUMNS, Controller, Episode, Plant, StepInfo, fly
 
 WALL = ObstacleSet.from_specs([{"center": [1.0, 0.0, 0.0], "size": [0.2, 2.0, 2.0]}])
 
@@ -79,10 +79,14 @@ def test_a_non_finite_input_stops_the_loop_after_the_steps_flown():
     assert [r.step for r in got] == [0, 1]
 
 
-def test_closed_loop_is_a_deprecated_wrapper_with_flat_records():
-    with pytest.deprecated_call():
-        recs = closed_loop(Hover(), plant(), WALL, 2, None, 0.3)
-    assert recs[0]["status"] == "feasible" and recs[0]["mode"] == "nominal" and recs[1]["step"] == 1
+def test_the_clearance_is_of_the_platforms_sphere_unless_a_radius_is_given():
+    p = plant()
+    r = p.platform.safety_radius
+    own = fly(Hover(), p, WALL, 2).records
+    bare = fly(Hover(), plant(), WALL, 2, radius=0.0).records
+    assert r > 0 and [a.clearance for a in own] == pytest.approx([b.clearance - r for b in bare])
+    flat = own[0].as_dict()
+    assert flat["status"] == "feasible" and flat["mode"] == "nominal" and own[1].as_dict()["step"] == 1
 
 
 def test_a_growing_budget_extends_the_flight_and_never_shortens_it():

@@ -1,5 +1,5 @@
-"""The plant's mismatch axes (issue 22): input delay, a constant wind force, inline plant specs, and a nominal
-plant that flies bit for bit as it did before the axes existed."""
+"""The plant's mismatch axes: input delay, a constant wind force, inline plant specs, and a nominal
+plant that flies bit for bit as the plant without mismatch axes."""
 
 from __future__ import annotations
 
@@ -17,9 +17,9 @@ from vk.simulation.plant import Plant, WindyModel
 TS = 0.02
 X0 = np.r_[0.1, -0.2, 1.0, 0.05, -0.03, 0.2, np.zeros(6)]
 
-# The plant's trajectories for one short input sequence, computed by the code before input delay and wind were
-# added (same platform, X0, TS and inputs): sha256 of the states after each step (5, 12) and of the substep
-# paths (5, 201, 3), and the last state as float hex.
+# The plant's pinned trajectories for one short input sequence without input delay or wind (same platform, X0,
+# TS and inputs), which the mismatch axes must leave bit for bit: sha256 of the states after each step (5, 12)
+# and of the substep paths (5, 201, 3), and the last state as float hex.
 REFERENCE = {
     "U": "22eade59376cab1677070d4ca3c36d6d042d9cfddf8d2e3a73f9b9bc2b3b17be",
     "nominal_x": "eff5e78229d30452dd393adbeff774f63fbc47430158fd5494bbad730a410064",

@@ -12,6 +12,8 @@ from vk.config.mpc import TerminalKind
 from vk.config.override import OverrideError, override_labelled, parse_value
 
 __all__ = [
+    "EXIT_CODES",
+    "EXIT_MEANINGS",
     "JSON_HELP",
     "UsageError",
     "address_option",
@@ -20,6 +22,7 @@ __all__ = [
     "flight_configs",
     "json_option",
     "model_options",
+    "out_option",
     "set_option",
     "tracking_option",
     "workers_option",
@@ -154,7 +157,22 @@ def flight_configs(args: argparse.Namespace, plant: bool = True):
     check_set_prefixes(args, ("scenario", "mpc", "plant") if plant else ("scenario", "mpc"))
     scenario = configured(load_scenario(args.scenario), args, prefix="scenario")
     mpc = with_terminal(configured(load_mpc(args.mpc), args, prefix="mpc"), args.terminal, args.model)
+    label = set_label(args, "scenario.duration", f"--scenario {args.scenario}: duration")
+    check_duration(scenario.duration, mpc.ts, label)
     return scenario, mpc, configured(load_plant(args.plant), args, prefix="plant") if plant else None
+
+
+def set_label(args: argparse.Namespace, key: str, otherwise: str) -> str:
+    """How the user named the field ``key``: ``--set KEY`` when they set it (the last one), else ``otherwise``."""
+    labels = [option for option, k, _ in _sets(args) if k == key]
+    return labels[-1] if labels else otherwise
+
+
+def check_duration(duration: float, ts: float, label: str, step: str = "mpc.ts") -> None:
+    """A flight (or an episode's budget) of ``duration`` s lasts at least one control step of ``ts`` s."""
+    if duration < ts:
+        raise UsageError(f"{label}: {duration:g} s is shorter than one control step ({step} = {ts:g} s): nothing "
+                         f"would be flown; give at least {ts:g} s")  # fmt: skip
 
 
 def _unit_direction(d, option: str = "--d") -> np.ndarray:
@@ -167,15 +185,28 @@ def _unit_direction(d, option: str = "--d") -> np.ndarray:
 
 
 def _check_free_output(path, option: str, kind: str = "folder") -> None:
-    """An output that already holds something is never overwritten (exit 1, like every 'already exists')."""
-    from pathlib import Path
+    """An output that already holds something is never overwritten (exit 1, like every 'already exists');
+    :func:`vk.service.outputs.check_output` without a run to resume."""
+    from vk.service.outputs import check_output
 
-    path = Path(path)
-    if kind == "file" and path.exists():
-        raise FileExistsError(f"{option} {path}: exists (never overwritten); choose another path")
-    if kind == "folder" and path.exists() and (not path.is_dir() or any(path.iterdir())):
-        what = "is a file" if not path.is_dir() else "is not empty"
-        raise FileExistsError(f"{option} {path}: {what} (never overwritten); choose a new or empty folder")
+    check_output(path, option, kind)
+
+
+def out_option(c: argparse.ArgumentParser, kind: str, text: str, resume: str | None = None, what: str = "run",
+               **kwargs) -> None:  # fmt: skip
+    """``--out``, checked before the command does any work (``vk.cli._preflight``): a ``kind="file"`` that
+    exists, a folder that is a file or holds anything but the command's own run (its ``resume`` marker file),
+    is refused with exit code 1 and nothing written."""
+    if kind == "file":
+        rule = "never overwritten: an existing file is refused (exit 1)"
+    elif resume is None:
+        rule = (f"a new or empty folder: one that holds anything is refused (exit 1, nothing written; a {what} "
+                "never resumes)")  # fmt: skip
+    else:
+        rule = (f"a new or empty folder, or the folder of this same {what} (its {resume}) to resume it; one that "
+                f"holds anything else, or another {what}, is refused (exit 1, nothing written)")  # fmt: skip
+    c.add_argument("--out", metavar="FILE" if kind == "file" else "DIR", help=f"{text}; {rule}", **kwargs)
+    c.set_defaults(out_is=kind, out_resume=resume, out_what=what)
 
 
 def _presets(kind: str, default: str | None = None) -> str:
@@ -188,8 +219,22 @@ def _presets(kind: str, default: str | None = None) -> str:
 JSON_HELP = "print the result as JSON (keys: see the README's CLI section)"
 
 
+#: what each exit code of a command means (``vk <command> --help`` ends with them; ``vk.cli.main`` returns them;
+#: the errors that map to 1, 2 and 3 are ``vk.cli.ERRORS``)
+EXIT_MEANINGS: dict[int, str] = {
+    0: "done",
+    1: "the command could not do it (an --out that exists or is not empty: nothing written; a file that is "
+    "missing; a value the command refuses)",
+    2: "bad input (an option, a config or --set value, an input file or a damaged dataset manifest, a malformed "
+    "--address or --tracking-uri, an unknown model reference)",
+    3: "the Ray cluster or the MLflow tracking server does not answer (checked before anything is written)",
+    141: "the output pipe closed (e.g. `| head`; nothing printed)",
+}
+EXIT_CODES = "exit codes: " + "; ".join(f"{code} {text}" for code, text in EXIT_MEANINGS.items())
+
+
 def command(parent, name: str, func, text: str) -> argparse.ArgumentParser:
-    c = parent.add_parser(name, help=text, description=text)
+    c = parent.add_parser(name, help=text, description=text, epilog=EXIT_CODES)
     c.set_defaults(func=func, command_parser=c)
     return c
 
@@ -205,7 +250,7 @@ def set_option(c: argparse.ArgumentParser, keys: str, example: str) -> None:
         action="append",
         type=_assignment,
         metavar="KEY=VALUE",
-        help=f"override {keys}, e.g. {example} (a dotted field path; the value is YAML: 25, 0.02, true, [1, 2], "
+        help=f"override {keys}, e.g. {example} (a dotted field path; the value is YAML: 25, 0.02, 2e-2, true, [1, 2], "
         "text); repeatable; the command's own options (--workers, --dt, ...) win over --set of the same field",
     )
 
@@ -224,8 +269,10 @@ def tracking_option(c: argparse.ArgumentParser) -> None:
     c.add_argument(
         "--tracking-uri",
         metavar="URI",
-        help="MLflow tracking URI (default: the config's mlflow.tracking_uri, else MLFLOW_TRACKING_URI, "
-        "else sqlite:///mlflow.db in the working folder)",
+        help="MLflow tracking URI: sqlite:///PATH, http(s)://HOST[:PORT], postgresql:// / mysql:// / mssql://HOST/DB "
+        "or databricks (default: the config's mlflow.tracking_uri, else MLFLOW_TRACKING_URI, else "
+        "sqlite:///mlflow.db in the working folder); another form is exit 2, a server that does not answer within "
+        "VK_CONNECT_TIMEOUT_S (5 s) exit 3, both before anything is written",
     )
 
 
@@ -233,8 +280,9 @@ def address_option(c: argparse.ArgumentParser) -> None:
     c.add_argument(
         "--address",
         metavar="RAY",
-        help="Ray address host:6379, or 'auto' for the cluster started on this machine "
-        "(default: RAY_ADDRESS, else a new local Ray)",
+        help="Ray address host:6379 (the cluster's GCS), ray://host:port, or 'auto' for the cluster started on this "
+        "machine (default: RAY_ADDRESS, else a new local Ray); another form is exit 2, a cluster that does not "
+        "answer within VK_CONNECT_TIMEOUT_S (5 s) exit 3, both before anything is written",
     )
 
 

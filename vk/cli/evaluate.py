@@ -14,10 +14,13 @@ from vk.cli.common import (
     _presets,
     _replace,
     address_option,
+    check_duration,
     check_set_prefixes,
     command,
     configured,
     json_option,
+    out_option,
+    set_label,
     set_option,
     tracking_option,
     workers_option,
@@ -113,53 +116,31 @@ def _plants(text: str) -> list[str]:
     return names
 
 
-def bench_study(cfg, progress=print) -> dict:
-    """The MPC step time per (terminal, N) of an evaluation, for its report: ``vk bench mpc`` (the paper's
-    flight, MPC + safe abort, nominal plant, no IPOPT baseline) with the evaluation's MPC preset at each of
-    its horizons (the MPC config's N without ``horizons``), for every terminal kind its variants use."""
-    import os
-    import time
+def _eval_checks(cfg, args: argparse.Namespace, prefix: str = "", tracking: bool = True) -> None:
+    """What the evaluation ``cfg`` needs that its config alone does not check, before any work: its episode
+    budget lasts a control step of every MPC it flies, and its tracking URI (``tracking``) is well formed and
+    answers (exit 2 / exit 3)."""
+    from vk.config import load_mpc
+    from vk.service.outputs import check_tracking
 
-    from vk.cli.bench import bench_mpc
-    from vk.config import load_mpc, load_scenario
-    from vk.control.terminal import uses_kernel
-    from vk.service.flight import with_terminal
-    from vk.service.models import load_kernel
-    from vk.service.provenance import code_version
-
-    scenario = load_scenario("paper")
-    base = load_mpc(cfg.mpc)
-    terminals = list(dict.fromkeys(v.terminal for v in cfg.variants))
-    kernel = load_kernel(cfg.model, cfg.mlflow.tracking_uri) if any(map(uses_kernel, terminals)) else None
-    rows = []
-    load = os.getloadavg()[0]
-    for n in cfg.horizons or (base.horizon,):
-        for terminal in terminals:
-            mpc = with_terminal(base, terminal).model_copy(update={"horizon": n})
-            t0 = time.perf_counter()
-            r = bench_mpc(scenario, mpc, kernel if uses_kernel(terminal) else None, baseline_every=10**9)
-            keep = ("steps", "median_ms", "mean_ms", "p99_ms", "max_ms", "min_ms", "prepare_ms", "abort_triggered")
-            rows.append({"terminal": terminal, "horizon": n, **{k: r.get(k) for k in keep}})
-            progress(f"[bench] {terminal} N = {n}: median {r['median_ms']:.2f} ms, p99 {r['p99_ms']:.2f} ms "
-                     f"({time.perf_counter() - t0:.0f} s)")  # fmt: skip
-    return {
-        "what": "vk bench mpc: MPC step time (nominal and backup steps) on the paper flight, per terminal and N",
-        "scenario": scenario.name,
-        "mpc": cfg.mpc,
-        "rows": rows,
-        "cpus": os.cpu_count(),
-        "load_average_1min_before": load,
-        "load_average_1min_after": os.getloadavg()[0],
-        "code_version": code_version(),
-        "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-    }
+    label = set_label(args, f"{prefix}duration", f"--config {args.config or 'quick'}: {prefix}duration")
+    for mpc in dict.fromkeys([cfg.mpc, *(v.mpc for v in cfg.variants if v.mpc)]):
+        check_duration(cfg.duration, load_mpc(mpc).ts, label, f"mpc {mpc}: ts")
+    if tracking:
+        uri = getattr(args, "tracking_uri", None)
+        key = f"{prefix}mlflow.tracking_uri"
+        source = "--tracking-uri" if uri else set_label(args, key, key)
+        check_tracking(uri or cfg.mlflow.tracking_uri, source)
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from vk.service.evaluate import evaluate
 
     cfg = _eval_config(args)
+    _eval_checks(cfg, args, tracking=not args.no_mlflow)  # before --bench, before the evaluation's own checks
     log = lambda m: print(m, file=sys.stderr, flush=True)  # noqa: E731
+    from vk.service.bench import bench_study
+
     bench = bench_study(cfg, log) if args.bench else None  # before the sweep: on an idle machine
     summary = evaluate(cfg, address=args.address, out_dir=args.out, tracking=not args.no_mlflow, progress=log,
                        bench=bench)  # fmt: skip
@@ -209,7 +190,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
     import pandas as pd
 
-    from vk.config import PlatformConfig
+    from vk.config import ConfigError, EvalConfig, validate
     from vk.geometry.layouts import load_layouts
     from vk.service.eval_report import plot_episode
 
@@ -227,7 +208,12 @@ def _cmd_report(args: argparse.Namespace) -> int:
         raise UsageError(f"--episode: layout {layout_name!r} is not in {root}/layouts.json")
     out = Path(args.out) if args.out else root / f"episode-{args.episode}.png"
     _check_free_output(out, "--out", kind="file")
-    r = PlatformConfig().safety_radius
+    stored = root / "config.json"
+    try:  # the radius the evaluation flew with: its own platform's
+        r = validate(EvalConfig, json.loads(stored.read_text()), str(stored)).platform.safety_radius
+    except (OSError, ValueError) as exc:
+        reason = exc if isinstance(exc, ConfigError) else f"{stored}: {exc}"
+        raise UsageError(f"--episodes: {root} holds no readable evaluation config ({reason})") from None
     plot_episode(df, layouts[layout_name], r, out, title=args.episode)
     print(json.dumps({"png": str(out), "episode": args.episode}) if args.json else out)
     return 0
@@ -244,6 +230,7 @@ def _cmd_pipeline(args: argparse.Namespace) -> int:
     vboc = configured(load_vboc(args.config), args, prefix="vboc")
     train = configured(load_train(args.config), args, prefix="train")
     ev = configured(load_eval(args.config), args, prefix="eval")
+    _eval_checks(ev, args, "eval.", tracking=False)  # the tracking URIs: run_pipeline checks them before step 1
     result = run_pipeline(args.config, args.address, args.tracking_uri, log, vboc=vboc, train=train, ev=ev)
     summary, uri = result["evaluation"], result["tracking_uri"]
     if args.json:
@@ -284,15 +271,15 @@ def add_parser(sub) -> None:
     workers_option(ev)
     tracking_option(ev)
     ev.add_argument("--no-mlflow", action="store_true", help="do not log an MLflow run")
-    ev.add_argument("--out", metavar="DIR", help="output folder (default: <root>/<name>-<config hash>; re-run resumes)")
+    out_option(ev, "folder", "output folder (default: <root>/<name>-<config hash>)", resume="config.json",
+               what="evaluation")  # fmt: skip
     set_option(ev, "a field of the eval config", "duration=2")
     json_option(ev)
 
     rp = command(sub, "report", _cmd_report, "draw one episode of an evaluation: 3D path, boxes, obstacles, traces")
     rp.add_argument("--episodes", required=True, metavar="DIR", help="the evaluation's output folder")
     rp.add_argument("--episode", required=True, metavar="ID", help="episode id (<layout>__<variant>)")
-    rp.add_argument("--out", metavar="PNG", help="new PNG file (default: <folder>/episode-<id>.png)")
-    rp.set_defaults(out_is="file")
+    out_option(rp, "file", "the PNG file to draw (default: <folder>/episode-<id>.png)", what="figure")
     json_option(rp)
 
     pl = command(sub, "pipeline", _cmd_pipeline, "dataset -> training sweep -> evaluation, end to end")

@@ -13,6 +13,7 @@ from vk.cli.common import (
     flight_configs,
     flight_options,
     json_option,
+    out_option,
     set_option,
 )
 
@@ -68,12 +69,12 @@ def add_parser(sub) -> None:
             + ")",
         )
         fl.add_argument("--plant", default="nominal", help=_presets("plant", "nominal"))
-        fl.add_argument("--out", metavar="DIR", help="new output folder (default: results/<scenario>-<terminal>-<UTC>)")
+        out_option(fl, "folder", "output folder (default: results/<scenario>-<terminal>-<UTC>)", what="flight")
         set_option(fl, FLIGHT_SET, "mpc.horizon=25")
         json_option(fl)
 
     scn = command(sub, "scene", _cmd_scene, "a scenario's geometry: the greedy box at the start, printed and drawn")
     scn.add_argument("--scenario", default="paper", help=_presets("scenario", "paper"))
-    scn.add_argument("--out", metavar="DIR", help="new output folder (default: results/<scenario>-<UTC timestamp>)")
+    out_option(scn, "folder", "output folder (default: results/<scenario>-<UTC timestamp>)", what="scene")
     set_option(scn, "a field of the scenario config", "duration=3")
     json_option(scn)

@@ -15,6 +15,8 @@ from vk.cli.common import (
     configured,
     json_option,
     model_options,
+    out_option,
+    set_label,
     set_option,
     tracking_option,
     workers_option,
@@ -23,9 +25,12 @@ from vk.cli.common import (
 
 def _cmd_train(args: argparse.Namespace) -> int:
     from vk.config import load_train
+    from vk.service.outputs import check_tracking
     from vk.service.sweeps import run_sweep
 
     cfg = configured(load_train(args.config), args, {"--dataset": ("dataset", args.dataset)})
+    source = "--tracking-uri" if args.tracking_uri else set_label(args, "mlflow.tracking_uri", "mlflow.tracking_uri")
+    check_tracking(args.tracking_uri or cfg.mlflow.tracking_uri, source)  # well formed and answering, before any work
     result = run_sweep(cfg, address=args.address, tracking_uri=args.tracking_uri)
     if args.json:
         print(json.dumps(result.to_json(), indent=2, default=str))
@@ -194,15 +199,16 @@ def _add_kernel(sub) -> None:
     kp.add_argument("--input", required=True, metavar="FILE",
                     help="Parquet file with eta_0..2, d_0..5, b_0..5 (d is normalised, d = 0 refused)")  # fmt: skip
     kp.add_argument("--out", "--output", dest="out", required=True, metavar="FILE",
-                    help="new Parquet file to write (--output is the old name)")  # fmt: skip
+                    help="new Parquet file to write (--output is the old name); never overwritten: an existing "
+                         "file is refused (exit 1)")  # fmt: skip
     model_options(kp)
     json_option(kp, always=True)
-    kp.set_defaults(out_is="file")
+    kp.set_defaults(out_is="file", out_resume=None, out_what="table")
     ki = command(ksub, "info", _cmd_kernel_info, "architecture, training data (horizon M, dt) and test metrics")
     model_options(ki)
     json_option(ki)
     ke = command(ksub, "export", _cmd_kernel_export, "copy a kernel (e.g. the champion) into a new folder")
-    ke.add_argument("--out", required=True, metavar="DIR", help="new or empty folder")
+    out_option(ke, "folder", "the folder to copy the kernel into", what="kernel export", required=True)
     model_options(ke)
     json_option(ke, always=True)
     kf = command(ksub, "falsesafe", _cmd_kernel_falsesafe,
@@ -224,7 +230,8 @@ def _add_kernel(sub) -> None:
         "files, e.g. mismatch (default: nominal,mismatch)",
     )
     kf.add_argument("--seed", type=int, default=0, help="the sample's seed (default: 0)")
-    kf.add_argument("--out", metavar="DIR", help="output folder (default: EVAL_DIR/falsesafe; a re-run resumes)")
+    out_option(kf, "folder", "output folder (default: EVAL_DIR/falsesafe; a re-run of the same check resumes there)",
+               resume="manifest.json", what="check")  # fmt: skip
     kf.add_argument("--variants", metavar="V,V", help="variants to check (default: every variant of the evaluation)")
     kf.add_argument(
         "--modes",
@@ -258,5 +265,5 @@ def _add_kernel(sub) -> None:
     ku.add_argument("--problems", type=_count, default=200, metavar="N", help="problems to sample (default: 200)")
     ku.add_argument("--seed", type=int, default=0, help="problem i is drawn from default_rng([seed, i]) (default: 0)")
     ku.add_argument("--alpha", type=float, default=0.05, help="the nominal kernel's calibration margin (default: 0.05)")
-    ku.add_argument("--out", metavar="FILE", help="write the per-problem table (Parquet; never overwritten)")
+    out_option(ku, "file", "write the per-problem table (Parquet)", what="table")
     json_option(ku)

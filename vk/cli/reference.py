@@ -2,7 +2,7 @@
 
 :func:`cli_reference` walks the ``vk`` parser (:func:`vk.cli._parser`) and every subparser, recursively,
 and renders one Markdown section per command: its description, usage, arguments and options (default,
-choices, help) and the exit codes (read from :func:`vk.cli.main`'s ``except`` clauses).
+choices, help) and the exit codes (:data:`vk.cli.common.EXIT_MEANINGS`, :data:`vk.cli.ERRORS`).
 :func:`config_reference` renders, for every config kind (:data:`vk.config.KINDS`), the presets and a
 table of every field of the model and of the models nested in it: dotted path, type, default,
 constraints and description.  ``docs/hooks.py`` calls both at build time (``mkdocs build``), in place
@@ -208,62 +208,34 @@ def _visible(action: argparse.Action) -> bool:
     )
 
 
-def exit_codes() -> list[tuple[int, str, list[str]]]:
-    """``(code, meaning, exception names)`` of ``vk``: 0 and argparse's 2 and, read from the source of
-    :func:`vk.cli.main`, each ``except (...): return _fail(args, exc, code)`` clause."""
+def exit_codes() -> list[tuple[int, str, list[type]]]:
+    """``(code, meaning, exception classes)`` of ``vk``: every code of :data:`vk.cli.common.EXIT_MEANINGS`,
+    with the errors :data:`vk.cli.ERRORS` maps to it (argparse's usage errors are 2 too)."""
     from vk import cli
+    from vk.cli.common import EXIT_MEANINGS
 
-    tree = ast.parse(textwrap.dedent(inspect.getsource(cli.main)))
-    found: dict[int, list[str]] = {}
-    for node in ast.walk(tree):
-        if not isinstance(node, ast.ExceptHandler) or node.type is None:
-            continue
-        names = [ast.unparse(e) for e in (node.type.elts if isinstance(node.type, ast.Tuple) else [node.type])]
-        for stmt in ast.walk(node):
-            if isinstance(stmt, ast.Call) and ast.unparse(stmt.func) == "_fail" and len(stmt.args) == 3:
-                code = stmt.args[2]
-                if isinstance(code, ast.Constant) and isinstance(code.value, int):
-                    found.setdefault(code.value, []).extend(names)
-    meaning = {
-        0: "success",
-        1: "the command could not do what was asked (a file exists and is never overwritten, a file is "
-        "missing, a value the command refuses)",
-        2: "usage: a bad argument (argparse prints the command's usage), an invalid config, an unknown model "
-        "reference or kernel file, an unreadable input file",
-        3: "a service does not answer: the Ray cluster or the MLflow tracking server",
-    }
-    rows = [(0, meaning[0], [])]
-    if 2 not in found:
-        found[2] = []
-    for code in sorted(found):
-        rows.append((code, meaning.get(code, "an error"), found[code]))
-    return rows
+    raised: dict[int, list[type]] = {}
+    for code, kinds in cli.ERRORS:
+        raised.setdefault(code, []).extend(kinds)
+    return [(code, meaning, raised.get(code, [])) for code, meaning in EXIT_MEANINGS.items()]
 
 
 def _exit_section(level: str) -> list[str]:
-    from vk import cli
 
     lines = [f"{level} Exit codes {{#exit-codes}}", ""]
-    lines += ["Every command ends with one of these (read from `vk.cli.main`):", ""]
+    lines += ["Every command ends with one of these (`vk.cli.common.EXIT_MEANINGS`, `vk.cli.ERRORS`):", ""]
     lines += ["| code | meaning | raised as |", "| --- | --- | --- |"]
-    for code, meaning, names in exit_codes():
+    for code, meaning, kinds in exit_codes():
         raised = []
-        for name in names:
-            exc = _resolve(cli, name)
-            own = isinstance(exc, type) and exc.__module__ != "builtins"
+        for exc in kinds:
+            own = exc.__module__ != "builtins"
             doc = " ".join((inspect.getdoc(exc) or "").split("\n\n")[0].split()) if own else ""
-            raised.append(_code(name) + (f" ({_cell(_prose(doc))})" if doc else ""))
+            raised.append(_code(exc.__name__) + (f" ({_cell(_prose(doc))})" if doc else ""))
         if code == 2:
             raised.insert(0, "argparse usage errors")
         lines.append(f"| {code} | {_cell(meaning)} | {', '.join(raised) or '—'} |")
     lines.append("")
     return lines
-
-
-def _resolve(module: types.ModuleType, name: str) -> object:
-    import builtins
-
-    return getattr(module, name, None) or getattr(builtins, name, None)
 
 
 def _command_section(cmd: Command, level: int) -> list[str]:

@@ -21,6 +21,7 @@ from vk.cli.common import (
     command,
     configured,
     json_option,
+    out_option,
     set_option,
     workers_option,
 )
@@ -174,7 +175,7 @@ def _add_vboc(sub) -> None:
     ocp_options(vs)
 
     vl = command(vsub, "slice", _cmd_vboc_slice, "the paper's Fig. 2 data: gamma along +-e_y across a box")
-    vl.add_argument("--out", required=True, metavar="DIR", help="new output folder")
+    out_option(vl, "folder", "output folder", what="slice", required=True)
     vl.add_argument("--points", type=_count, default=41, help="positions across the box (default 41)")
     ocp_options(vl)
 

@@ -25,8 +25,11 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationIn
 from pydantic_core import InitErrorDetails, PydanticCustomError
 
 __all__ = [
+    "MAX_COORDINATE_M",
+    "MAX_SIZE_M",
     "REFERENCE_ERROR",
     "ConfigError",
+    "Coordinate",
     "Fraction",
     "Frozen",
     "Name",
@@ -34,8 +37,10 @@ __all__ = [
     "PosInt",
     "PosReal",
     "PosVec3",
+    "Position",
     "Real",
-    "Vec3",
+    "Size",
+    "Size3",
     "Vec6",
     "Weights12",
     "checks",
@@ -51,8 +56,39 @@ NonNegReal = Annotated[float, Field(strict=True, ge=0, allow_inf_nan=False)]
 PosInt = Annotated[int, Field(strict=True, ge=1)]
 Fraction = Annotated[float, Field(strict=True, ge=0, lt=1)]
 Name = Annotated[str, Field(pattern=r"^[A-Za-z0-9_.-]+$")]
-Vec3 = tuple[Real, Real, Real]
 PosVec3 = tuple[PosReal, PosReal, PosReal]
+
+#: m: the bound on every coordinate of a position in a config or a layout / obstacles file (a start, a goal,
+#: an obstacle's centre): |coordinate| <= 1e4 m, far beyond any flight and far inside the range where the
+#: arithmetic of an episode stays finite; a value outside is refused with the file and the field named.
+MAX_COORDINATE_M = 1e4
+#: m: the bound on every size in a config or a layout / obstacles file (an obstacle's side lengths, the box's
+#: half-width): sizes lie in (0, 1e4] m.
+MAX_SIZE_M = 1e4
+Coordinate = Annotated[
+    float,
+    Field(
+        strict=True,
+        ge=-MAX_COORDINATE_M,
+        le=MAX_COORDINATE_M,
+        allow_inf_nan=False,
+        description=f"a coordinate, m; |value| <= MAX_COORDINATE_M = {MAX_COORDINATE_M:g} m",
+    ),
+]
+Size = Annotated[
+    float,
+    Field(
+        strict=True,
+        gt=0,
+        le=MAX_SIZE_M,
+        allow_inf_nan=False,
+        description=f"a length, m; in (0, MAX_SIZE_M = {MAX_SIZE_M:g}] m",
+    ),
+]
+Position = tuple[Coordinate, Coordinate, Coordinate]
+"""A point [x, y, z], m, every coordinate within +-:data:`MAX_COORDINATE_M`."""
+Size3 = tuple[Size, Size, Size]
+"""Side lengths [lx, ly, lz], m, each in (0, :data:`MAX_SIZE_M`]."""
 Vec6 = tuple[Real, Real, Real, Real, Real, Real]
 Weights12 = tuple[
     NonNegReal, NonNegReal, NonNegReal, NonNegReal, NonNegReal, NonNegReal,
@@ -106,6 +142,13 @@ def raise_errors(title: str, errors: list[tuple[tuple, str]], data: Any, exc: Va
     for err in exc.errors() if exc is not None else ():
         kind = PydanticCustomError(err["type"], "{reason}", {"reason": err["msg"]})
         details.append(InitErrorDetails(type=kind, loc=err["loc"], input=err.get("input")))
+    raise ValidationError.from_exception_data(title, details)
+
+
+def field_errors(title: str, errors: list[tuple[tuple, str, Any]]):
+    """Raise ``(loc, reason, value)`` triples as one validation error, each at its field's path (a check of a
+    model validator that concerns one field: its error names the field, and a ``--set`` of it the option)."""
+    details = [InitErrorDetails(type=reference_error(reason), loc=loc, input=value) for loc, reason, value in errors]
     raise ValidationError.from_exception_data(title, details)
 
 

@@ -12,7 +12,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BeforeValidator, Field, ValidationInfo, field_validator, model_validator
 
-from vk.config.base import Frozen, Name, PosInt, PosReal, context_base
+from vk.config.base import Frozen, Name, PosInt, PosReal, context_base, field_errors
 from vk.config.mpc import TerminalKind
 from vk.config.platform import PlatformConfig, PlatformRef
 from vk.config.scenario import BoxConfig, SuccessConfig
@@ -237,23 +237,30 @@ class EvalConfig(Frozen):
 
     @model_validator(mode="after")
     def _sources(self) -> EvalConfig:
+        """Rules between fields; each problem is reported at the field it concerns (so a ``--set`` or an option
+        that changed it is named)."""
+        problems: list[tuple[tuple, str, Any]] = []
         if not self.families and not self.layout_file:
-            raise ValueError("give layouts: families (generated) and/or layout_file")
+            problems.append((("families",), "give layouts: families (generated) and/or layout_file", self.families))
         names = [v.name for v in self.variants]
         if not names or len(set(names)) != len(names):
-            raise ValueError(f"variants: names must be unique and at least one given, got {names}")
-        problems = [sensing_problem(r, self.box.half_width, "sensing_ranges") for r in self.sensing_ranges or ()]
-        problems += [
-            sensing_problem(v.sensing.range, self.box.half_width, f"variants.{i}.sensing.range")
-            for i, v in enumerate(self.variants)
-            if v.sensing is not None
-        ]
+            problems.append((("variants",), f"names must be unique and at least one given, got {names}", names))
+        for r in self.sensing_ranges or ():
+            why = sensing_problem(r, self.box.half_width, "sensing_ranges")
+            if why:
+                problems.append((("sensing_ranges",), why, list(self.sensing_ranges)))
+        for i, v in enumerate(self.variants):
+            why = v.sensing is not None and sensing_problem(v.sensing.range, self.box.half_width,
+                                                            f"variants.{i}.sensing.range")  # fmt: skip
+            if why:
+                problems.append((("variants", i, "sensing", "range"), why, v.sensing.range))
         if self.speeds or any(v.speed is not None for v in self.variants):
             unguided = [v.name for v in self.variants if v.guidance != "route"]
             if unguided:
-                problems.append(f"speeds need route guidance (the reference moves along a route); variants {unguided} "
-                                "have guidance: none")  # fmt: skip
-        problems = [p for p in problems if p]
+                why = (f"speeds need route guidance (the reference moves along a route); variants {unguided} "
+                       "have guidance: none")  # fmt: skip
+                at = ("speeds",) if self.speeds else ("variants",)
+                problems.append((at, why, list(self.speeds) if self.speeds else unguided))
         if problems:
-            raise ValueError("; ".join(problems))
+            field_errors(type(self).__name__, problems)
         return self

@@ -1,4 +1,4 @@
-"""The safe MPC (``experiments/mpc/``): the terminal-constraint OCP (paper eq. 9-10), its
+"""The safe MPC (``experiments/mpc/``): the terminal-constraint OCP (paper eq. 8-9), its
 terminal set, the SQP/HPIPM solver, the feasibility tolerances and the safe-abort procedure
 (paper Sec. IV-B).
 """
@@ -32,7 +32,7 @@ __all__ = [
 
 
 class TerminalConfig(Frozen):
-    """The terminal set X_N (paper eq. 10) and its variants (the safe-MPC lab's baselines).
+    """The terminal set X_N (paper eq. 9) and its variants (the safe-MPC lab's baselines).
 
     ``kernel``: (1 - alpha) phi(eta_N, d_N, b*(p_N)) >= ||nu_N|| with the learned kernel
     (``model``: a kernel reference, see ``vk kernel info``; None = the shipped kernel);
@@ -227,7 +227,7 @@ class TubeConfig(Frozen):
 
 
 class MpcConfig(Frozen):
-    """The terminal-constraint MPC (paper eq. 9-10) and its solver.
+    """The terminal-constraint MPC (paper eq. 8-9) and its solver.
 
     Stage cost ||x_k - x_r||_Q^2 + ||u_k - u_r||_R^2 on the input normalised by u_max (u_r = 0
     as in the paper, or ``input_reference: hover``); terminal cost with P (None: P = Q).

@@ -10,9 +10,23 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import BeforeValidator, ValidationInfo, model_validator
+from pydantic import BeforeValidator, Field, ValidationInfo, model_validator
 
-from vk.config.base import ConfigError, Frozen, PosReal, PosVec3, Real, Vec3, context_base, reference_error
+from vk.config.base import (
+    MAX_COORDINATE_M,
+    MAX_SIZE_M,
+    ConfigError,
+    Coordinate,
+    Frozen,
+    Position,
+    PosReal,
+    Real,
+    Size,
+    Size3,
+    context_base,
+    field_errors,
+    reference_error,
+)
 from vk.config.platform import PlatformConfig, PlatformRef
 from vk.config.source import read_json_list
 
@@ -20,10 +34,13 @@ __all__ = ["BoxConfig", "ObstacleSpec", "Obstacles", "ScenarioConfig", "SuccessC
 
 
 class ObstacleSpec(Frozen):
-    """An axis-aligned box obstacle: centre and full side lengths, metres."""
+    """An axis-aligned box obstacle: centre and full side lengths, metres (|coordinate| <= MAX_COORDINATE_M =
+    1e4 m, sizes in (0, MAX_SIZE_M = 1e4] m)."""
 
-    center: Vec3
-    size: PosVec3
+    center: Annotated[
+        Position, Field(description=f"the centre [x, y, z], m; every |coordinate| <= {MAX_COORDINATE_M:g} m")
+    ]
+    size: Annotated[Size3, Field(description=f"full side lengths [lx, ly, lz], m; each in (0, {MAX_SIZE_M:g}] m")]
 
 
 def _obstacles_file(value: Any, info: ValidationInfo) -> Any:
@@ -53,7 +70,10 @@ class BoxConfig(Frozen):
     of every centre is.
     """
 
-    half_width: PosReal | PosVec3 = 2.0
+    half_width: Annotated[
+        Size | Size3,
+        Field(description=f"the initial box p0 +- half_width (scalar or per axis), m; in (0, {MAX_SIZE_M:g}] m"),
+    ] = 2.0
     method: Literal["robust", "paper"] = "robust"
     shape: Literal["sphere", "cube"] = "sphere"
 
@@ -82,8 +102,13 @@ class ScenarioConfig(Frozen):
 
     name: str
     platform: PlatformRef = PlatformConfig()
-    start: Vec3 = (0.0, 0.0, 0.0)
-    target: tuple[Real, Real, Real, Real, Real, Real]
+    start: Annotated[
+        Position, Field(description=f"the start position [x, y, z], m; every |coordinate| <= {MAX_COORDINATE_M:g} m")
+    ] = (0.0, 0.0, 0.0)
+    target: Annotated[
+        tuple[Coordinate, Coordinate, Coordinate, Real, Real, Real],
+        Field(description=f"the target pose (p, eta): p in m (|coordinate| <= {MAX_COORDINATE_M:g}), eta in rad"),
+    ]
     duration: PosReal = 5.0
     obstacles: Obstacles = ()
     box: BoxConfig = BoxConfig()
@@ -93,6 +118,7 @@ class ScenarioConfig(Frozen):
     def _start_free(self) -> ScenarioConfig:
         for i, ob in enumerate(self.obstacles):
             inside = all(abs(s - c) <= h / 2 for s, c, h in zip(self.start, ob.center, ob.size, strict=True))
-            if inside:
-                raise ValueError(f"start {list(self.start)} lies inside obstacles[{i}]")
+            if inside:  # named by its field: a --set of it says which option
+                reason = f"start {list(self.start)} lies inside obstacles[{i}]"
+                field_errors(type(self).__name__, [(("start",), reason, self.start)])
         return self

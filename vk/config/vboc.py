@@ -1,5 +1,5 @@
 """The VBOC dataset (``experiments/vboc/``): the viability-boundary optimal control problem
-(paper eq. 6-7) and its solver, the random problems (paper Sec. III) and the dataset itself.
+(paper eq. 5-6) and its solver, the random problems (paper Sec. III) and the dataset itself.
 
 :class:`VbocDatasetConfig`'s JSON dump (less ``root`` and ``workers``) is the dataset's config
 hash (:func:`vk.service.datasets.config_hash`): its field names and order are part of that hash.
@@ -18,7 +18,7 @@ __all__ = ["VbocDatasetConfig", "VbocOcpConfig", "VbocSamplingConfig"]
 
 
 class VbocOcpConfig(Frozen):
-    """The VBOC optimal control problem (paper eq. 6-7) and its solver.
+    """The VBOC optimal control problem (paper eq. 5-6) and its solver.
 
     ``horizon`` M steps of ``dt`` seconds, each integrated by ``substeps`` RK4
     steps, inputs held over each step.  Default: dt = 40 ms = 2 Ts with two

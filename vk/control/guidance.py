@@ -1,4 +1,4 @@
-"""Route guidance: a route layer above the safe MPC (not in the paper; issue 15).
+"""Route guidance: a route layer above the safe MPC (not in the paper).
 
 The paper's MPC tracks the goal itself, and its greedy box is local: a box face between the
 vehicle and the goal is a dead end.  :class:`RouteGuidance` wraps the safe-abort supervisor

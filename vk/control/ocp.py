@@ -1,4 +1,4 @@
-"""The MPC's optimal control problem (paper eq. 9) as data, and its reference IPOPT solve.
+"""The MPC's optimal control problem (paper eq. 8) as data, and its reference IPOPT solve.
 
     min   sum_{k<N} ||x_k - x_r||_Q^2 + ||u_k - u_r||_R^2 + ||x_N - x_r||_P^2
     s.t.  x_0 = current state,  x_{k+1} = F(x_k, u_k)        (RK4 over Ts)

@@ -1,7 +1,7 @@
 """The oracle: a full-knowledge optimal flight over the whole episode, the normaliser of the closed-loop cost.
 
 The closed-loop cost of a flight of K control steps of Ts seconds (the MPC's stage cost with u_r = 0,
-paper eq. 9, summed over the flown steps; no terminal term):
+paper eq. 8, summed over the flown steps; no terminal term):
 
     J = Ts sum_{k<K} ||x_k - x_r||_Q^2 + ||u_k / u_max||_R^2        (:func:`closed_loop_cost`)
 

@@ -1,4 +1,4 @@
-"""The MPC's stage functions, built and compiled in one place (paper eq. 9).
+"""The MPC's stage functions, built and compiled in one place (paper eq. 8).
 
     x_{k+1} = F(x_k, u_k) = RK4(f, x_k, u_max u_k, Ts, n)        (u_k normalised to [0, 1])
     A_k = dF/dx (x_k, u_k),   B_k = dF/du (x_k, u_k)             (the SQP's linearisation)

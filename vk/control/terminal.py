@@ -1,4 +1,4 @@
-"""Terminal constraints of the MPC (paper eq. 10): the learned kernel, rest, or none, and two variants.
+"""Terminal constraints of the MPC (paper eq. 9): the learned kernel, rest, or none, and two variants.
 
 The kernel constraint on the terminal state x_N = [p, eta, v, omega] with twist nu = [v; omega] is
 

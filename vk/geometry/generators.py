@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from vk.config import ObstacleSpec
-from vk.geometry.boxes import SAFETY_RADIUS, ObstacleSet
+from vk.geometry.boxes import ObstacleSet
 from vk.geometry.layouts import Layout
 
 __all__ = ["FAMILIES", "PAPER_GOAL", "TRIES", "generate_family_set", "generate_layouts"]
@@ -165,9 +165,7 @@ def _vec(a: np.ndarray) -> tuple[float, float, float]:
     return tuple(float(v) for v in a)  # type: ignore[return-value]
 
 
-def generate_layouts(
-    family: str, count: int, seed: int, r: float = SAFETY_RADIUS, margin: float = 0.1, **params: Any
-) -> list[Layout]:
+def generate_layouts(family: str, count: int, seed: int, r: float, margin: float = 0.1, **params: Any) -> list[Layout]:
     """``count`` layouts of ``family`` (one of :data:`FAMILIES`) for seed ``seed`` and safety radius ``r``.
 
     ``params`` are the family's keyword parameters (see the module docstring); unknown ones raise TypeError.
@@ -199,7 +197,7 @@ def generate_layouts(
     return layouts
 
 
-def generate_family_set(specs: list[dict], seed: int, r: float = SAFETY_RADIUS, margin: float = 0.1) -> list[Layout]:
+def generate_family_set(specs: list[dict], seed: int, r: float, margin: float = 0.1) -> list[Layout]:
     """Concatenate :func:`generate_layouts` over ``specs``, each ``{"family": str, "count": int, **params}``.
 
     A family may appear once (its layout names would repeat otherwise).

@@ -21,7 +21,8 @@ from typing import Any
 
 from pydantic import model_validator
 
-from vk.config import ConfigError, Frozen, ObstacleSpec, Vec3, validate
+from vk.config import ConfigError, Frozen, ObstacleSpec, validate
+from vk.config.base import Position
 from vk.config.source import read_json_list
 from vk.files import atomic_write_text
 from vk.geometry.boxes import ObstacleSet
@@ -44,8 +45,8 @@ class Layout(Frozen):
     """
 
     name: str
-    start: Vec3
-    goal: Vec3
+    start: Position
+    goal: Position
     obstacles: tuple[ObstacleSpec, ...] = ()
     family: str | None = None
     reachable: bool | None = None

@@ -474,8 +474,8 @@ def plan_route(
 
 
 def route_blocked(route: Route, world: ObstacleSet, radius: float, margin: float, resolution: float) -> bool:
-    """Whether some segment of ``route`` no longer keeps ``radius + margin`` from ``world`` (True when the
-    route was not found)."""
+    """Whether some segment of ``route`` comes closer than ``radius + margin`` to ``world`` (True when the
+    route was not found): the check of a route against a changed world."""
     if not route.found:
         return True
     clearance = radius + margin

@@ -22,11 +22,13 @@ import pyarrow.parquet as pq
 
 from vk.config import VbocDatasetConfig
 from vk.files import atomic_path, sha256_file
+from vk.service.predict import InputFileError
 from vk.viability.vboc import INPUT_COLUMNS, VbocSolver, roll_pitch_range, sample_problem
 
 __all__ = [
     "INPUT_COLUMNS",
     "SCHEMA",
+    "ManifestError",
     "config_hash",
     "dataset_dir",
     "load_dataset",
@@ -175,30 +177,111 @@ def _shard_entry(index: int, path: Path, table: pa.Table, seconds: float | None)
     }
 
 
+class ManifestError(InputFileError):
+    """A dataset's ``manifest.json`` that cannot be used as it is (not JSON, cut short, a field missing or of
+    the wrong type, a shard it names missing or changed); the message names the file, the field and what to
+    do.  The CLI's exit code 2, like every bad input file."""
+
+    def __init__(self, path: Path, field: str, reason: str):
+        self.path, self.field = path, field
+        where = f"{path}: {field}" if field else str(path)
+        super().__init__(f"dataset manifest {where}: {reason}")
+
+
+#: the manifest's fields a reader relies on: name -> (JSON types, what it is)
+_MANIFEST_FIELDS: dict[str, tuple[tuple[type, ...], str]] = {
+    "name": ((str,), "a text"),
+    "config_hash": ((str,), "a text"),
+    "complete": ((bool,), "true or false"),
+    "horizon": ((int,), "an integer"),
+    "dt": ((int, float), "a number"),
+    "config": ((dict,), "an object"),
+    "shards": ((list,), "a list"),
+}
+_SHARD_FIELDS: dict[str, tuple[tuple[type, ...], str]] = {
+    "index": ((int,), "an integer"),
+    "file": ((str,), "a file name"),
+    "rows": ((int,), "an integer"),
+    "sha256": ((str,), "a text"),
+}
+_REDO = "re-run vk generate for this dataset (it resumes), or give another dataset"
+
+
+def _check_fields(path: Path, data: dict, spec: dict, prefix: str = "") -> None:
+    for key, (types, what) in spec.items():
+        if key not in data:
+            raise ManifestError(path, f"{prefix}{key}", f"missing (a complete manifest has it); {_REDO}")
+        value = data[key]
+        if not isinstance(value, types) or (bool not in types and isinstance(value, bool)):
+            raise ManifestError(path, f"{prefix}{key}", f"must be {what}, got {value!r:.60}; {_REDO}")
+
+
+def validate_manifest(path: Path, data) -> dict:
+    """``data`` (the parsed ``manifest.json`` at ``path``) when it has every field a reader relies on, each of
+    its type, every shard a plain file name in the folder; else :class:`ManifestError` naming the field."""
+    if not isinstance(data, dict):
+        raise ManifestError(path, "", f"must be a JSON object, got {type(data).__name__}; {_REDO}")
+    _check_fields(path, data, _MANIFEST_FIELDS)
+    _check_fields(path, data["config"], {"platform": ((dict,), "an object"), "sampling": ((dict,), "an object")},
+                  "config.")  # fmt: skip
+    for i, entry in enumerate(data["shards"]):
+        if not isinstance(entry, dict):
+            raise ManifestError(path, f"shards.{i}", f"must be an object, got {entry!r:.60}; {_REDO}")
+        _check_fields(path, entry, _SHARD_FIELDS, f"shards.{i}.")
+        name = entry["file"]
+        if not name or Path(name).name != name or name in (".", ".."):
+            raise ManifestError(path, f"shards.{i}.file", f"must be a file name in the dataset folder, got {name!r}")
+    return data
+
+
 def read_manifest(path: str | os.PathLike) -> dict:
-    """The manifest of a dataset folder (or of the manifest file itself)."""
+    """The manifest of a dataset folder (or of the manifest file itself), validated (:func:`validate_manifest`):
+    a folder without one is :class:`FileNotFoundError`, a manifest that is not JSON or lacks a field
+    :class:`ManifestError`."""
     path = Path(path)
     if path.is_dir():
         path = path / "manifest.json"
     if not path.is_file():
         raise FileNotFoundError(f"no manifest.json at {path.parent}: not a vk dataset folder")
-    return json.loads(path.read_text())
+    try:
+        data = json.loads(path.read_text())
+    except UnicodeDecodeError:
+        raise ManifestError(path, "", f"not a text file; {_REDO}") from None
+    except json.JSONDecodeError as exc:
+        raise ManifestError(
+            path,
+            "",
+            f"not valid JSON (line {exc.lineno}, column {exc.colno}: {exc.msg}): damaged or cut short; {_REDO}",
+        ) from None
+    return validate_manifest(path, data)
 
 
 def load_dataset(path: str | os.PathLike, labelled_only: bool = True, verify: bool = True) -> pd.DataFrame:
     """All rows of a dataset folder as a DataFrame (only labels by default).
 
-    With ``verify`` each shard's checksum is checked against the manifest.
+    With ``verify`` each shard's checksum is checked against the manifest; a shard the manifest names that is
+    missing, changed or unreadable is a :class:`ManifestError` naming the shard's field.
     The same files read as a Ray Dataset with ``ray.data.read_parquet(folder)``.
     """
     folder = Path(path)
     manifest = read_manifest(folder)
+    where = folder / "manifest.json" if folder.is_dir() else folder
+    folder = where.parent
     frames = []
-    for entry in manifest["shards"]:
+    for i, entry in enumerate(manifest["shards"]):
         file = folder / entry["file"]
+        if not file.is_file():
+            raise ManifestError(where, f"shards.{i}.file", f"names {file}, which does not exist; {_REDO}")
         if verify and sha256_file(file) != entry["sha256"]:
-            raise ValueError(f"{file}: checksum differs from the manifest (corrupt or replaced); re-run generation")
-        frames.append(pq.read_table(file).to_pandas())
+            raise ManifestError(
+                where,
+                f"shards.{i}.sha256",
+                f"{file}: checksum differs from the manifest (corrupt or replaced); {_REDO}",
+            )
+        table = read_table(file)
+        if table is None:
+            raise ManifestError(where, f"shards.{i}.file", f"{file} is not a readable Parquet file; {_REDO}")
+        frames.append(table.to_pandas())
     df = pd.concat(frames, ignore_index=True) if frames else SCHEMA.empty_table().to_pandas()
     return df[df["success"]].reset_index(drop=True) if labelled_only else df
 

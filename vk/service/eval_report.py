@@ -1,37 +1,62 @@
 """The report of a closed-loop evaluation: figures (PNG), ``report.md`` and a standalone ``report.html``.
 
 Inputs: the episodes table (one row per episode), the summary dict (rates and 95 % CIs per variant and per
-family, computed elsewhere and shown as given), the layouts and a folder of per-step trajectories
-``<episode_id>.parquet`` (missing files are skipped with a note). The plot functions return the figure
-(the caller closes it) and write it atomically to ``path`` when one is given.
+family, computed elsewhere and shown as given), the layouts, a folder of per-step trajectories
+``<episode_id>.parquet`` (missing files are skipped with a note) and the safety radius of the evaluated
+platform.  :func:`write_report` assembles the report's sections; the figures are drawn by
+:mod:`vk.service.eval_plots`, the tables computed by :mod:`vk.service.eval_tables` and the page rendered by
+:mod:`vk.service.report_render` (the names of the first two are importable from here as well).
 """
 
 from __future__ import annotations
 
-import base64
-import html
-import itertools
 import json
-import re
 from pathlib import Path
-from typing import Any
 
 import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
-from matplotlib.figure import Figure
 
 from vk.config import SuccessConfig
-from vk.files import atomic_path, atomic_write_text
-from vk.geometry.boxes import SAFETY_RADIUS, Box
+from vk.files import atomic_write_text
 from vk.geometry.layouts import Layout
-from vk.service.flight_plots import _checked, _off_nominal_spans, _sphere
-from vk.service.plotting import draw_scene  # also selects the Agg backend
-from vk.simulation.metrics import OUTCOMES, describe_success, wilson
+from vk.service.eval_plots import (
+    plot_clearance,
+    plot_episode,
+    plot_outcomes,
+    plot_rate_curves,
+    plot_solve_times,
+    plot_step_time,
+    plot_time_to_goal,
+)
+from vk.service.eval_tables import (
+    CURVE_OUTCOMES,
+    MAX_CELLS_DRAWN,
+    REQUIRED_COLUMNS,
+    STUDY_AXES,
+    check_episodes,
+    guidance_pairs,
+    model_error_table,
+    route_points,
+    step_time_rows,
+    study_axes,
+    study_rates,
+    variant_names,
+    worst_episodes,
+)
+from vk.service.report_render import format_number as _num
+from vk.service.report_render import format_rate as _pct
+from vk.service.report_render import render_report
+from vk.simulation.metrics import OUTCOMES, describe_success
 
 __all__ = [
+    "CURVE_OUTCOMES",
+    "MAX_CELLS_DRAWN",
     "OUTCOMES",
     "REQUIRED_COLUMNS",
+    "STUDY_AXES",
+    "guidance_pairs",
+    "model_error_table",
     "plot_clearance",
     "plot_episode",
     "plot_outcomes",
@@ -45,22 +70,6 @@ __all__ = [
     "write_report",
 ]
 
-#: The episodes columns the report reads.
-REQUIRED_COLUMNS = ("episode_id", "layout", "family", "variant", "outcome", "reason", "min_clearance_m")
-REQUIRED_COLUMNS += ("time_to_goal_s", "final_position_error_m")
-_COLOURS = dict(
-    zip(
-        OUTCOMES,
-        ("tab:green", "tab:red", "tab:orange", "tab:blue", "tab:purple", "tab:gray", "tab:brown", "k"),
-        strict=True,
-    )
-)
-_MODES = {"nominal": "tab:blue", "backup": "tab:orange", "abort": "tab:red", "hold": "tab:purple"}
-_POS, _VEL = ["p_x", "p_y", "p_z"], ["v_x", "v_y", "v_z"]
-_BOX = ["box_lo_x", "box_lo_y", "box_lo_z", "box_hi_x", "box_hi_y", "box_hi_z"]
-_DPI = 110
-_MD = {"h1": "# ", "h2": "## ", "h3": "### "}
-_ERR = {"linewidth": 0.8}
 _HOW_TO_READ = (
     "How to read: success = {success}; collision = the "
     "r-sphere overlapped an obstacle at any plant substep; infeasible-stop = the MPC stayed infeasible and the "
@@ -83,336 +92,6 @@ def _how_to_read(summary: dict) -> str:
     return _HOW_TO_READ.format(success=success)
 
 
-def _check(episodes: pd.DataFrame) -> pd.DataFrame:
-    if len(episodes) == 0:
-        raise ValueError("no episodes")
-    missing = [c for c in REQUIRED_COLUMNS if c not in episodes.columns]
-    if missing:
-        raise ValueError(f"episodes table is missing columns: {', '.join(missing)}")
-    return episodes
-
-
-def _save(fig: Figure, path: str | Path | None) -> Figure:
-    if path is not None:
-        path = Path(path)
-        with atomic_path(path) as tmp:
-            fig.savefig(tmp, dpi=_DPI, format="png")
-    return fig
-
-
-def _variants(episodes: pd.DataFrame) -> list[str]:
-    return [str(v) for v in pd.unique(episodes["variant"])]
-
-
-def _pct(entry: dict | None) -> str:
-    """``12.5 % [8.1, 18.9]`` from ``{"rate": 0.125, "ci95": [0.081, 0.189]}`` (rates as fractions)."""
-    if not entry or entry.get("rate") is None:
-        return "–"
-    lo, hi = entry.get("ci95") or (float("nan"), float("nan"))
-    return f"{100 * entry['rate']:.1f} % [{100 * lo:.1f}, {100 * hi:.1f}]"
-
-
-def _num(x: Any, fmt: str = ".3f") -> str:
-    try:
-        return "–" if x is None or not np.isfinite(float(x)) else format(float(x), fmt)
-    except (TypeError, ValueError):
-        return str(x)
-
-
-def _finish(fig: Figure, ax, path: str | Path | None, title: str, xlabel: str, ylabel: str, **legend: Any) -> Figure:
-    """Labels, grid and legend of a one-panel figure, then save it."""
-    ax.set(title=title, xlabel=xlabel, ylabel=ylabel)
-    ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=8, **legend)
-    fig.tight_layout()
-    return _save(fig, path)
-
-
-def plot_outcomes(summary: dict, path: str | Path | None = None) -> Figure:
-    """Grouped bars: per variant the rate of each outcome that occurs (success, collision always), 95 % CI."""
-    stats = summary["variants"]
-    variants = list(stats)
-    shown = [
-        o
-        for o in OUTCOMES
-        if o in ("success", "collision") or any(stats[v]["outcomes"].get(o, {}).get("count", 0) for v in variants)
-    ]
-    fig, ax = plt.subplots(figsize=(max(7.0, 1.4 * len(variants) * max(len(shown), 2) / 3), 4.8))
-    width = 0.8 / len(shown)
-    x = np.arange(len(variants))
-    for j, outcome in enumerate(shown):
-        ents = [stats[v]["outcomes"].get(outcome, {"rate": 0.0, "ci95": [0.0, 0.0]}) for v in variants]
-        rate = np.array([100 * e["rate"] for e in ents])
-        ci = np.array([[100 * c for c in e.get("ci95", (e["rate"], e["rate"]))] for e in ents]).reshape(-1, 2)
-        err = np.clip(np.vstack([rate - ci[:, 0], ci[:, 1] - rate]), 0, None)
-        off = (j - (len(shown) - 1) / 2) * width
-        ax.bar(x + off, rate, width, yerr=err, capsize=2, label=outcome, color=_COLOURS[outcome], error_kw=_ERR)
-    ax.set_xticks(x, [f"{v}\n(n = {stats[v]['n']})" for v in variants], fontsize=8)
-    ax.set_ylim(0, 105)
-    title = "Outcome rates per variant (error bars: 95 % CI)"
-    return _finish(fig, ax, path, title, "", "episodes [%]", ncols=min(len(shown), 4), loc="upper right")
-
-
-def plot_clearance(episodes: pd.DataFrame, path: str | Path | None = None) -> Figure:
-    """Box plot plus the episodes (collisions in red) of ``min_clearance_m`` per variant; line at 0."""
-    episodes = _check(episodes)
-    variants = _variants(episodes)
-    fig, ax = plt.subplots(figsize=(8, 1.2 + 0.7 * len(variants)))
-    rng = np.random.default_rng(0)
-    data = []
-    for i, v in enumerate(variants):
-        rows = episodes[episodes["variant"] == v]
-        c = pd.to_numeric(rows["min_clearance_m"], errors="coerce").to_numpy(float)
-        ok = np.isfinite(c)
-        data.append(c[ok])
-        colour = np.where(rows["outcome"].to_numpy()[ok] == "collision", "tab:red", "tab:blue")
-        ax.scatter(c[ok], i + 1 + rng.uniform(-0.15, 0.15, ok.sum()), s=10, c=colour, alpha=0.6, zorder=3)
-    ax.boxplot(data, orientation="horizontal", widths=0.5, showfliers=False, tick_labels=variants)
-    ax.axvline(0.0, color="tab:red", linestyle="--", linewidth=1.2, label="0 m (collision below)")
-    title = "Minimum clearance per episode (red points: collisions)"
-    return _finish(fig, ax, path, title, "min clearance of the r-sphere [m]", "", loc="lower right")
-
-
-def plot_time_to_goal(episodes: pd.DataFrame, path: str | Path | None = None) -> Figure:
-    """Empirical CDF of ``time_to_goal_s`` per variant over all its episodes: tops out at the success share.
-
-    Only successful episodes with a finite time count as reached; one line per variant (in order).
-    """
-    episodes = _check(episodes)
-    fig, ax = plt.subplots(figsize=(7, 4.5))
-    times = pd.to_numeric(episodes["time_to_goal_s"], errors="coerce")
-    reached = (episodes["outcome"] == "success") & np.isfinite(times)
-    t_end = 1.05 * float(times[reached].max()) if reached.any() else 1.0
-    for v in _variants(episodes):
-        sel = episodes["variant"] == v
-        t = np.sort(times[sel & reached].to_numpy(float))
-        y = np.arange(1, t.size + 1) / sel.sum()
-        top = y[-1] if t.size else 0.0
-        ax.step(np.r_[0.0, t, t_end], np.r_[0.0, y, top], where="post", label=f"{v} ({t.size}/{sel.sum()} reached)")
-    ax.set_ylim(0, 1.02)
-    title = "Time to goal (empirical CDF; never reached = not counted)"
-    return _finish(fig, ax, path, title, "time to goal [s]", "share of episodes at the goal", loc="upper left")
-
-
-def plot_solve_times(
-    steps_dir: str | Path, episodes: pd.DataFrame, path: str | Path | None = None, period_ms: float = 20.0
-) -> Figure:
-    """Empirical CDF (log x) of the per-step ``solve_ms`` per variant from the steps files; missing skipped."""
-    episodes = _check(episodes)
-    fig, ax = plt.subplots(figsize=(7, 4.5))
-    skipped = 0
-    for v in _variants(episodes):
-        parts = []
-        for eid in episodes.loc[episodes["variant"] == v, "episode_id"]:
-            try:
-                parts.append(pd.read_parquet(Path(steps_dir) / f"{eid}.parquet", columns=["solve_ms"])["solve_ms"])
-            except (OSError, ValueError, KeyError):
-                skipped += 1
-        ms = pd.to_numeric(pd.concat(parts), errors="coerce").to_numpy(float) if parts else np.empty(0)
-        ms = np.sort(ms[np.isfinite(ms) & (ms > 0)])
-        if ms.size:
-            ax.step(ms, np.arange(1, ms.size + 1) / ms.size, where="post", label=f"{v} ({ms.size} steps)")
-    ax.axvline(period_ms, color="black", linestyle="--", linewidth=1.2, label=f"sampling period {period_ms:g} ms")
-    ax.set_xscale("log")
-    title = "Solve times (empirical CDF)" + (f"; {skipped} steps file(s) missing" if skipped else "")
-    return _finish(fig, ax, path, title, "MPC solve time per step [ms]", "share of steps", loc="lower right")
-
-
-#: The study axes of an evaluation (issue 17): episodes column, the cell-name suffix it adds, axis label.
-STUDY_AXES = {
-    "horizon": (r"@N\d+", "MPC horizon N"),
-    "sensing_range": (r"@R[^@]+", "sensing range R [m]"),
-    "speed": (r"@v[^@]+", "requested cruise speed v [m/s]"),
-}
-#: The outcomes drawn against a study axis, in panel order.
-CURVE_OUTCOMES = ("collision", "abort-failed", "abort-triggered", "success")
-
-
-def study_rates(episodes: pd.DataFrame, axis: str) -> pd.DataFrame:
-    """Per (series, value of ``axis``) and outcome of :data:`CURVE_OUTCOMES`: count, n, rate and its 95 % Wilson
-    interval (:func:`vk.simulation.metrics.wilson`, as in the tables).
-
-    A series is a cell name without the axis' suffix (``kernel@N25@R1.5`` -> ``kernel@R1.5`` along
-    ``horizon``): one line per variant when the study has only that axis.  Rows without a finite value of
-    ``axis`` are left out.
-    """
-    suffix = STUDY_AXES[axis][0]
-    if axis not in episodes.columns:
-        return pd.DataFrame(columns=["series", "x", "outcome", "count", "n", "rate", "lo", "hi"])
-    x = pd.to_numeric(episodes[axis], errors="coerce")
-    rows = episodes.assign(_x=x, _series=[re.sub(suffix, "", str(v)) for v in episodes["variant"]])
-    rows = rows[np.isfinite(rows["_x"])]
-    out = []
-    for (series, value), cell in rows.groupby(["_series", "_x"], sort=False):
-        n = len(cell)
-        for o in CURVE_OUTCOMES:
-            k = int((cell["outcome"] == o).sum())
-            lo, hi = wilson(k, n)
-            out.append({"series": series, "x": float(value), "outcome": o, "count": k, "n": n, "rate": k / n,
-                        "lo": lo, "hi": hi})  # fmt: skip
-    return pd.DataFrame(out, columns=["series", "x", "outcome", "count", "n", "rate", "lo", "hi"])
-
-
-def study_axes(episodes: pd.DataFrame) -> list[str]:
-    """The study axes along which some series has at least two values (curves are drawn for those)."""
-    axes = []
-    for axis in STUDY_AXES:
-        rates = study_rates(episodes, axis)
-        if len(rates) and rates.groupby("series")["x"].nunique().max() >= 2:
-            axes.append(axis)
-    return axes
-
-
-def plot_rate_curves(episodes: pd.DataFrame, axis: str = "horizon", path: str | Path | None = None) -> Figure:
-    """Collision, abort-failed, abort-triggered and success rate against ``axis`` (``horizon`` or
-    ``sensing_range``): one panel per outcome, one line per variant (series, :func:`study_rates`), shaded
-    95 % Wilson bands."""
-    rates = study_rates(_check(episodes), axis)
-    series = list(dict.fromkeys(rates["series"]))
-    fig, axes = plt.subplots(2, 2, figsize=(11, 7.5), sharex=True)
-    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    for ax, outcome in zip(axes.ravel(), CURVE_OUTCOMES, strict=True):
-        for i, name in enumerate(series):
-            r = rates[(rates["series"] == name) & (rates["outcome"] == outcome)].sort_values("x")
-            c = colours[i % len(colours)]
-            ax.plot(r["x"], 100 * r["rate"], marker="o", color=c, label=name)
-            ax.fill_between(r["x"], 100 * r["lo"], 100 * r["hi"], color=c, alpha=0.15, linewidth=0)
-        values = sorted(set(rates["x"]))
-        ax.set_xticks(values, [f"{v:g}" for v in values])
-        top = 102 if outcome == "success" else max(5.0, 115 * float(rates.loc[rates["outcome"] == outcome, "hi"].max()))
-        ax.set(title=outcome, ylabel="episodes [%]", ylim=(-0.02 * top, min(top, 102)))
-        ax.grid(alpha=0.3)
-    for ax in axes[1]:
-        ax.set_xlabel(STUDY_AXES[axis][1])
-    n = int(rates["n"].min()) if len(rates) else 0
-    axes[0, 0].legend(fontsize=8, loc="upper right")
-    fig.suptitle(f"Outcome rates against {STUDY_AXES[axis][1]} (bands: 95 % Wilson interval; >= {n} episodes a point)")
-    fig.tight_layout()
-    return _save(fig, path)
-
-
-def _step_rows(bench: dict | None, summary: dict, episodes: pd.DataFrame) -> tuple[list[dict], str]:
-    """(rows of series, horizon, median_ms, p99_ms; their source): the bench record's rows when given, else
-    the sweep's own solve times per (variant, N) cell (not real-time numbers)."""
-    if bench and bench.get("rows"):
-        rows = [{"series": r["terminal"], "horizon": r["horizon"], "median_ms": r["median_ms"], "p99_ms": r["p99_ms"],
-                 "steps": r.get("steps"), "abort": r.get("abort_triggered")} for r in bench["rows"]]  # fmt: skip
-        return rows, "bench"
-    rows = []
-    stats = summary.get("variants", {})
-    first = episodes.drop_duplicates("variant")
-    for _, e in first.iterrows():
-        s = stats.get(str(e["variant"]), {}).get("solve_ms", {})
-        n = pd.to_numeric(pd.Series([e.get("horizon")]), errors="coerce").iloc[0]
-        if np.isfinite(n) and s:
-            name = re.sub(STUDY_AXES["horizon"][0], "", str(e["variant"]))
-            rows.append({"series": name, "horizon": int(n), "median_ms": s.get("median"), "p99_ms": s.get("p99")})
-    return rows, "sweep"
-
-
-def plot_step_time(rows: list[dict], source: str, path: str | Path | None = None, period_ms: float = 20.0) -> Figure:
-    """MPC step time (median: solid, p99: dashed) against N, one colour per series (terminal or variant)."""
-    fig, ax = plt.subplots(figsize=(7, 4.5))
-    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    frame = pd.DataFrame(rows)
-    for i, (name, r) in enumerate(frame.groupby("series", sort=False)):
-        r = r.sort_values("horizon")
-        c = colours[i % len(colours)]
-        ax.plot(r["horizon"], r["median_ms"], marker="o", color=c, label=f"{name} median")
-        ax.plot(r["horizon"], r["p99_ms"], marker="s", linestyle="--", color=c, label=f"{name} p99")
-    ax.axhline(period_ms, color="black", linestyle=":", linewidth=1.2, label=f"sampling period {period_ms:g} ms")
-    ax.set_yscale("log")
-    values = sorted(set(frame["horizon"]))
-    ax.set_xticks(values, [str(v) for v in values])
-    what = "vk bench mpc (bench.json)" if source == "bench" else "in the sweep, not real-time numbers"
-    return _finish(fig, ax, path, f"MPC step time against N ({what})", "MPC horizon N", "step time [ms]",
-                   loc="upper left")  # fmt: skip
-
-
-def plot_episode(
-    steps: pd.DataFrame,
-    layout: Layout,
-    r: float,
-    path: str | Path | None = None,
-    title: str | None = None,
-    route: np.ndarray | None = None,
-) -> Figure:
-    """One flight: 3D path coloured by mode with every 50th box and the final r-sphere; p and v traces.
-
-    ``route`` (n, 3): the planned route (route guidance), drawn beside the flown path.
-    """
-    df = _checked(steps, ["t", *_POS, *_VEL, "mode", *_BOX])
-    t, P = df["t"].to_numpy(float), df[_POS].to_numpy(float)
-    mode = df["mode"].astype(str).to_numpy()
-    obstacles, start, goal = layout.obstacle_set(), np.asarray(layout.start), np.asarray(layout.goal)
-    route = None if route is None or len(route) == 0 else np.asarray(route, dtype=float).reshape(-1, 3)
-    pts = np.vstack([obstacles.lo, obstacles.hi, P, start, goal] + ([route] if route is not None else []))
-    limits = (pts.min(axis=0) - r, pts.max(axis=0) + r)
-    fig = plt.figure(figsize=(13, 6))
-    grid = fig.add_gridspec(2, 2, width_ratios=(1.2, 1))
-    ax = fig.add_subplot(grid[:, 0], projection="3d")
-    boxes = []
-    for k in range(0, len(df), 50):
-        c = df.loc[k, _BOX].to_numpy(float)
-        if np.all(np.isfinite(c)):
-            clipped = Box(np.maximum(c[:3], limits[0]), np.minimum(c[3:], limits[1]))
-            if not clipped.is_empty:
-                boxes.append((clipped, "red", "box (every 50th step)" if not boxes else ""))
-    draw_scene(
-        obstacles, boxes=boxes, points=[(start, "tab:green", "start"), (goal, "black", "goal")], ax=ax, limits=limits
-    )
-    cuts = np.r_[0, np.flatnonzero(mode[1:] != mode[:-1]) + 1, len(mode)]
-    seen: set[str] = set()
-    for a, b in itertools.pairwise(cuts):
-        m = mode[a]
-        ax.plot(*P[a : b + 1].T, color=_MODES.get(m, "0.5"), linewidth=2, label=None if m in seen else m)
-        seen.add(m)
-    if route is not None:
-        ax.plot(*route.T, color="tab:orange", linewidth=1.4, linestyle="--", marker=".", label="planned route")
-    _sphere(ax, P[-1], r, f"final position (r = {r:g} m)")
-    ax.view_init(elev=18, azim=-75)
-    ax.legend(loc="upper left", fontsize=7)
-    for row, (cols, ref, unit) in enumerate(((_POS, goal, "m"), (_VEL, np.zeros(3), "m/s"))):
-        tr = fig.add_subplot(grid[row, 1])
-        for a, b in _off_nominal_spans(t, mode):
-            tr.axvspan(a, b, color="#ffb347", alpha=0.35, linewidth=0)
-        for i, col in enumerate(cols):
-            line = tr.plot(t, df[col].to_numpy(float), linewidth=1.3, label=col)[0]
-            tr.axhline(ref[i], color=line.get_color(), linestyle=":", linewidth=1)
-        tr.set_ylabel(f"{('position', 'velocity')[row]} [{unit}]")
-        tr.grid(alpha=0.3)
-        tr.legend(fontsize=7, ncols=3, loc="best")
-    tr.set_xlabel("t [s]  (shaded: mode != nominal; dotted: goal / zero)")
-    fig.suptitle(title or f"Episode on layout {layout.name}")
-    fig.tight_layout()
-    return _save(fig, path)
-
-
-def _route_points(row) -> np.ndarray | None:
-    """The route of an episode row (``route_points``, JSON), or None."""
-    text = row.get("route_points") if hasattr(row, "get") else None
-    if not isinstance(text, str) or not text:
-        return None
-    try:
-        return np.asarray(json.loads(text), dtype=float).reshape(-1, 3)
-    except (ValueError, TypeError):
-        return None
-
-
-def guidance_pairs(episodes: pd.DataFrame) -> list[tuple[str, str]]:
-    """(route variant, none variant) pairs with the same terminal, abort and plant (by the ``guidance`` column)."""
-    if "guidance" not in episodes.columns:
-        return []
-    keys = [c for c in ("terminal", "abort", "plant") if c in episodes.columns]
-    first = episodes.drop_duplicates("variant")
-    pairs = []
-    for _, a in first[first["guidance"] == "route"].iterrows():
-        match = first[(first["guidance"] == "none") & np.all([first[k] == a[k] for k in keys], axis=0)]
-        if len(match):
-            pairs.append((str(a["variant"]), str(match.iloc[0]["variant"])))
-    return pairs
-
-
 _PAIR_HEAD = ["route variant", "none variant", "success (route / none)", "timeout", "collision", "no-route"]
 _PAIR_HEAD += ["success with a route", "time to goal median [s]"]
 
@@ -433,78 +112,6 @@ def _pair_row(episodes: pd.DataFrame, a: str, b: str) -> list[str]:
 
     cells = [f"{rate(ra, o)} / {rate(rb, o)}" for o in ("success", "timeout", "collision", "no-route")]
     return [a, b, *cells, f"{routable(ra)} / {routable(rb)}", f"{ttg(ra)} / {ttg(rb)}"]
-
-
-#: a study with more cells than this draws its worst episodes per variant (the cell name before ``@``), not per cell
-MAX_CELLS_DRAWN = 8
-
-
-def worst_episodes(episodes: pd.DataFrame, k: int = 3) -> pd.DataFrame:
-    """Per variant the ``k`` episodes with the smallest min clearance, collisions first (NaN clearance last).
-
-    A study of more than :data:`MAX_CELLS_DRAWN` cells groups its cells by variant (``kernel@N15@v4`` ->
-    ``kernel``): k per variant, so that the figures stay a handful."""
-    episodes = _check(episodes)
-    cells = _variants(episodes)
-    if len(cells) > MAX_CELLS_DRAWN:
-        base = episodes["variant"].astype(str).str.split("@").str[0]
-        key = episodes.assign(
-            _c=(episodes["outcome"] != "collision").astype(int),
-            _m=pd.to_numeric(episodes["min_clearance_m"], errors="coerce"),
-            _b=base,
-        ).sort_values(["_c", "_m"], kind="stable", na_position="last")
-        out = [key[key["_b"] == b].head(k) for b in dict.fromkeys(base)]
-        return pd.concat(out).drop(columns=["_c", "_m", "_b"]).reset_index(drop=True)
-    key = episodes.assign(
-        _c=(episodes["outcome"] != "collision").astype(int),
-        _m=pd.to_numeric(episodes["min_clearance_m"], errors="coerce"),
-    )
-    key = key.sort_values(["_c", "_m"], kind="stable", na_position="last")
-    out = [key[key["variant"] == v].head(k) for v in _variants(episodes)]
-    return pd.concat(out).drop(columns=["_c", "_m"]).reset_index(drop=True)
-
-
-def _md(c: Any) -> str:
-    text = str(c[0] if isinstance(c, tuple) else c).replace("|", "\\|").replace("\n", " ")
-    return f"[{text}]({c[1]})" if isinstance(c, tuple) else text
-
-
-def _ht(c: Any, tag: str = "td") -> str:
-    text = html.escape(str(c[0] if isinstance(c, tuple) else c))
-    return (
-        f'<{tag}><a href="#{html.escape(c[1])}">{text}</a></{tag}>'
-        if isinstance(c, tuple)
-        else f"<{tag}>{text}</{tag}>"
-    )
-
-
-def _render(blocks: list[tuple], images: dict[str, Path]) -> tuple[str, str]:
-    """(markdown, html) of ``(h1|h2|h3|p|pre, text)``, ``("table", head, rows)`` and ``("img", png name)`` blocks.
-
-    A table cell ``(text, png name)`` links to the PNG (markdown) or to its embedded figure (HTML).
-    """
-    md, ht = [], []
-    for kind, *rest in blocks:
-        if kind == "table":
-            head, rows = rest
-            md.append("\n".join("| " + " | ".join(map(_md, row)) + " |" for row in [head, ["---"] * len(head), *rows]))
-            trs = ["".join(_ht(c, "th") for c in head), *("".join(map(_ht, row)) for row in rows)]
-            ht.append("<table>" + "".join(f"<tr>{tr}</tr>" for tr in trs) + "</table>")
-        elif kind == "img":
-            name = html.escape(rest[0])
-            data = base64.b64encode(images[rest[0]].read_bytes()).decode("ascii")
-            md.append(f"![{rest[0]}]({rest[0]})")
-            ht.append(f'<figure id="{name}"><img src="data:image/png;base64,{data}" alt="{name}"><figcaption>{name}')
-            ht[-1] += "</figcaption></figure>"
-        else:
-            md.append(f"```\n{rest[0]}\n```" if kind == "pre" else _MD.get(kind, "") + rest[0])
-            ht.append(f"<{kind}>{html.escape(rest[0])}</{kind}>")
-    style = (
-        "body{font-family:sans-serif;max-width:1100px;margin:auto}table{border-collapse:collapse}"
-        "td,th{border:1px solid #bbb;padding:2px 6px;font-size:90%}img{max-width:100%}"
-    )
-    page = f'<!DOCTYPE html>\n<html><head><meta charset="utf-8"><title>Evaluation report</title><style>{style}</style>'
-    return "\n\n".join(md) + "\n", page + "</head><body>\n" + "\n".join(ht) + "\n</body></html>\n"
 
 
 def _study_blocks(out: Path, episodes: pd.DataFrame, summary: dict, bench: dict | None, files: dict) -> list[tuple]:
@@ -530,7 +137,7 @@ def _study_blocks(out: Path, episodes: pd.DataFrame, summary: dict, bench: dict 
             ("img", name),
         ]
         if axis == "horizon":
-            step_rows, source = _step_rows(bench, summary, episodes)
+            step_rows, source = step_time_rows(bench, summary, episodes)
             if step_rows:
                 plt.close(plot_step_time(step_rows, source, out / "step_time_vs_horizon.png"))
                 files["step_time_vs_horizon.png"] = out / "step_time_vs_horizon.png"
@@ -599,39 +206,6 @@ def _claims_blocks(out: Path, episodes: pd.DataFrame, files: dict) -> list[tuple
         ("table", head, rows),
         ("img", "claims_vs_speed.png"),
     ]
-
-
-def model_error_table(episodes: pd.DataFrame) -> pd.DataFrame:
-    """Per variant: its plant, episodes, collisions, min clearance, the tracking error (per episode the largest
-    distance from the vehicle to the stored or abort plan it was flying: median, p95 and max over the episodes
-    that flew one), aborts (at rest within the horizon) and the strict abort's re-plans.  The measurement that
-    sizes a tube's ``position_error`` (:class:`vk.config.TubeConfig`)."""
-    rows = []
-    for v in _variants(episodes):
-        g = episodes[episodes["variant"] == v]
-        t = pd.to_numeric(g.get("tracking_error_max_m", pd.Series(dtype=float)), errors="coerce").dropna()
-
-        def col(name: str, g=g) -> pd.Series:
-            return pd.to_numeric(g[name], errors="coerce") if name in g else pd.Series(0, index=g.index)
-
-        rows.append({
-            "variant": v,
-            "plant": ", ".join(sorted(set(map(str, g["plant"])))) if "plant" in g else "",
-            "n": len(g),
-            "collisions": int(g["collision"].sum()),
-            "min_clearance_m": float(g["min_clearance_m"].min()),
-            "tracked_episodes": len(t),
-            "tracking_error_p50_m": float(t.median()) if len(t) else float("nan"),
-            "tracking_error_p95_m": float(t.quantile(0.95)) if len(t) else float("nan"),
-            "tracking_error_max_m": float(t.max()) if len(t) else float("nan"),
-            "aborts": int(col("aborts").sum()),
-            "aborts_at_rest": int(col("aborts_at_rest").sum()),
-            "abort_replans": int(col("abort_replans").sum()),
-            "abort_replan_failures": int(col("abort_replan_failures").sum()),
-            "abort_deviation_max_m": float(col("abort_deviation_max_m").max()) if "abort_deviation_max_m" in g
-            else float("nan"),
-        })  # fmt: skip
-    return pd.DataFrame(rows)
 
 
 def _model_error_blocks(episodes: pd.DataFrame) -> list[tuple]:
@@ -729,10 +303,13 @@ def write_report(
     summary: dict,
     layouts: dict[str, Layout],
     steps_dir: str | Path,
-    r: float = SAFETY_RADIUS,
+    r: float,
     bench: dict | None = None,
 ) -> dict[str, Path]:
     """Write the figures, ``report.md`` and ``report.html`` into ``out_dir``; returns file name -> path.
+
+    ``r``: the safety radius (m) of the evaluated platform, drawn around the final position of each worst
+    episode (``PlatformConfig.safety_radius``).
 
     A study (more than one horizon or sensing range, :func:`study_axes`) also gets the outcome rates against
     each axis (``rates_vs_<axis>.png`` and a table) and, along N, the MPC step time: from ``bench``
@@ -740,7 +317,7 @@ def write_report(
     more than one plant gets the mismatch sweep (:mod:`vk.service.robustness`: ``robustness_vs_level.png``,
     ``robustness.json`` and the largest safe level per variant and axis).
     """
-    episodes = _check(episodes)
+    episodes = check_episodes(episodes)
     out, steps_dir = Path(out_dir), Path(steps_dir)
     out.mkdir(parents=True, exist_ok=True)
     files: dict[str, Path] = {}
@@ -767,11 +344,11 @@ def write_report(
         if not len(steps):  # an episode that failed before its first step (outcome error)
             notes.append(f"No figure for worst episode {eid}: it has no steps ({w['reason']}).")
             continue
-        route = _route_points(w)
+        route = route_points(w)
         plt.close(plot_episode(steps, layouts[w["layout"]], r, out / name, title=title, route=route))
         files[name] = out / name
     stats, fams = summary.get("variants", {}), summary.get("by_family", {})
-    variants = list(dict.fromkeys([*stats, *_variants(episodes)]))
+    variants = list(dict.fromkeys([*stats, *variant_names(episodes)]))
     per_family = ", ".join(f"{f} {n}" for f, n in episodes.groupby("family")["layout"].nunique().items())
     intro = (
         f"Model: {summary.get('model') or '–'}. Variants: {', '.join(variants)}. Episodes: {len(episodes)}. "
@@ -857,7 +434,7 @@ def write_report(
         ("h2", "Configuration"),
         ("pre", json.dumps(summary.get("config", {}), indent=1, sort_keys=True, default=str)),
     ]
-    md, page = _render(blocks, files)
+    md, page = render_report(blocks, files)
     files["report.md"] = atomic_write_text(out / "report.md", md)
     files["report.html"] = atomic_write_text(out / "report.html", page)
     return files

@@ -203,7 +203,7 @@ def _cells(episodes: pd.DataFrame, variants: Sequence[str] | None) -> list[tuple
 
 def _alpha(cfg: EvalConfig, variant: str) -> float:
     from vk.config import load_mpc
-    from vk.service.evaluate import EpisodeRunner
+    from vk.service.episodes import EpisodeRunner
 
     runner = EpisodeRunner(cfg)
     try:

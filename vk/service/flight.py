@@ -34,22 +34,21 @@ import pandas as pd
 
 from vk.config import MpcConfig, PlantConfig, ScenarioConfig, SuccessConfig
 from vk.config.mpc import GuidanceConfig
+from vk.config.override import override
 from vk.config.platform import PlatformConfig
-from vk.control.abort import SafeAbort
 from vk.control.guidance import RouteGuidance, no_route_proven, plan_guided_route, route_budget
 from vk.control.mpc import MpcController
-from vk.control.realtime import Realtime
 from vk.control.terminal import uses_kernel
 from vk.files import atomic_path, atomic_write_text
 from vk.geometry.boxes import ObstacleSet
 from vk.geometry.route import Route
+from vk.service.controller import Controller, build_controller
 from vk.simulation import Plant, StepRecord, fly, trajectory_frame
 from vk.simulation.metrics import DEFAULT_SUCCESS, at_goal, deadline_metrics, describe_success
 
 __all__ = [
     "FLIGHT_FILES",
-    "build_controller",
-    "compensated",
+    "flight_controller",
     "guidance_columns",
     "guidance_summary",
     "plan_layout_route",
@@ -66,43 +65,36 @@ FLIGHT_FILES = ("trajectory.parquet", "summary.json", "snapshots.png", "tracking
 def with_terminal(cfg: MpcConfig, terminal: str | None, model: str | None = None) -> MpcConfig:
     """``cfg`` with the terminal kind (``kernel``, ``equilibrium``, ``none``, ``soft``, ``receding``) and/or
     kernel reference replaced (None: keep); validated, so an unknown kind is an error here."""
-    update = {}
-    if terminal is not None:
-        update["kind"] = terminal
-    if model is not None:
-        update["model"] = model
-    if not update:
-        return cfg
-    terminal_cfg = type(cfg.terminal).model_validate({**cfg.terminal.model_dump(), **update})
-    return cfg.model_copy(update={"terminal": terminal_cfg})
+    changes = {f"terminal.{k}": v for k, v in (("kind", terminal), ("model", model)) if v is not None}
+    return override(cfg, changes)
 
 
 def with_guidance(cfg: MpcConfig, kind: str | None) -> MpcConfig:
     """``cfg`` with ``guidance.kind`` replaced (None: keep)."""
     if kind is None or kind == cfg.guidance.kind:
         return cfg
-    return cfg.model_copy(update={"guidance": cfg.guidance.model_copy(update={"kind": kind})})
+    return override(cfg, {"guidance.kind": kind})
 
 
 def plan_layout_route(
     layout,
+    platform: PlatformConfig,
     mpc: str | MpcConfig = "paper",
     guidance: GuidanceConfig | None = None,
-    radius: float | None = None,
     shape: str | None = None,
 ) -> Route:
     """The route that route guidance would fly for ``layout`` (a :class:`vk.geometry.layouts.Layout`):
-    ``guidance`` (default: the MPC config's), the MPC's box margin, ``radius`` (default: the platform's r),
+    the platform's safety radius r, ``guidance`` (default: the MPC config's), the MPC's box margin,
     ``shape``: the box's (default: :class:`vk.config.scenario.BoxConfig`'s)."""
     from vk.config import load_mpc
 
     cfg = load_mpc(mpc) if isinstance(mpc, str) else mpc
     g = guidance or cfg.guidance
-    r = PlatformConfig().safety_radius if radius is None else radius
     if shape is None:
         from vk.config.scenario import BoxConfig
 
         shape = BoxConfig().shape
+    r = platform.safety_radius
     return plan_guided_route(layout.obstacle_set(), layout.start, layout.goal, r, cfg.box_margin, g, shape=shape)
 
 
@@ -150,44 +142,25 @@ def guidance_summary(guidance: RouteGuidance | None, budget_s: float) -> dict:
     }
 
 
-def build_controller(
+def flight_controller(
     scenario: ScenarioConfig,
     cfg: MpcConfig,
     tracking_uri: str | None = None,
     wrap_mpc: Callable[[MpcController], object] | None = None,
-):
-    """(controller, kernel or None): the MPC for the scenario's target inside the abort supervisor,
-    inside :class:`~vk.control.guidance.RouteGuidance` when ``cfg.guidance.kind`` is ``route``, inside
-    :class:`~vk.control.delay.DelayCompensation` when ``cfg.input_delay``, inside
-    :class:`~vk.control.realtime.Realtime` when ``cfg.realtime``.
+) -> tuple[Controller, object]:
+    """(controller, kernel or None): :func:`vk.service.controller.build_controller` for the scenario's platform,
+    box and target, with the kernel ``cfg.terminal.model`` names when the terminal set uses one.
 
-    ``wrap_mpc(mpc)``, when given, returns what the supervisor gets instead of the MPC (an object
-    with the MPC's public interface, e.g. a fault-injecting test double).
+    ``wrap_mpc``: see :func:`~vk.service.controller.build_controller` (a seam for tests).
     """
     kernel = None
     if uses_kernel(cfg.terminal.kind):
         from vk.service.models import load_kernel
 
         kernel = load_kernel(cfg.terminal.model, tracking_uri)
-    mpc = MpcController(cfg, scenario.platform, np.array(scenario.target), scenario.box, kernel)
-    controller = SafeAbort(mpc if wrap_mpc is None else wrap_mpc(mpc), cfg.abort)
-    if cfg.guidance.kind == "route":
-        controller = RouteGuidance(controller, cfg.guidance, np.array(scenario.target), scenario.platform.safety_radius)
-    controller = compensated(controller, mpc)
-    if cfg.realtime:
-        controller = Realtime(controller, cfg.ts)
+    controller = build_controller(cfg, scenario.platform, scenario.box, np.array(scenario.target), kernel,
+                                  wrap_mpc=wrap_mpc)  # fmt: skip
     return controller, kernel
-
-
-def compensated(controller, mpc: MpcController):
-    """``controller`` inside :class:`~vk.control.delay.DelayCompensation` when the MPC's config declares an
-    ``input_delay``; itself otherwise."""
-    d = mpc.cfg.input_delay
-    if not d:
-        return controller
-    from vk.control.delay import DelayCompensation
-
-    return DelayCompensation(controller, mpc.problem.model, mpc.cfg.ts, d, mpc.cfg.substeps)
 
 
 def _stats(ms: np.ndarray) -> dict:
@@ -273,22 +246,25 @@ def run_flight(
     """Fly the scenario with the MPC + safe abort; write trajectory, summary and figures to ``out_dir``.
 
     The kernel, the controller and the plant are built (and can fail) before ``out_dir`` is created.
-    ``wrap_mpc``: see :func:`build_controller` (a seam for tests, e.g. forced infeasible steps).
+    ``wrap_mpc``: see :func:`vk.service.controller.build_controller` (a seam for tests, e.g. forced infeasible
+    steps).
     """
+    if scenario.duration < cfg.ts:
+        raise ValueError(f"scenario.duration: {scenario.duration:g} s is shorter than one control step (mpc.ts = "
+                         f"{cfg.ts:g} s): nothing would be flown")  # fmt: skip
     out = Path(out_dir)
     if (out / "summary.json").exists() or (out / "trajectory.parquet").exists():
         raise FileExistsError(f"{out} already holds a flight (summary.json); choose another --out")
     if out.exists() and not out.is_dir():
         raise FileExistsError(f"{out} is a file, not a folder; choose another --out")
     t_build = time.perf_counter()
-    supervisor, kernel = build_controller(scenario, cfg, tracking_uri, wrap_mpc)
+    controller, kernel = flight_controller(scenario, cfg, tracking_uri, wrap_mpc)
     build_s = time.perf_counter() - t_build
     obstacles = ObstacleSet.from_specs(scenario.obstacles)
     x0 = np.zeros(12)
     x0[:3] = scenario.start
     plant = Plant(scenario.platform, plant_cfg, cfg.ts, x0)
-    inner = supervisor.inner if isinstance(supervisor, Realtime) else supervisor
-    guidance = inner if isinstance(inner, RouteGuidance) else None
+    guidance = controller.guidance
     duration = scenario.duration  # a flight flies its scenario's duration (an episode's budget scales)
     if guidance is not None:
         route = guidance.plan(x0, obstacles)
@@ -297,7 +273,7 @@ def run_flight(
     out.mkdir(parents=True, exist_ok=True)  # only now: nothing above left a folder behind when it failed
     steps = round(duration / cfg.ts)
     episode = fly(
-        supervisor,
+        controller.outer,
         plant,
         obstacles,
         steps,

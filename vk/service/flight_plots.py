@@ -25,7 +25,16 @@ from matplotlib.figure import Figure
 from vk.geometry.boxes import Box, ObstacleSet
 from vk.service.plotting import draw_scene  # also selects the Agg backend
 
-__all__ = ["FLIGHT_COLUMNS", "plot_snapshots", "plot_solve_times", "plot_tracking", "write_flight_figures"]
+__all__ = [
+    "FLIGHT_COLUMNS",
+    "checked_trajectory",
+    "draw_sphere",
+    "off_nominal_spans",
+    "plot_snapshots",
+    "plot_solve_times",
+    "plot_tracking",
+    "write_flight_figures",
+]
 
 _POS = ["p_x", "p_y", "p_z"]
 _VEL = ["v_x", "v_y", "v_z"]
@@ -39,7 +48,7 @@ _DPI = 110
 _OFF_NOMINAL = "#ffb347"  # light orange
 
 
-def _checked(df: pd.DataFrame, columns: Sequence[str]) -> pd.DataFrame:
+def checked_trajectory(df: pd.DataFrame, columns: Sequence[str]) -> pd.DataFrame:
     """``df`` sorted by time, after checking it is non-empty and has ``columns``."""
     if len(df) == 0:
         raise ValueError("trajectory is empty")
@@ -55,7 +64,8 @@ def _save(fig: Figure, path: str | Path | None) -> Figure:
     return fig
 
 
-def _sphere(ax, centre: np.ndarray, r: float, label: str) -> None:
+def draw_sphere(ax, centre: np.ndarray, r: float, label: str) -> None:
+    """The sphere of radius ``r`` around ``centre`` as a wireframe on the 3D axes ``ax``."""
     u, v = np.meshgrid(np.linspace(0, 2 * np.pi, 13), np.linspace(0, np.pi, 7))
     x, y, z = (centre[i] + r * w for i, w in enumerate((np.cos(u) * np.sin(v), np.sin(u) * np.sin(v), np.cos(v))))
     ax.plot_wireframe(x, y, z, color="tab:blue", linewidth=0.6, alpha=0.8, label=label)
@@ -74,7 +84,7 @@ def plot_snapshots(
 
     ``route`` (n, 3): the planned route (route guidance), drawn beside the flown path.
     """
-    df = _checked(df, _SNAPSHOT_COLUMNS)
+    df = checked_trajectory(df, _SNAPSHOT_COLUMNS)
     if len(times) == 0:
         raise ValueError("times is empty")
     t = df["t"].to_numpy(float)
@@ -108,7 +118,7 @@ def plot_snapshots(
         ax.plot(*P[: k + 1].T, color="tab:blue", linewidth=1.8, label="flown")
         if route is not None:
             ax.plot(*route.T, color="tab:orange", linewidth=1.4, marker=".", markersize=4, label="planned route")
-        _sphere(ax, P[k], r, f"vehicle (r = {r:g} m)")
+        draw_sphere(ax, P[k], r, f"vehicle (r = {r:g} m)")
         ax.view_init(elev=18, azim=-75)
         ax.set_proj_type("ortho")
         if ax.get_legend() is not None:
@@ -120,7 +130,7 @@ def plot_snapshots(
     return _save(fig, path)
 
 
-def _off_nominal_spans(t: np.ndarray, mode: np.ndarray) -> list[tuple[float, float]]:
+def off_nominal_spans(t: np.ndarray, mode: np.ndarray) -> list[tuple[float, float]]:
     """[start, end) time intervals of consecutive steps whose mode is not nominal."""
     dt = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
     ends = np.append(t[1:], t[-1] + dt)
@@ -131,11 +141,11 @@ def _off_nominal_spans(t: np.ndarray, mode: np.ndarray) -> list[tuple[float, flo
 
 def plot_tracking(df: pd.DataFrame, target: Sequence[float], path: str | Path | None = None) -> Figure:
     """Position and linear velocity against the reference (paper Fig. 4), off-nominal steps shaded."""
-    df = _checked(df, _TRACKING_COLUMNS)
+    df = checked_trajectory(df, _TRACKING_COLUMNS)
     t = df["t"].to_numpy(float)
     goal = np.asarray(target, dtype=float).ravel()[:3]
     mode = df["mode"].astype(str).to_numpy()
-    spans = _off_nominal_spans(t, mode)
+    spans = off_nominal_spans(t, mode)
     shade = f"mode != nominal ({', '.join(sorted(set(mode) - {'nominal'}))})"
     fig, axes = plt.subplots(3, 2, sharex=True, figsize=(11, 7.5))
     for i, axis in enumerate("xyz"):
@@ -159,7 +169,7 @@ def plot_tracking(df: pd.DataFrame, target: Sequence[float], path: str | Path | 
 
 def plot_solve_times(df: pd.DataFrame, path: str | Path | None = None, period_ms: float | None = 20.0) -> Figure:
     """Histogram of the finite ``solve_ms`` with median, p99, max and the sampling period marked."""
-    df = _checked(df, _SOLVE_COLUMNS)
+    df = checked_trajectory(df, _SOLVE_COLUMNS)
     ms = pd.to_numeric(df["solve_ms"], errors="coerce").to_numpy(float)
     ms = ms[np.isfinite(ms)]
     fig, ax = plt.subplots(figsize=(7, 4.5))
@@ -195,7 +205,7 @@ def write_flight_figures(
 
     ``route``: the planned route (n, 3), drawn in the snapshots beside the flown path.
     """
-    df = _checked(df, FLIGHT_COLUMNS)  # before anything is written
+    df = checked_trajectory(df, FLIGHT_COLUMNS)  # before anything is written
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = [out / "snapshots.png", out / "tracking.png", out / "solve_times.png"]

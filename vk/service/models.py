@@ -24,7 +24,6 @@ from vk.viability.kernel import Kernel
 __all__ = [
     "SHIPPED",
     "ModelRefError",
-    "checked_tracking_uri",
     "experiment_id",
     "load_kernel",
     "local_store_path",
@@ -59,16 +58,6 @@ def resolve_tracking_uri(uri: str | None = None) -> str:
             uri = "sqlite:///" + str(Path(uri[len("sqlite:///") :]).resolve())  # workers have other cwds
         return uri
     return f"sqlite:///{Path.cwd().resolve() / 'mlflow.db'}"
-
-
-def checked_tracking_uri(uri: str | None = None) -> str:
-    """:func:`resolve_tracking_uri`, after checking that its server answers (``vk.service.reach``): a job that
-    cannot track fails in seconds, before its work, naming the URI and where it came from."""
-    from vk.service.reach import check_tracking_uri, tracking_source
-
-    resolved = resolve_tracking_uri(uri)
-    check_tracking_uri(resolved, tracking_source(uri))
-    return resolved
 
 
 def local_store_path(uri: str) -> Path | None:

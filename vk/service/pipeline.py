@@ -27,18 +27,26 @@ def run_pipeline(
     """Generate the dataset of the vboc preset ``name``, run the train preset ``name``'s sweep on it and
     evaluate the eval preset ``name`` with its champion; ``vboc``, ``train``, ``ev``: those configs as
     already loaded (e.g. with overrides).  Returns ``{dataset, model, model_version, tracking_uri,
-    evaluation, seconds}`` (``evaluation``: the evaluation's summary)."""
+    evaluation, seconds}`` (``evaluation``: the evaluation's summary).
+
+    Before step 1, before anything is written: the Ray address (``address``, else ``RAY_ADDRESS``) and the
+    tracking URIs (``tracking_uri``, else the train config's and ``MLFLOW_TRACKING_URI``) are well formed
+    (:class:`vk.service.outputs.MalformedAddress`) and answer (:class:`vk.service.reach.Unreachable`)."""
     from vk.config import load_eval, load_train, load_vboc
     from vk.service.evaluate import evaluate
     from vk.service.generate import generate
-    from vk.service.models import checked_tracking_uri
+    from vk.service.outputs import check_ray, check_tracking
     from vk.service.sweeps import run_sweep
 
     t0 = time.perf_counter()
     vboc = vboc or load_vboc(name)
     train = train or load_train(name)
     ev = ev or load_eval(name)
-    uri = checked_tracking_uri(tracking_uri)  # before step 1
+    # before step 1: the services every step uses
+    check_ray(address)
+    uri = check_tracking(tracking_uri, "--tracking-uri")  # the evaluation's (and the sweep's, when given)
+    if not tracking_uri and train.mlflow.tracking_uri:
+        check_tracking(train.mlflow.tracking_uri, "train.mlflow.tracking_uri")  # the sweep's
     log(f"vk pipeline {name}: 1/3 dataset {vboc.name} ({vboc.problems} VBOC problems)")
     manifest = generate(vboc, address=address, progress=log)
     # the dataset just made: the preset by name, or (a changed config) its folder

@@ -41,6 +41,12 @@ def predict_file(
         raise InputFileError(f"--input {input}: missing input columns {missing} (needs {', '.join(INPUT_COLUMNS)})")
     if "phi" in table.column_names:
         raise InputFileError(f"--input {input}: already has a 'phi' column")
+    for name in INPUT_COLUMNS:
+        kind = table.schema.field(name).type
+        if not (pa.types.is_integer(kind) or pa.types.is_floating(kind) or pa.types.is_null(kind)):
+            what = f"text ({kind})" if pa.types.is_string(kind) or pa.types.is_large_string(kind) else f"{kind} values"
+            raise InputFileError(f"--input {input}: column {name!r} holds {what}, not numbers (the 15 input "
+                                 "columns eta_0..2, d_0..5, b_0..5 are numbers: rad, 1, m)")  # fmt: skip
     X = np.column_stack([table[c].to_numpy(zero_copy_only=False).astype(float) for c in INPUT_COLUMNS])
     bad = ~np.all(np.isfinite(X), axis=1)
     if bad.any():

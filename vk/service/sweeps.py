@@ -46,7 +46,8 @@ import numpy as np
 from vk.config import ConfigError, TrainConfig, TrialConfig, load_vboc
 from vk.files import atomic_path, sha256_file
 from vk.service.datasets import dataset_dir, json_digest, load_dataset, read_manifest
-from vk.service.models import ARTIFACT, checked_tracking_uri, experiment_id, recorded_tracking_uri
+from vk.service.models import ARTIFACT, experiment_id, recorded_tracking_uri
+from vk.service.outputs import check_tracking
 from vk.viability.vboc import INPUT_COLUMNS
 
 __all__ = ["DatasetInfo", "SweepResult", "load_training_data", "resolve_dataset", "run_sweep", "sweep_table"]
@@ -339,7 +340,8 @@ def run_sweep(
 
     t0 = time.perf_counter()
     log = log or _print
-    uri = checked_tracking_uri(tracking_uri or cfg.mlflow.tracking_uri)  # before any work
+    source = "--tracking-uri" if tracking_uri else "mlflow.tracking_uri"
+    uri = check_tracking(tracking_uri or cfg.mlflow.tracking_uri, source)  # well formed and answering, before any work
     data, info = load_training_data(cfg.dataset, cfg.split)
     sizes = {k: len(v[1]) for k, v in data.items()}
     log(

@@ -1,7 +1,7 @@
 """Simulation (paper Sec. V-A): the true vehicle (plant), the closed loop, range-limited sensing and the episode
 metrics."""
 
-from vk.simulation.loop import Controller, Episode, StepInfo, StepRecord, closed_loop, fly, trajectory_frame
+from vk.simulation.loop import Controller, Episode, StepInfo, StepRecord, fly, trajectory_frame
 from vk.simulation.plant import STATE_COLUMNS, Plant, path_clearance, replace_platform
 from vk.simulation.sensing import Sensor, check_sensing
 
@@ -14,7 +14,6 @@ __all__ = [
     "StepInfo",
     "StepRecord",
     "check_sensing",
-    "closed_loop",
     "fly",
     "path_clearance",
     "replace_platform",

@@ -17,7 +17,6 @@ Names: a :class:`StepInfo` has a ``verdict`` (``feasible``, ``infeasible``, or `
 from __future__ import annotations
 
 import time
-import warnings
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
@@ -35,7 +34,6 @@ __all__ = [
     "Episode",
     "StepInfo",
     "StepRecord",
-    "closed_loop",
     "fly",
     "trajectory_frame",
 ]
@@ -68,7 +66,7 @@ class StepRecord:
     info: StepInfo
 
     def as_dict(self) -> dict[str, Any]:
-        """The legacy flat record of :func:`closed_loop` (step, t, x, u, clearance and the info's fields,
+        """The flat record (step, t, x, u, clearance and the info's fields,
         the verdict under ``status``)."""
         info = {f: getattr(self.info, f) for f in StepInfo.__dataclass_fields__}
         info["status"] = info.pop("verdict")
@@ -149,7 +147,7 @@ def fly(
     world: ObstacleSet,
     steps: int,
     *,
-    radius: float = 0.0,
+    radius: float | None = None,
     prepare: bool = True,
     before_step: Callable[[int, np.ndarray, Controller], None] | None = None,
     on_step: Callable[[int, StepRecord], None] | None = None,
@@ -163,7 +161,8 @@ def fly(
     at the plant's state, before the clock starts (timed as ``Episode.prepare_ms``).
     ``before_step(k, x, controller)`` is called before step k's ``controller.step(x, world)``
     (e.g. to read the warm start the step will use); ``on_step(k, record)`` after the plant
-    has flown the step.  ``radius``: the safety sphere of the clearance.  A non-finite input
+    has flown the step.  ``radius``: the safety sphere of the clearance, the platform's r
+    (``plant.platform.safety_radius``) unless given.  A non-finite input
     raises :class:`FloatingPointError` (the records so far went to ``on_step``).
     ``sensor`` (:class:`vk.simulation.sensing.Sensor`, range-limited sensing): the controller's
     ``prepare`` and every ``step`` get the obstacles sensed so far at the current position instead of
@@ -187,6 +186,7 @@ def fly(
         cold_start(x, known(x))
         prepare_ms = (time.perf_counter() - t0) * 1e3
     records: list[StepRecord] = []
+    r = plant.platform.safety_radius if radius is None else radius
     t0 = time.perf_counter()
     limit = steps if budget is None else max(steps, int(budget()))
     k = 0
@@ -198,7 +198,7 @@ def fly(
         if not np.all(np.isfinite(u)):
             raise FloatingPointError(f"step {k}: the controller returned a non-finite input {u}")
         plant.step(u)
-        clearance = path_clearance(plant.path, world, radius)
+        clearance = path_clearance(plant.path, world, r)
         rec = StepRecord(k, k * plant.ts, x, np.asarray(u, dtype=float), clearance, info)
         records.append(rec)
         if on_step is not None:
@@ -209,19 +209,3 @@ def fly(
         if budget is not None:
             limit = max(limit, int(budget()))
     return Episode(records, plant.x.copy(), prepare_ms, time.perf_counter() - t0)
-
-
-def closed_loop(
-    controller,
-    plant: Plant,
-    obstacles: ObstacleSet,
-    steps: int,
-    on_step: Callable[[int, dict], None] | None = None,
-    radius: float = 0.0,
-    prepare: bool = True,
-) -> list[dict]:
-    """Deprecated: :func:`fly`, with the records as flat dicts (:meth:`StepRecord.as_dict`)."""
-    warnings.warn("closed_loop is deprecated: use vk.simulation.fly", DeprecationWarning, stacklevel=2)
-    hook = None if on_step is None else (lambda k, rec: on_step(k, rec.as_dict()))
-    episode = fly(controller, plant, obstacles, steps, radius=radius, prepare=prepare, on_step=hook)
-    return [r.as_dict() for r in episode.records]

@@ -89,7 +89,7 @@ def describe_success(success: SuccessConfig) -> str:
 
 
 def deadline_metrics(df: pd.DataFrame, ts: float) -> dict:
-    """Deadline misses and the longest overrun of a flight's per-step table (issue 16).
+    """Deadline misses and the longest overrun of a flight's per-step table.
 
     A step's controller time is its ``solve_ms`` plus its ``guidance_ms`` where that column is recorded
     (NaN counts as 0).  ``deadline_misses``: the steps whose controller time exceeded the sampling period
@@ -321,7 +321,7 @@ def aggregate(episodes: pd.DataFrame) -> dict:
             },
             "time_to_goal_s_median": float(np.median(ttg)) if ttg.size else float("nan"),
         }
-        if "deadline_misses" in rows:  # tables written before issue 16 lack the columns
+        if "deadline_misses" in rows:  # a table without the deadline columns reports no deadline entry
             misses = int(rows["deadline_misses"].fillna(0).sum())
             steps = int(rows["steps"].fillna(0).sum()) if "steps" in rows else 0
             over = rows["max_overrun_ms"].to_numpy(dtype=float)

@@ -63,6 +63,7 @@ class Plant:
 
     def __init__(self, platform: PlatformConfig, cfg: PlantConfig, ts: float, x0: np.ndarray):
         true = replace_platform(platform, cfg)
+        self.platform = platform  # the vehicle's platform, as the controller knows it (its safety radius r)
         self.model = hexarotor_model(true)
         if any(cfg.wind):  # the wind is the plant's alone: its own integrator, the model of the controller unchanged
             self.model = WindyModel.of(self.model, cfg.wind)

@@ -1,4 +1,4 @@
-"""Range-limited sensing (issue 17): the controller knows only the obstacles it has sensed.
+"""Range-limited sensing: the controller knows only the obstacles it has sensed.
 
 At every control step a :class:`Sensor` senses the cube p +- R around the vehicle's position p:
 an obstacle whose interior meets that cube's interior is *sensed* (the whole obstacle becomes

@@ -1,4 +1,4 @@
-"""Viability-Boundary Optimal Control (paper Sec. III, eq. 6-7).
+"""Viability-Boundary Optimal Control (paper Sec. III, eq. 5-6).
 
 For one problem (eta0, d, b) the OCP
 
@@ -127,7 +127,7 @@ class VbocResult:
     U: np.ndarray = field(repr=False)
 
 
-# The flags CasADi's JIT used here before the cache (the README's build and solve times).
+# The compiler flags of the VBOC NLP: CasADi's JIT flags (the README's build and solve times are measured with them).
 CC_FLAGS = DEFAULT_FLAGS
 
 
