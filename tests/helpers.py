@@ -73,3 +73,15 @@ class InfeasibleSteps:
     def step(self, state, obstacles):
         plan = self.solve(state, obstacles)
         return plan.U[0], plan.step_info()
+
+
+def run_cli(capsys, *args: str) -> tuple[int, str, str]:
+    """Exit code, stdout and stderr of ``vk ARGS`` (argparse's own errors raise SystemExit)."""
+    from vk.cli import main
+
+    try:
+        code = main(list(args))
+    except SystemExit as exc:
+        code = exc.code
+    out, err = capsys.readouterr()
+    return code, out, err

@@ -13,19 +13,14 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from helpers import run_cli
 
-from vk.cli import EXIT_BROKEN_PIPE, _parser, main
+from vk.cli import EXIT_BROKEN_PIPE, _parser
 
 VK = str(Path(sys.executable).with_name("vk"))
 
 
-def run(capsys, *args: str) -> tuple[int, str, str]:
-    try:
-        code = main(list(args))
-    except SystemExit as exc:
-        code = exc.code
-    out, err = capsys.readouterr()
-    return code, out, err
+run = run_cli
 
 
 def snapshot(folder: Path) -> dict[str, bytes]:

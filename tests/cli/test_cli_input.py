@@ -5,18 +5,11 @@ import argparse
 import json
 
 import pytest
+from helpers import run_cli
 
-from vk.cli import _parser, main
+from vk.cli import _parser
 
-
-def run(capsys, *args: str) -> tuple[int, str, str]:
-    """Exit code, stdout and stderr of ``vk ARGS`` (argparse's own errors raise SystemExit)."""
-    try:
-        code = main(list(args))
-    except SystemExit as exc:
-        code = exc.code
-    out, err = capsys.readouterr()
-    return code, out, err
+run = run_cli
 
 
 def no_traceback(err: str) -> bool:

@@ -238,6 +238,14 @@ def _exit_section(level: str) -> list[str]:
     return lines
 
 
+def _action_text(a: argparse.Action, prog: str) -> str:
+    """An argument's help as Markdown prose, with its choices."""
+    text = _prose(_help(a, prog))
+    if a.choices is not None:
+        text += " (one of: " + ", ".join(_code(c) for c in a.choices) + ")"
+    return text
+
+
 def _command_section(cmd: Command, level: int) -> list[str]:
     hashes = "#" * level
     subs = cmd.subcommands
@@ -254,17 +262,13 @@ def _command_section(cmd: Command, level: int) -> list[str]:
     if positionals:
         lines += ["| argument | help |", "| --- | --- |"]
         for a in positionals:
-            text = _prose(_help(a, cmd.parser.prog))
-            if a.choices is not None:
-                text += " (one of: " + ", ".join(_code(c) for c in a.choices) + ")"
+            text = _action_text(a, cmd.parser.prog)
             lines.append(f"| {_code(_metavar(a))} | {_cell(text)} |")
         lines.append("")
     if options:
         lines += ["| option | value | default | help |", "| --- | --- | --- | --- |"]
         for a in options:
-            text = _prose(_help(a, cmd.parser.prog))
-            if a.choices is not None:
-                text += " (one of: " + ", ".join(_code(c) for c in a.choices) + ")"
+            text = _action_text(a, cmd.parser.prog)
             if isinstance(a, argparse._AppendAction) and "repeatable" not in text:
                 text += " (repeatable)"
             if a.required:
