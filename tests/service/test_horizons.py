@@ -17,7 +17,7 @@ def tiny(tmp_path, **over) -> EvalConfig:
     return tiny_eval(tmp_path, "tiny-n", **over)
 
 
-def test_without_horizons_the_config_hash_is_unchanged(tmp_path):
+def test_without_horizons_the_config_hash_leaves_the_axis_out(tmp_path):
     from vk.geometry.generators import generate_family_set
     from vk.service.datasets import json_digest
 

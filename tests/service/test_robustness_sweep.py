@@ -66,7 +66,7 @@ def test_a_yaml_plant_gets_a_file_safe_cell_name(tmp_path):
     check_plants(cfg)  # the file loads
 
 
-def test_without_plants_the_config_hash_is_unchanged(tmp_path):
+def test_without_plants_the_config_hash_leaves_the_axis_out(tmp_path):
     from vk.service.datasets import json_digest
 
     cfg = tiny(tmp_path)

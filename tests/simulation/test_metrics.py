@@ -201,7 +201,7 @@ def test_an_episode_row_carries_its_deadline_misses():
     target[:3] = [0.0, 2.0, 1.0]
     s = summarize(df.assign(counter=0), final, target, 1.0, ts=0.02)
     assert s["deadline_misses"] == 2 and s["max_overrun_ms"] == pytest.approx(20.0)
-    assert "deadline_misses" not in summarize(df.assign(counter=0), final, target, 1.0)  # no ts: as before
+    assert "deadline_misses" not in summarize(df.assign(counter=0), final, target, 1.0)  # no ts: no deadline columns
 
 
 def test_aggregate_sums_deadline_misses_per_variant():

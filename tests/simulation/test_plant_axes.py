@@ -54,7 +54,7 @@ def _fly(plant: Plant, inputs) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 @pytest.mark.parametrize("name", ["nominal", "mismatch"])
-def test_a_plant_without_delay_or_wind_flies_bit_for_bit_as_before(platform, name):
+def test_a_plant_without_delay_or_wind_flies_bit_for_bit_as_recorded(platform, name):
     U = _inputs(platform)
     assert _digest(U) == REFERENCE["U"]
     cfg = PlantConfig() if name == "nominal" else MISMATCH

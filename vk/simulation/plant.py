@@ -10,8 +10,8 @@ two samples is not missed.
 Delay and wind live in the plant only: the controller's model and its compiled functions are
 never touched.  The wind is an extra world-frame force in the plant's own integrator
 (:class:`WindyModel`, the same RK4 built by :func:`vk.model.dynamics.discretize`); without wind
-the integrator is exactly the one the plant always had, so a nominal plant flies bit for bit
-as before.
+the integrator is the controller model's own RK4, so a nominal plant flies bit for bit as the model
+predicts.
 """
 
 from __future__ import annotations
