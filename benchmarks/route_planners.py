@@ -19,7 +19,7 @@ import time
 import numpy as np
 
 from vk.config import RouteConfig, load_eval
-from vk.geometry.boxes import SAFETY_RADIUS, Box
+from vk.geometry.boxes import Box
 from vk.geometry.generators import WALL_Y, WALL_Z, generate_family_set
 from vk.geometry.route import default_bounds, plan_route
 
@@ -60,8 +60,9 @@ def main() -> None:
     ap.add_argument("--time-limit", type=float, default=1.0)
     args = ap.parse_args()
     ev = load_eval(args.eval)
+    r = ev.platform.safety_radius  # the evaluated platform's safety radius
     specs = [{"family": f.family, "count": args.layouts, **f.params} for f in ev.families]
-    layouts = generate_family_set(specs, ev.seed, SAFETY_RADIUS, ev.margin)
+    layouts = generate_family_set(specs, ev.seed, r, ev.margin)
     planners = args.planners.split(",")
     cfgs = {p: RouteConfig(planner=p, time_limit=args.time_limit) for p in planners}
     margin = next(iter(cfgs.values())).margin
@@ -69,18 +70,18 @@ def main() -> None:
     for lay in layouts:
         ok = lay.reachable is not False
         if lay.family == "gap":
-            ok = gap_opening(lay) > 2 * (SAFETY_RADIUS + margin)
+            ok = gap_opening(lay) > 2 * (r + margin)
         reach.append(ok)
     # warm up (imports, OMPL's first call) on the first layout, outside the timings
     for p in planners:
         lay = layouts[0]
-        plan_route(lay.obstacle_set(), lay.start, lay.goal, SAFETY_RADIUS, cfgs[p], bounds_for(lay, cfgs[p]))
+        plan_route(lay.obstacle_set(), lay.start, lay.goal, r, cfgs[p], bounds_for(lay, cfgs[p]))
     routes = {p: [] for p in planners}
     t0 = time.perf_counter()
     for k, lay in enumerate(layouts):
         world = lay.obstacle_set()
         for p in planners:
-            r = plan_route(world, lay.start, lay.goal, SAFETY_RADIUS, cfgs[p], bounds_for(lay, cfgs[p]))
+            r = plan_route(world, lay.start, lay.goal, r, cfgs[p], bounds_for(lay, cfgs[p]))
             routes[p].append(r)
         if (k + 1) % 25 == 0:
             print(f"  {k + 1}/{len(layouts)} layouts, {time.perf_counter() - t0:.0f} s", flush=True)
@@ -88,7 +89,7 @@ def main() -> None:
     n_reach, n_unreach = sum(reach), len(layouts) - sum(reach)
     print(
         f"\n{len(layouts)} layouts ({args.layouts} per family of eval {ev.name!r}, seed {ev.seed}), "
-        f"r = {SAFETY_RADIUS} m, margin = {margin} m, resolution = {cfgs[planners[0]].resolution} m, "
+        f"r = {r} m, margin = {margin} m, resolution = {cfgs[planners[0]].resolution} m, "
         f"time limit {args.time_limit} s; {n_reach} reachable, {n_unreach} not\n"
     )
     print(

@@ -9,11 +9,11 @@ import time
 import numpy as np
 import pytest
 
-from vk.config import ConfigError, RouteConfig, validate
-from vk.geometry.boxes import SAFETY_RADIUS, Box, ObstacleSet
+from vk.config import ConfigError, PlatformConfig, RouteConfig, validate
+from vk.geometry.boxes import Box, ObstacleSet
 from vk.geometry.route import Route, RouteStatus, distance_to_route, plan_route, route_blocked
 
-R = SAFETY_RADIUS
+R = PlatformConfig().safety_radius  # the default platform's r
 
 
 def wall_with_hole(half: float, y_hole: float = 2.0) -> ObstacleSet:

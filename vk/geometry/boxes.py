@@ -17,11 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vk.config import PlatformConfig
-
 __all__ = [
     "FACES",
-    "SAFETY_RADIUS",
     "Box",
     "ObstacleSet",
     "b_from_box",
@@ -31,10 +28,6 @@ __all__ = [
 ]
 
 FACES = ("x_lo", "x_hi", "y_lo", "y_hi", "z_lo", "z_hi")
-
-#: The safety radius r (m) of the default platform (``PlatformConfig().safety_radius``): the erosion
-#: that geometry tools, benchmarks and plots use when they are not given a platform.
-SAFETY_RADIUS: float = PlatformConfig.model_fields["safety_radius"].default
 
 
 def _vec3(value: Sequence[float] | np.ndarray | float, name: str) -> np.ndarray:
