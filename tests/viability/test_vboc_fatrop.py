@@ -90,3 +90,24 @@ def test_the_dataset_records_its_solver(ray_session, tmp_path):
     assert len(load_dataset(manifest["path"])) == 2  # both labelled
     other = cfg.model_copy(update={"ocp": cfg.ocp.model_copy(update={"solver": "ipopt"})})
     assert config_hash(other) != config_hash(cfg)  # another solver, another dataset
+
+
+def test_the_stage_derivatives_given_as_sx_are_casadis_own():
+    """The fatrop NLP's stages carry their Jacobian and Lagrangian Hessian as SX: the same values as AD."""
+    import casadi as ca
+
+    from vk.model.dynamics import NX, discretize
+    from vk.model.hexarotor import hexarotor_model
+    from vk.viability.vboc import stage_with_derivatives
+
+    step = discretize(hexarotor_model(PLATFORM), 0.04, 2, normalised=True, unrolled=True, io_names=False)
+    stage = stage_with_derivatives(step)
+    x, u, lam = ca.MX.sym("x", NX), ca.MX.sym("u", 6), ca.MX.sym("lam", NX)
+    z = ca.vertcat(x, u)
+    mine = ca.Function("mine", [x, u, lam], [ca.jacobian(stage(x, u), z), ca.hessian(ca.dot(lam, stage(x, u)), z)[0]])
+    ref = ca.Function("ref", [x, u, lam], [ca.jacobian(step(x, u), z), ca.hessian(ca.dot(lam, step(x, u)), z)[0]])
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        args = [rng.normal(size=NX), rng.uniform(0, 1, 6), rng.normal(size=NX)]
+        for a, b in zip(mine(*args), ref(*args), strict=True):
+            np.testing.assert_allclose(np.array(a), np.array(b), rtol=1e-12, atol=1e-12)

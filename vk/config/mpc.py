@@ -78,6 +78,21 @@ class SolverConfig(Frozen):
     check (a nonlinear constraint such as the kernel's missed by the linearisation), up to this many more
     SQP iterations from that iterate before the step is called infeasible (0: the verdict of the first, as
     in a plain real-time iteration).
+    ``qp_warm_start``: HPIPM's ``warm_start`` on ``hpipm-ocp``: 0 starts every interior-point run cold (at the
+    zero step), 1 from the previous QP's primal solution (multipliers and slacks re-initialised), 2 from its
+    primal and dual solution.  Default 1: on the paper flight (N = 60) it halves the interior-point
+    iterations (median 4 -> 2) with the same distance to the QP's exact solution (1.2e-3 in the step, HPIPM's
+    ``speed_abs`` tolerance); 2 fails the QP's own feasibility check on some steps.  ``qp_ric_alg``: HPIPM's
+    Riccati factorisation (0 classical, 1 square-root), None: the mode's default (no measurable difference).
+    Partial condensing (``qp_condensing`` 2..30) was slower at every block count on this problem (the
+    condensing costs more than the shorter recursion saves with 12 states and 6 inputs): 0 stays the default.
+    ``compiled_pass``: the line search and the rollout check in one compiled C call (:mod:`vk.control.rti_pass`,
+    the same arithmetic; with ``compile`` and where it applies), else in numpy.
+    ``prepare_kernel``: the split real-time iteration's preparation also computes the box at the predicted
+    state and the kernel row's value and gradient in it, which the feedback keeps when the measured box gives
+    the kernel the same inputs (exact; else it evaluates the row again).  Off by default: on the paper flight
+    the faces within the kernel's range move with the position, the row was kept on 22 of 250 steps, and the
+    extra box and kernel cost more in the whole step than they save in the feedback.
     """
 
     iterations: PosInt = 1
@@ -92,6 +107,10 @@ class SolverConfig(Frozen):
     hpipm_build: Literal["auto", "avx2", "casadi"] = "auto"
     compile: bool = True
     recover_iterations: Annotated[int, Field(strict=True, ge=0, le=20)] = 3
+    qp_warm_start: Annotated[int, Field(strict=True, ge=0, le=2)] = 1
+    compiled_pass: bool = True
+    prepare_kernel: bool = False
+    qp_ric_alg: Literal[0, 1] | None = None
 
 
 class FeasibilityConfig(Frozen):

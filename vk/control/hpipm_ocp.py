@@ -117,6 +117,10 @@ def _library(build: HpipmBuild) -> ctypes.CDLL:
     dll.vkq_set_arg.argtypes = [p, ctypes.c_char_p, ctypes.c_double]
     dll.vkq_solve.restype = i
     dll.vkq_solve.argtypes = [p]
+    dll.vkq_prepare.restype = None
+    dll.vkq_prepare.argtypes = [p]
+    dll.vkq_feedback.restype = i
+    dll.vkq_feedback.argtypes = [p]
     dll.vkq_free.restype = None
     dll.vkq_free.argtypes = [p]
     return dll
@@ -223,6 +227,7 @@ class HpipmOcpQp:
         self.scal[2] = N
         dll.vkq_register(self._h, *(self.arrays[n].ctypes.data for n in shapes))
         self._solve = dll.vkq_solve
+        self._prepare, self._feedback = dll.vkq_prepare, dll.vkq_feedback
         self._set_hessian = dll.vkq_set_hessian
 
     def set_option(self, name: str, value: float) -> None:
@@ -239,6 +244,17 @@ class HpipmOcpQp:
         worst violation of the QP's constraints by the returned point (inf if not finite), the kernel row's
         multiplier, the soft row's slack]."""
         return self._solve(self._h)
+
+    def prepare(self) -> None:
+        """The split real-time iteration's preparation: the QP's data that depends neither on x_0 nor on the
+        box (the dynamics of stages 1..N-1 from ``A``, ``B``, ``gap``; the gradients from ``H``, ``g``, ``w``) into
+        HPIPM's QP; :meth:`feedback` completes and solves it."""
+        self._prepare(self._h)
+
+    def feedback(self) -> int:
+        """After :meth:`prepare` (and nothing else on this QP since): stage 0's dynamics (``B``, ``gap`` of stage 0),
+        the bounds, the kernel row, then the solve; the same QP and result as :meth:`solve`."""
+        return self._feedback(self._h)
 
     def __del__(self):
         h, self._h = getattr(self, "_h", None), None

@@ -222,30 +222,67 @@ void vkq_set_arg(vkq *s, char *field, double value) {
     }
 }
 
-int vkq_solve(vkq *s) {
+/* the QP's data that does not depend on x_0 nor on the box: the dynamics of stages 1..N-1 and the gradients
+   (w's inputs and x_1..x_N are the linearisation point's) */
+static void vkq_set_prepared(vkq *s) {
     const int N = s->N;
-    double v[NX], lo[NX], hi[NX], ul[NU], uh[NU];
+    double v[NX];
     for (int k = 0; k <= N; k++) {
         const int o = NS * k;
-        const double *w = s->w + o, *H = s->H + o, *g = s->g + o, *lb = s->lbw + o, *ub = s->ubw + o;
+        const double *w = s->w + o, *H = s->H + o, *g = s->g + o;
         if (k < N) {
-            for (int i = 0; i < NX; i++) v[i] = -s->gap[NX * k + i];
-            if (k) p_d_ocp_qp_set_A(k, s->A + NX * NX * k, &s->qp);
-            p_d_ocp_qp_set_B(k, s->B + NX * NU * k, &s->qp);
-            p_d_ocp_qp_set_b(k, v, &s->qp);
-            for (int i = 0; i < NU; i++) {
-                const int j = NX + i;
-                v[i] = g[j] + H[j] * w[j];
-                ul[i] = lb[j] - w[j];
-                uh[i] = ub[j] - w[j];
+            if (k) {
+                for (int i = 0; i < NX; i++) v[i] = -s->gap[NX * k + i];
+                p_d_ocp_qp_set_A(k, s->A + NX * NX * k, &s->qp);
+                p_d_ocp_qp_set_B(k, s->B + NX * NU * k, &s->qp);
+                p_d_ocp_qp_set_b(k, v, &s->qp);
             }
+            for (int i = 0; i < NU; i++) v[i] = g[NX + i] + H[NX + i] * w[NX + i];
             p_d_ocp_qp_set_r(k, v, &s->qp);
-            p_d_ocp_qp_set_lbu(k, ul, &s->qp);
-            p_d_ocp_qp_set_ubu(k, uh, &s->qp);
         }
         if (k) {
             for (int i = 0; i < NX; i++) v[i] = g[i] + H[i] * w[i];
             p_d_ocp_qp_set_q(k, v, &s->qp);
+        }
+    }
+}
+
+/* the preparation of a split real-time iteration: vkq_set_prepared on the registered arrays (A, B, gap of
+   stages 1..N-1, H, g, w); vkq_feedback then completes and solves the QP */
+void vkq_prepare(vkq *s) { vkq_set_prepared(s); }
+
+static int vkq_finish(vkq *s);
+
+/* the feedback: stage 0's dynamics (at the measured x_0), the bounds (the box), the kernel row, then the solve */
+int vkq_feedback(vkq *s) {
+    double v[NX];
+    for (int i = 0; i < NX; i++) v[i] = -s->gap[i];
+    p_d_ocp_qp_set_B(0, s->B, &s->qp);
+    p_d_ocp_qp_set_b(0, v, &s->qp);
+    return vkq_finish(s);
+}
+
+int vkq_solve(vkq *s) {
+    vkq_set_prepared(s);
+    return vkq_feedback(s);
+}
+
+static int vkq_finish(vkq *s) {
+    const int N = s->N;
+    double lo[NX], hi[NX], ul[NU], uh[NU];
+    for (int k = 0; k <= N; k++) {
+        const int o = NS * k;
+        const double *w = s->w + o, *lb = s->lbw + o, *ub = s->ubw + o;
+        if (k < N) {
+            for (int i = 0; i < NU; i++) {
+                const int j = NX + i;
+                ul[i] = lb[j] - w[j];
+                uh[i] = ub[j] - w[j];
+            }
+            p_d_ocp_qp_set_lbu(k, ul, &s->qp);
+            p_d_ocp_qp_set_ubu(k, uh, &s->qp);
+        }
+        if (k) {
             const int nb = k < N ? s->nbx : s->nbxN;
             const int *idx = k < N ? s->idxbx : s->idxbxN;
             for (int j = 0; j < nb; j++) {

@@ -10,6 +10,13 @@ At every control step, :meth:`MpcController.solve`:
    QP, or a rollout that violates a constraint by more than the configured tolerance, is
    *infeasible*: the plan is returned flagged, never presented as feasible.
 
+The real-time iteration is split (:meth:`MpcController.prepare_next`): what does not need the measured state
+(the shifted warm start, the horizon's linearisation, the QP's stages 1..N-1) is prepared between samples;
+the feedback phase (:meth:`solve` at the new state: the box at the measured position, stage 0's
+linearisation, the kernel row, the QP, the line search and the check) is what the vehicle waits for.  The
+feedback's QP is the unsplit one to the bit; a plan's ``timings`` has ``feedback_ms`` and ``preparation_ms``,
+and ``solve_ms`` is the whole step (the two together).
+
 :meth:`MpcController.step` is the loop's interface ``step(state, obstacles) -> (u, StepInfo)``
 (:class:`vk.simulation.loop.Controller`); the abort supervisor (:mod:`vk.control.abort`) uses
 :meth:`solve` and decides what to apply.  The warm start is public: :meth:`MpcController.warm_start`
@@ -45,6 +52,7 @@ from vk.control.sqp import SqpSolver
 from vk.control.terminal import KernelTerminal, RecedingConstraint, uses_kernel
 from vk.geometry.boxes import Box, ObstacleSet
 from vk.geometry.shrinking import PositionInObstacleError, greedy_box
+from vk.model.dynamics import NX
 
 __all__ = ["MpcController", "Plan"]
 
@@ -123,6 +131,9 @@ class MpcController:
         self._prepared = False
         self.steps = 0  # solves since the last reset, retries of a step not counted
         self._box_cache: tuple[bytes, ObstacleSet, Box] | None = None
+        self._next: tuple | None = None  # (Prepared, the iterate it was made from, _prepared, problem)
+        self._predicted: np.ndarray | None = None  # the last plan's x_1: where the next solve is expected
+        self._obstacles: ObstacleSet | None = None  # the last solve's (the predicted box is among them)
         self._reset_stage()
 
     def set_target(self, target: np.ndarray, keep_warm_start: bool = False) -> None:
@@ -155,6 +166,7 @@ class MpcController:
         self._w = None
         self.solver.reset()
         self._prepared = False
+        self._next = self._predicted = None
         self.steps = 0
         self._reset_stage()
 
@@ -178,6 +190,7 @@ class MpcController:
         self.reset()
         plan = self.solve(state, obstacles, retry=True)
         self._prepared = True
+        self._predicted = np.array(state, dtype=float)  # the loop's first step is at this state
         if self.receding is not None:  # the next solve is at this state, unshifted
             self._stage_next = (
                 self.receding.next_stage(plan.safe_stage, shifted=False) if plan.feasible else self.horizon
@@ -197,10 +210,13 @@ class MpcController:
         c = self._box_cache
         if c is not None and c[1] is obstacles and c[0] == key:
             return c[2]
-        r, cfg = self.platform.safety_radius, self.box_cfg
-        box = greedy_box(p, obstacles, cfg.half_width, r, cfg.method, cfg.shape).box
+        box = self._greedy(p, obstacles)
         self._box_cache = (key, obstacles, box)
         return box
+
+    def _greedy(self, p: np.ndarray, obstacles: ObstacleSet) -> Box:
+        r, cfg = self.platform.safety_radius, self.box_cfg
+        return greedy_box(p, obstacles, cfg.half_width, r, cfg.method, cfg.shape).box
 
     def use_box(self, position: np.ndarray, obstacles: ObstacleSet, box: Box) -> None:
         """Make ``box`` the box of the next solve at ``position`` among ``obstacles`` (instead of the greedy
@@ -224,6 +240,55 @@ class MpcController:
         if self._prepared:  # the loop's first step, at the state prepare() solved for
             return self._w.copy()
         return pb.shifted(self._w)
+
+    def prepare_next(self) -> float:
+        """The preparation phase of the next real-time iteration, run between samples (after this step's input
+        is applied, before the next state is measured); the ms it took (0.0: nothing to prepare).
+
+        The warm start (the last iterate shifted) with x_0 the last plan's predicted x_1, and the horizon
+        linearised there (:meth:`vk.control.sqp.SqpSolver.prepare`).  The next :meth:`solve` (its feedback
+        phase) uses it when it starts from that same warm start; it recomputes at the measured state what
+        depends on it: stage 0's linearisation (one stage), the box (the greedy box at the measured position,
+        as in the paper: it is the QP's position bounds) and the kernel row in that box (with
+        ``solver.prepare_kernel``, the row prepared in the box predicted here is kept when the measured box
+        gives the kernel the same inputs).  The QP, the line search and the check are feedback: they need x0.
+        So the feedback's QP is the QP of the unsplit iteration, to the bit.  A solve that finds no valid
+        preparation (a retry, a guess, a restored iterate, the first step) prepares inline, timed apart.
+        """
+        if self._w is None or self._predicted is None:
+            return 0.0
+        t0 = time.perf_counter()
+        w = self.warm_start(self._predicted)
+        w[:NX] = self._predicted
+        box = None
+        if self.cfg.solver.prepare_kernel and self.solver.has_kernel_row and self._obstacles is not None:
+            try:
+                box = self._greedy(self._predicted[:3], self._obstacles)
+            except PositionInObstacleError:
+                box = None
+        t_box = (time.perf_counter() - t0) * 1e3
+        prep = self.solver.prepare(w, self._stage_next, box)
+        prep.timings["box"] = t_box
+        self._next = (prep, self._w, self._prepared, self.problem)
+        self._predicted = None  # once per solve
+        prep.ms = (time.perf_counter() - t0) * 1e3
+        return prep.ms
+
+    def _preparation(self, x0: np.ndarray, r: int):
+        """(warm start, Prepared, inline): the stored preparation when it belongs to this solve, else one made now
+        at x0 (``inline``: its time is part of this solve's feedback wait)."""
+        nxt, self._next = self._next, None
+        if nxt is not None and nxt[1] is self._w and nxt[2] == self._prepared and nxt[3] is self.problem:
+            prep = nxt[0]
+            if prep.stage == r:
+                self._prepared = False
+                return prep.w, prep, False
+        t0 = time.perf_counter()
+        w = self._take_warm_start(x0)
+        w[:NX] = x0
+        prep = self.solver.prepare(w, r)
+        prep.ms = (time.perf_counter() - t0) * 1e3
+        return prep.w, prep, True
 
     def _take_warm_start(self, x0: np.ndarray) -> np.ndarray:
         w = self.warm_start(x0)
@@ -258,16 +323,23 @@ class MpcController:
         t0 = time.perf_counter()
         x0 = np.asarray(state, dtype=float)
         pb = self.problem
+        self._obstacles = obstacles
         r = self._stage_step if retry else self._stage_next  # a retry imposes the row where its step did
         self._stage_step = r
         try:
             box = self.box(x0[:3], obstacles)
         except PositionInObstacleError as exc:
+            self._next = self._predicted = None
             return self.move_stage(self._failed(x0, None, f"no box: {exc}", t0))
         t_box = time.perf_counter()
         cold = self._w is None and guess is None
         iters = self.cfg.solver.init_iterations if cold else self.cfg.solver.iterations
-        res = self.solver.solve(x0, box, self._take_warm_start(x0) if guess is None else guess, iters, stage=r)
+        if guess is None:  # the split real-time iteration: prepared between samples, or now
+            w, prep, inline = self._preparation(x0, r)
+        else:
+            self._next, prep, inline = None, None, False
+            w = guess
+        res = self.solver.solve(x0, box, w, iters, stage=r, prepared=prep)
         self._w = res.w
         self.steps += 0 if retry else 1
         timings, iterations = dict(res.timings), res.iterations
@@ -288,6 +360,13 @@ class MpcController:
             check_ms += (time.perf_counter() - t_check) * 1e3
         t_end = time.perf_counter()
         timings = {"box": (t_box - t0) * 1e3, **timings, "check": check_ms}
+        prep_ms = 0.0 if prep is None else prep.ms
+        feedback_ms = (t_end - t0) * 1e3 - (prep_ms if inline else 0.0)
+        if prep is not None:  # the breakdown: the preparation's parts and the feedback's together
+            for key, v in prep.timings.items():
+                timings[key] = timings.get(key, 0.0) + v
+        timings["feedback_ms"], timings["preparation_ms"] = feedback_ms, prep_ms
+        self._predicted = X[1].copy() if len(X) > 1 and np.all(np.isfinite(X[1])) else None
         feasible = reason == "feasible"
         accepted = feasible and uses_kernel(pb.terminal) and margin >= -self.cfg.feasibility.terminal_tol
         plan = Plan(
@@ -298,7 +377,7 @@ class MpcController:
             box=box,
             terminal_margin=margin,
             iterations=iterations,
-            solve_ms=(t_end - t0) * 1e3,
+            solve_ms=feedback_ms + prep_ms,
             timings=timings,
             safe_index=safe,
             stage=r if self.solver.has_kernel_row else -1,
@@ -309,12 +388,27 @@ class MpcController:
     def _verdict(self, x0: np.ndarray, res, box: Box, stage: int):
         """(U normalised and clipped, its rollout X, reason, margin, safe stage) of the SQP result ``res``."""
         pb = self.problem
+        if res.success and res.check is not None:  # the compiled pass rolled out and measured the plan
+            U, X, over, att, margin = res.check
+            return U, X, *self._reason(over, att, margin)
         _, U = pb.unpack(res.w)
         U = np.clip(U, 0.0, 1.0)
         X = self.solver.rollout(x0, U)
         if not res.success:
             return U, X, res.status, float("nan"), pb.horizon
         return (U, X, *self._check(X, box, stage))
+
+    def _reason(self, over: float, att: float, margin: float) -> tuple[str, float, int]:
+        """:meth:`_check`'s verdict from the compiled pass's numbers (terminal ``kernel``, ``equilibrium`` or
+        ``none``, no tube): the position excess over the eroded box, the attitude excess, the terminal margin."""
+        fc, N = self.cfg.feasibility, self.problem.horizon
+        if over > fc.position_tol:
+            return f"position leaves the box by {over:.3f} m", float("nan"), N
+        if att > fc.attitude_tol:
+            return f"attitude exceeds its bound by {att:.3f} rad", float("nan"), N
+        if self.problem.terminal in ("kernel", "equilibrium") and margin < -fc.terminal_tol:
+            return f"terminal constraint violated by {-margin:.3f} m/s", margin, N
+        return "feasible", margin, N
 
     def move_stage(self, plan: Plan) -> Plan:
         """Move the receding constraint after this step's solve, by ``plan``'s verdict (see

@@ -23,6 +23,11 @@ call (:class:`vk.viability.compiled_network.CompiledNetwork`: float32 hidden lay
 ~1e-6 relative of float64); every CasADi call through ``Function.buffer()`` on preallocated
 arrays (no numpy <-> DM conversions).  ``qp_solver: casadi-hpipm`` keeps the previous path (the
 QP matrices assembled in numpy by a fixed permutation for CasADi's ``hpipm`` plugin).
+The real-time iteration is split: :meth:`SqpSolver.prepare` linearises the horizon at the warm start and
+sets HPIPM's stages 1..N-1 before the state is measured; :meth:`SqpSolver.solve` with that preparation
+linearises stage 0 again at the measured x0, sets the bounds and the kernel row, and solves (the same QP).
+The line search and the rollout check run in one compiled C call (:mod:`vk.control.rti_pass`) where it
+applies, and HPIPM starts from the previous QP's primal solution (``qp_warm_start``).
 A QP whose returned point is not finite or violates the QP's own constraints (an infeasible
 QP, or an interior-point run stopped at its iteration cap far from feasibility) is reported
 as failed, never returned as a solution.
@@ -38,7 +43,7 @@ import casadi as ca
 import numpy as np
 
 from vk.config import SolverConfig
-from vk.control import hpipm_ocp
+from vk.control import hpipm_ocp, rti_pass
 from vk.control.hpipm_ocp import HpipmOcpQp
 from vk.control.ocp import NU, OcpProblem
 from vk.control.stages import compile_function, linearised_stage
@@ -82,6 +87,27 @@ class SqpResult:
     iterations: int
     step: float  # max |w_new - w_old| of the last iteration
     timings: dict[str, float] = field(default_factory=dict)
+    # the compiled pass's rollout check of w (vk.control.rti_pass): (U clipped (N, 6), its rollout X (N+1, 12),
+    # position excess over the eroded box, attitude excess, terminal margin); None: not computed
+    check: tuple | None = None
+
+
+@dataclass
+class Prepared:
+    """The preparation phase of a real-time iteration (:meth:`SqpSolver.prepare`): the horizon linearised at
+    the warm start ``w`` (its x_0 the predicted state), done before the new state is measured.
+
+    Valid for the one :meth:`SqpSolver.solve` that follows it with the same ``w`` (x_1..) and kernel-row
+    stage, as long as nothing else linearised the horizon in between (``gen``); ``ms``: what it took.
+    """
+
+    w: np.ndarray
+    stage: int | None
+    gen: int
+    ms: float
+    timings: dict[str, float] = field(default_factory=dict)
+    kernel: tuple | None = None  # (h, G, the kernel's inputs from the box: face distances and clip flags)
+    qp: bool = False  # HPIPM's QP holds this preparation's stages (HpipmOcpQp.prepare)
 
 
 class SqpSolver:
@@ -96,6 +122,9 @@ class SqpSolver:
         lin, step = linearised_stage(pb.model, pb.ts, pb.substeps, compile=cfg.compile)
         self._lin_stage = lin
         self._lin = _Buffered(lin.map(N, "serial"))
+        self._lin0 = _Buffered(lin)  # stage 0 alone: the feedback's correction of a prepared linearisation
+        self._lin_gen = 0  # counts the horizon linearisations (a Prepared is valid only for its own)
+        self.kernel_reused = 0  # feedback phases that kept the prepared kernel row (statistics)
         self._roll = _Buffered(step.mapaccum("vk_rollout", N))
         self._shoot = _Buffered(step.map(N, "serial"))
         # the kernel row: hard at N (kernel), soft at N (soft), hard at a stage moved per solve (receding)
@@ -105,12 +134,24 @@ class SqpSolver:
         self.terminal = _fast_terminal(pb.kernel)
         self._build_qp()
         self._ocp = self._build_ocp_qp() if cfg.qp_solver == "hpipm-ocp" else None
+        self._pass = self._build_pass()
         self.qp_solver = "hpipm-ocp" if self._ocp is not None else "casadi-hpipm"
         if self._ocp is None:
             self.hpipm_build = "casadi"
             if self.soft is not None:  # CasADi's conic interface has no slacks
                 raise ValueError("terminal.kind 'soft' needs solver.qp_solver 'hpipm-ocp' (HPIPM's soft constraints)")
         self.build_seconds = time.perf_counter() - t0
+
+    def _build_pass(self) -> rti_pass.RtiPass | None:
+        """The line search and rollout check in one compiled call (None: numpy; SolverConfig.compiled_pass)."""
+        if not (self.cfg.compiled_pass and self.cfg.compile):
+            return None
+        p = rti_pass.build(self.problem, self.terminal, self.row)
+        if p is not None:
+            p.H[:], p.g[:] = self._H, self._g
+            p.par[4] = self.cfg.line_search_steps
+            p.par[8], p.par[9] = self.problem.radius, self.problem.attitude_max
+        return p
 
     def _build_ocp_qp(self) -> HpipmOcpQp | None:
         """The QP on HPIPM's own OCP interface (None, after its warning, when the shim cannot be built)."""
@@ -133,6 +174,10 @@ class SqpSolver:
         qp.H[:] = self._H
         qp.g[:] = self._g
         qp.scal[1] = self.terminal_upper
+        if self.cfg.qp_warm_start:  # from the previous QP's solution (SolverConfig.qp_warm_start)
+            qp.set_option("warm_start", self.cfg.qp_warm_start)
+        if self.cfg.qp_ric_alg is not None:
+            qp.set_option("ric_alg", self.cfg.qp_ric_alg)
         if self.soft is not None:  # the QP's cost is half the OCP's: 1/2 (w1 s + w2 s^2) = 1/2 Z s^2 + z s
             qp.scal[3], qp.scal[4] = self.soft.l2, 0.5 * self.soft.l1
         qp.set_hessian()
@@ -211,8 +256,10 @@ class SqpSolver:
         self.gap_weight = 1e2
 
     def reset(self) -> None:
-        """Start a new problem sequence: the l1 merit penalty (only ever increased while solving) back to 1."""
+        """Start a new problem sequence: the l1 merit penalty (only ever increased while solving) back to 1, and
+        the next QP cold (``qp_warm_start`` never carries a solution from one sequence into the next)."""
         self.mu = 1.0
+        self._qp_cold = True
 
     def linearize(self, X: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """A_k, B_k (k, 12, 12), (k, 12, 6) of the stage along states X (k+1 or k, 12), normalised inputs U (k, 6)."""
@@ -227,13 +274,19 @@ class SqpSolver:
         """Adopt a problem that differs only in its reference (same structure, new cost gradient)."""
         if problem.nw != self.problem.nw or problem.terminal != self.problem.terminal:
             raise ValueError("set_problem: the new problem must have the same horizon and terminal kind")
-        if problem.kernel is not self.problem.kernel:
+        new_kernel = problem.kernel is not self.problem.kernel
+        self._lin_gen += 1  # a preparation made for the old cost is stale
+        if new_kernel:
             self.terminal = _fast_terminal(problem.kernel)
         self.problem = problem
+        if new_kernel and self._pass is not None:
+            self._pass = self._build_pass()
         if self.soft is not None:
             self.soft = problem.soft
         self._H, self._g = problem.cost_diagonal()
         self._qp.args[0][:] = self._H
+        if self._pass is not None:
+            self._pass.H[:], self._pass.g[:] = self._H, self._g
         if self._ocp is not None:
             self._ocp.H[:] = self._H
             self._ocp.g[:] = self._g
@@ -277,12 +330,69 @@ class SqpSolver:
         r()
         return np.vstack([x0, r.res[0].reshape(-1, NX)])
 
+    def _linearize_horizon(self, w: np.ndarray) -> None:
+        """F, A_k, B_k of every stage at w's states and inputs, into the mapped function's (and HPIPM's) arrays."""
+        N, lin = self.problem.horizon, self._lin
+        lin.args[0][:] = w[self._xi[:N]].ravel()
+        lin.args[1][:] = w[self._ui].ravel()
+        lin()
+        self._lin_gen += 1
+
+    def prepare(self, w: np.ndarray, stage: int | None = None, box: Box | None = None) -> Prepared:
+        """The preparation of a real-time iteration from the warm start ``w`` (x_0 the state predicted for the
+        next sample): the horizon's linearisation, everything of the QP that does not need the measured state;
+        with ``box`` (the box predicted for the next sample), the kernel row's value and gradient in it.
+
+        :meth:`solve` with ``prepared`` then only corrects stage 0 (linearised again at the measured x_0, one
+        stage), and the kernel row when the measured box gives the kernel other inputs (a face within the
+        kernel's range b_max of x_r that moved); its QP is the same as without the split.
+        """
+        t0 = time.perf_counter()
+        w = np.array(w, dtype=float)
+        self._linearize_horizon(w)
+        ocp = self._ocp
+        t_lin = time.perf_counter()
+        times = {"linearize": (t_lin - t0) * 1e3}
+        if ocp is not None:  # the QP's data of stages 1..N-1 (stage 0's gap is the feedback's)
+            ocp.gap[:] = w[self._xi[1:]].ravel() - self._lin.res[0]
+            ocp.w[:] = w
+            ocp.prepare()
+        t1 = time.perf_counter()
+        if ocp is not None:
+            times["qp_assembly"] = (t1 - t_lin) * 1e3
+        kernel = None
+        if box is not None and self.has_kernel_row and hasattr(self.terminal, "b_max"):
+            N = self.problem.horizon
+            r = N if stage is None or self.row != "receding" else int(stage)
+            x = w[self._xi[r]]
+            lo, hi = self.problem.kernel_box(box.lo, box.hi)
+            h, G = self.terminal.value_and_grad(x, lo, hi)
+            kernel = (h, G, self._box_inputs(x, lo, hi))
+            times["kernel"] = (time.perf_counter() - t1) * 1e3
+        return Prepared(w, stage, self._lin_gen, (time.perf_counter() - t0) * 1e3, times, kernel, ocp is not None)
+
+    def _box_inputs(self, x: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        """What the kernel sees of the box [lo, hi] from x: the face distances clipped at b_max, and the clip flags
+        (vk_terminal's arithmetic): equal inputs, equal h and dh/dx."""
+        b = self.terminal.b_max
+        bl, bh = lo - x[:3], hi - x[:3]
+        cl, ch = ~(bl > -b), ~(bh < b)
+        return np.concatenate([np.where(cl, -b, bl), np.where(ch, b, bh), cl, ch])
+
     def solve(
-        self, x0: np.ndarray, box: Box, w: np.ndarray, iterations: int | None = None, stage: int | None = None
+        self,
+        x0: np.ndarray,
+        box: Box,
+        w: np.ndarray,
+        iterations: int | None = None,
+        stage: int | None = None,
+        prepared: Prepared | None = None,
     ) -> SqpResult:
         """Up to ``iterations`` SQP steps from the guess ``w`` (its x_0 is replaced by ``x0``).
 
         ``stage``: the stage of the kernel row for ``receding`` (1..N, default N); ignored otherwise.
+        ``prepared``: the preparation (:meth:`prepare`) made from this ``w`` and stage; the first iteration
+        then linearises stage 0 only (at x0): the feedback phase of a split real-time iteration.
         """
         pb, N, cfg = self.problem, self.problem.horizon, self.cfg
         iterations = cfg.iterations if iterations is None else iterations
@@ -298,6 +408,12 @@ class SqpSolver:
             ocp.ubw[:] = ubw
             ocp.scal[2] = r
         lo, hi = pb.kernel_box(box.lo, box.hi)  # with a tube, the kernel's box is shrunk by its bound
+        fused = self._pass if self.soft is None else None
+        if fused is not None:
+            fused.lbw[:], fused.ubw[:], fused.x0[:] = lbw, ubw, x0
+            fused.klo[:], fused.khi[:], fused.blo[:], fused.bhi[:] = lo, hi, box.lo, box.hi
+            fused.par[3] = r
+        check = None
         times = {"linearize": 0.0, "kernel": 0.0, "qp": 0.0}
         step, status, done = np.inf, "ok", 0
         nA, nB = NX * NX * N, NX * NU * N
@@ -308,28 +424,46 @@ class SqpSolver:
             qa[3][self._g_rows], qa[4][self._g_rows] = -self.terminal_upper, self.terminal_upper
         g_src = slice(nA + nB + NX * N + NX * j, nA + nB + NX * N + NX * (j + 1))
         g_row = self._g_rows[j] if self.has_kernel_row else -1
+        use = prepared is not None and prepared.gen == self._lin_gen and prepared.stage == stage
+        use = use and np.array_equal(prepared.w[NX:], w[NX:])
+        prep_kernel = prepared.kernel if use else None
+        qp_ready = use and prepared.qp
         for _ in range(iterations):
             t0 = time.perf_counter()
             X, U = w[self._xi], w[self._ui]
-            lin.args[0][:] = X[:N].ravel()
-            lin.args[1][:] = U.ravel()
-            lin()
+            if use:  # the horizon is linearised at w already, but for x_0: stage 0 again at the measured state
+                use = False
+                if not np.array_equal(prepared.w[:NX], x0):
+                    l0 = self._lin0
+                    l0.args[0][:] = x0
+                    l0.args[1][:] = U[0]
+                    l0()
+                    lin.res[0][:NX], lin.res[1][: NX * NX], lin.res[2][: NX * NU] = l0.res[0], l0.res[1], l0.res[2]
+            else:
+                self._linearize_horizon(w)
             # QP in the step dw = w - w_bar: A_k dx_k + B_k du_k - dx_{k+1} = x_bar_{k+1} - F(x_bar_k, u_bar_k)
             gap = X[1:].ravel() - lin.res[0]
-            src[:nA], src[nA : nA + nB] = lin.res[1], lin.res[2]
-            if self._dyn_contiguous:
-                qa[3][: NX * N] = gap
-                qa[4][: NX * N] = gap
-            else:
-                qa[3][self._dyn_rows] = gap
-                qa[4][self._dyn_rows] = gap
+            if ocp is None:  # the conic plugin's dense data (HPIPM's OCP interface reads lin's arrays itself)
+                src[:nA], src[nA : nA + nB] = lin.res[1], lin.res[2]
+                if self._dyn_contiguous:
+                    qa[3][: NX * N] = gap
+                    qa[4][: NX * N] = gap
+                else:
+                    qa[3][self._dyn_rows] = gap
+                    qa[4][self._dyn_rows] = gap
             t1 = time.perf_counter()
             h = 0.0
             if self.has_kernel_row:
-                h, G = self.terminal.value_and_grad(X[r], lo, hi)
-                src[g_src] = G
-                qa[3][g_row] = -h
-                qa[4][g_row] = self.terminal_upper - h
+                pk, prep_kernel = prep_kernel, None
+                if pk is not None and np.array_equal(pk[2], self._box_inputs(X[r], lo, hi)):
+                    h, G = pk[0], pk[1]  # the box moved, but not where the kernel sees it: the prepared row
+                    self.kernel_reused += 1
+                else:
+                    h, G = self.terminal.value_and_grad(X[r], lo, hi)
+                if ocp is None:
+                    src[g_src] = G
+                    qa[3][g_row] = -h
+                    qa[4][g_row] = self.terminal_upper - h
             t2 = time.perf_counter()
             if ocp is not None:
                 ocp.gap[:] = gap
@@ -337,7 +471,15 @@ class SqpSolver:
                 if self.has_kernel_row:
                     ocp.G[:] = G
                     ocp.scal[0] = h
-                ocp.solve()
+                # the QP's stages 1..N-1 set in the preparation: the feedback sets stage 0, the bounds, the row
+                solve, qp_ready = (ocp.feedback if qp_ready else ocp.solve), False
+                if self._qp_cold and self.cfg.qp_warm_start:
+                    ocp.set_option("warm_start", 0)
+                    solve()
+                    ocp.set_option("warm_start", self.cfg.qp_warm_start)
+                else:
+                    solve()
+                self._qp_cold = False
                 status = self._ocp_status()
                 dw, lam = ocp.dw, abs(ocp.out[3])
             else:
@@ -355,16 +497,34 @@ class SqpSolver:
             done += 1
             if status != "ok":
                 break
-            v0 = self._violation_of(w, gap, h, lbw, ubw)
-            if self.soft is not None:
+            if fused is not None:  # the violation at w too
+                w, step, check = self._fused_line_search(fused, w, dw, lam, gap, h, final=done == iterations)
+            elif self.soft is not None:
+                v0 = self._violation_of(w, gap, h, lbw, ubw)
                 slope = 0.5 * self.soft.penalty_slope(h) * float(G @ dw[self._xi[N]])
                 w, step = self._line_search(w, dw.copy(), lam, v0, lbw, ubw, box, r, (self._penalty(h), slope))
             else:
+                v0 = self._violation_of(w, gap, h, lbw, ubw)
                 w, step = self._line_search(w, dw.copy(), lam, v0, lbw, ubw, box, r)
             times["line_search"] = times.get("line_search", 0.0) + (time.perf_counter() - t3) * 1e3
             if step < cfg.step_tol:
                 break
-        return SqpResult(w, status == "ok", status, done, step, times)
+        return SqpResult(w, status == "ok", status, done, step, times, check if status == "ok" else None)
+
+    def _fused_line_search(self, p: rti_pass.RtiPass, w, dw, lam, gap, h, final: bool):
+        """:meth:`_line_search` from w's gaps and row value h (:meth:`_violation_of`) in the compiled pass, and
+        (``final``: the solve's last iteration) the rollout check of its result; (w, step, check or None)."""
+        self.mu = max(self.mu, 2.0 * lam)
+        p.w[:], p.dw[:], p.gap[:] = w, dw, gap
+        p.par[0], p.par[1], p.par[13] = self.mu, self.gap_weight, h
+        do_check = final and p.par[12] >= 0
+        p.par[11] = 1.0 if do_check else 0.0
+        p.run()
+        N = self.problem.horizon
+        check = None
+        if do_check:
+            check = (p.U.reshape(N, NU).copy(), p.X.reshape(N + 1, NX).copy(), *map(float, p.out[2:5]))
+        return p.trial.copy(), float(p.out[1]), check
 
     def _qp_status(
         self, A: np.ndarray, B: np.ndarray, gap: np.ndarray, qa: list[np.ndarray], stage: int | None = None

@@ -69,6 +69,13 @@ the box eroded by r.
   The implied box is **not** obstacle-free at its edges and corners (only its erosion is
   sphere-free): check it with :meth:`GreedyBox.is_free` or
   :meth:`vk.geometry.boxes.ObstacleSet.box_distance`, not ``overlapping``.
+
+Paths.  With at most :data:`SMALL_N` obstacles overlapping B_0 (the MPC's scenes) the *scalar path* runs:
+in compiled C (:mod:`vk.geometry.compiled_box`, ``greedy_box.c``: the whole call, ~10x faster) where a C
+compiler is available, else (one warning) in Python (:func:`_shrink_small`, :func:`_sphere_small`, the
+reference the C transcribes).  More obstacles: the numpy path.  All three give the same box and moves bit for
+bit (``tests/geometry/test_shrinking.py``, ``test_sphere_shrinking.py``, ``test_compiled_box.py``);
+:data:`COMPILED` = False forces the Python paths, :data:`SMALL_N` = -1 the numpy path.
 """
 
 from __future__ import annotations
@@ -81,6 +88,7 @@ from typing import Literal
 import numpy as np
 
 from vk.geometry.boxes import FACES, Box, ObstacleSet, b_from_box
+from vk.geometry.compiled_box import KINDS, compiled_box
 
 __all__ = [
     "GreedyBox",
@@ -97,8 +105,18 @@ __all__ = [
 Method = Literal["robust", "paper"]
 Shape = Literal["sphere", "cube"]
 
-#: At most this many obstacles overlapping B_0: the scalar path (:func:`_shrink_small`, same result exactly).
+#: At most this many obstacles overlapping B_0: the scalar path (compiled, or :func:`_shrink_small` /
+#: :func:`_sphere_small`; the numpy path's result exactly).  -1: always the numpy path.
 SMALL_N = 30
+
+#: The scalar path in compiled C (:mod:`vk.geometry.compiled_box`, the Python scalar path's box and moves bit for
+#: bit) where a C compiler is available (else, with one warning, the Python one).  False: the Python paths only
+#: (the reference, e.g. for tests).
+COMPILED = True
+
+_FLOAT = np.dtype(float)
+_FACE_OF = dict(enumerate(FACES))  # by the C's face code (a float: the same key)
+_KIND_OF = dict(enumerate(KINDS))
 
 
 class PositionInObstacleError(ValueError):
@@ -206,7 +224,10 @@ def greedy_box(
         raise ValueError(f"method must be 'robust' or 'paper', got {method!r}")
     if shape not in ("sphere", "cube"):
         raise ValueError(f"shape must be 'sphere' or 'cube', got {shape!r}")
-    p0 = np.asarray(p0, dtype=float)
+    if type(p0) is not np.ndarray or p0.dtype is not _FLOAT:  # np.asarray's result, without its call
+        p0 = np.asarray(p0, dtype=float)
+    if COMPILED and p0.shape == (3,) and (g := _greedy_compiled(p0, obstacles, half_width, r, method, shape)):
+        return g
     if isinstance(half_width, float | int) and half_width > 0 and p0.shape == (3,) and np.isfinite(p0).all():
         initial = _checked_box(p0 - half_width, p0 + half_width)  # what Box.around gives, validated here
     else:
@@ -263,6 +284,67 @@ def greedy_box(
     if robust and moves:
         _regrow(lo, hi, initial, o_lo, o_hi, ids, moves)
     return GreedyBox(Box(lo, hi), initial, p0, tuple(moves), method, "cube", r)
+
+
+def _greedy_compiled(
+    p0: np.ndarray, obstacles: ObstacleSet, half_width, r, method: Method, shape: Shape
+) -> GreedyBox | None:
+    """:func:`greedy_box` in compiled C (:mod:`vk.geometry.compiled_box`): the scalar paths' box and moves bit for
+    bit, or None where the Python path is to run (no C compiler; more than :data:`SMALL_N` obstacles overlapping
+    B_0; an error to raise; an ``r`` or ``half_width`` of another type than Python's or numpy's float or int)."""
+    lib = compiled_box()
+    if lib is None or not isinstance(r, float | int):
+        return None
+    initial = None
+    if isinstance(half_width, float | int) and half_width > 0:
+        h = (float(half_width),) * 3  # B_0 = p0 -+ h, computed by the C as Python computes it
+    else:
+        initial = Box.around(p0, half_width)  # validates half_width (raises as the Python path)
+        h = tuple(np.broadcast_to(np.array(half_width, dtype=float), (3,)).tolist())
+    sphere = shape == "sphere" and r > 0
+    res = lib(p0, h, obstacles, float(r), SPHERE_REL_TOL, (method == "robust") | (sphere << 1), SMALL_N)
+    if res is None:
+        return None
+    out, log = res
+    moves, i, k = [], 0, len(log)
+    while i < k:  # face, kind, coordinate, n, then n excluded ids
+        n = int(log[i + 3])
+        m = object.__new__(Move)  # Move(face, coordinate, obstacles, kind): the same __dict__, without __init__
+        m.__dict__.update(
+            face=_FACE_OF[log[i]],
+            coordinate=log[i + 2],
+            obstacles=tuple(map(int, log[i + 4 : i + 4 + n])),
+            kind=_KIND_OF[log[i + 1]],
+        )
+        moves.append(m)
+        i += 4 + n
+    moves = tuple(moves)
+    if initial is None:
+        initial = _view_box(out[0:3], out[3:6])
+    box = _view_box(out[6:9], out[9:12])
+    # GreedyBox(box, initial, p0, moves, method, shape, r, centers) without the frozen dataclass's eight
+    # object.__setattr__ calls: the same instance __dict__ (test_compiled_box.py compares vars())
+    g = object.__new__(GreedyBox)
+    g.__dict__.update(
+        box=box,
+        initial=initial,
+        p0=p0,
+        moves=moves,
+        method=method,
+        shape="sphere" if sphere else "cube",
+        r=float(r) if sphere else r,
+        centers=_view_box(out[12:15], out[15:18]) if sphere else None,
+    )
+    return g
+
+
+def _view_box(lo: np.ndarray, hi: np.ndarray) -> Box:
+    """``Box(lo, hi)`` for read-only float arrays (3,) already known finite: :func:`_checked_box` without its
+    ``setflags`` calls."""
+    box = object.__new__(Box)
+    object.__setattr__(box, "lo", lo)
+    object.__setattr__(box, "hi", hi)
+    return box
 
 
 def _shrink_small(

@@ -251,7 +251,10 @@ def bench_mpc(
     ``baseline_every``-th step the full NLP of the same OCP (same state, same box, warm-started
     from the same shifted plan) is solved by IPOPT with an exact Hessian; ``speedup`` is the
     IPOPT median over the real-time median.  The cold start (many SQP iterations from hover)
-    runs before the loop, as before take-off, and is reported apart as ``prepare_ms``.
+    runs before the loop, as before take-off, and is reported apart as ``prepare_ms``.  Each step is a split
+    real-time iteration (:meth:`vk.control.mpc.MpcController.prepare_next`): ``feedback_median_ms`` /
+    ``feedback_p99_ms`` are the wait from the measured state to the input, ``preparation_median_ms`` the part
+    run between samples; ``median_ms`` and the breakdown are of the whole step.
     With ``peer`` and the acados peer installed (``make bench-peer``, :mod:`vk.service.peer`),
     acados' RTI replays the same nominal feasible steps (state, box; its own shifted warm start):
     ``peer_median_ms``, ``peer_p99_ms``, ``peer_ratio`` (vk median / peer median on those steps).
@@ -271,7 +274,7 @@ def bench_mpc(
     x0[:3] = scenario.start
     plant = Plant(scenario.platform, PlantConfig(), cfg.ts, x0)
     steps = round(scenario.duration / cfg.ts)
-    ms, phases, base, modes, qp_iters = [], [], [], [], []
+    ms, phases, base, modes, qp_iters, feedback, preparation = [], [], [], [], [], [], []
     guess: list[np.ndarray] = []
     warm: list[np.ndarray] = []
     peer_steps: list = []
@@ -288,6 +291,9 @@ def bench_mpc(
         if info.mode in ("nominal", "backup"):
             ms.append(info.solve_ms)
             parts = dict(info.timings)
+            fb, prep = parts.pop("feedback_ms", info.solve_ms), parts.pop("preparation_ms", 0.0)
+            feedback.append(fb)
+            preparation.append(prep)
             parts["other"] = max(info.solve_ms - sum(parts.values()), 0.0)  # glue, warm start, bounds, plan
             phases.append(parts)
             q = getattr(mpc.solver, "_ocp", None)
@@ -295,7 +301,9 @@ def bench_mpc(
                 qp_iters.append(int(q.out[1]))
         if peer and info.mode == "nominal" and info.verdict == "feasible" and info.box is not None:
             box = info.box
-            peer_steps.append(PeerStep(rec.x, box.lo, box.hi, warm[0], rec.u / mpc.u_max, info.solve_ms))
+            peer_steps.append(
+                PeerStep(rec.x, box.lo, box.hi, warm[0], rec.u / mpc.u_max, info.solve_ms, dict(info.timings))
+            )
         if k and k % baseline_every == 0 and info.box is not None:
             sol = ref.solve(rec.x, info.box, guess[0])
             base.append((sol.solve_ms, sol.success))
@@ -320,6 +328,11 @@ def bench_mpc(
         "prepare_ms": prepare_ms,
         "breakdown_median_ms": breakdown,
         "p99_over_median": float(np.percentile(ms_a, 99)) / med,
+        # the split real-time iteration: what the vehicle waits for after the state is measured (feedback), and
+        # what runs between samples (preparation); median_ms etc. are of the whole step (the two together)
+        "feedback_median_ms": float(np.median(feedback)),
+        "feedback_p99_ms": float(np.percentile(feedback, 99)),
+        "preparation_median_ms": float(np.median(preparation)),
         "horizon": cfg.horizon,
         "qp_solver": mpc.solver.qp_solver,
         "hpipm_build": mpc.solver.hpipm_build,
@@ -338,7 +351,14 @@ def bench_mpc(
 
 
 def _peer_part(steps: list, mpc, cfg) -> dict:
-    """The acados peer's numbers on the same steps for :func:`bench_mpc` (or why there are none)."""
+    """The acados peer's numbers on the same steps for :func:`bench_mpc` (or why there are none).
+
+    Two ratios: ``peer_ratio``, the whole step (vk's median over the peer's median wall time,
+    Python glue included), and ``peer_solver_ratio``, like for like: vk's solver work (its step
+    less what the peer is not given: the box, the line search and the rollout check, from the
+    step's ``timings``) over acados' own ``time_tot`` median.  With vk's split iteration
+    (``feedback_ms`` in the timings), ``peer_feedback_ratio`` compares the feedback phases.
+    """
     from vk.service.peer import NOT_INSTALLED, PeerError, peer_python, run_peer
 
     if peer_python() is None:
@@ -351,16 +371,43 @@ def _peer_part(steps: list, mpc, cfg) -> dict:
         return {"peer": f"failed: {str(exc).splitlines()[0]}"}
     if rep is None:
         return {"peer": NOT_INSTALLED}
-    vk_ms = np.array([s.vk_ms for s in steps[: rep["steps"]]])
+    used = steps[: rep["steps"]]
+    vk_ms = np.array([s.vk_ms for s in used], float)
     vk_med, vk_p99 = float(np.median(vk_ms)), float(np.percentile(vk_ms, 99))
+    # vk's solver work: the step less the box, the line search and the rollout check (the peer gets its box
+    # from the export and does neither); nan where a step carries no timings
+    not_given = ("box", "line_search", "check")
+    work = np.array(
+        [s.vk_ms - sum(s.timings.get(k, 0.0) for k in not_given) if s.timings else np.nan for s in used], float
+    )
+    vk_work = float(np.median(work)) if work.size and np.all(np.isfinite(work)) else float("nan")
+    fb = np.array([s.timings.get("feedback_ms", np.nan) if s.timings else np.nan for s in used], float)
+    vk_fb = float(np.median(fb)) if fb.size and np.all(np.isfinite(fb)) else float("nan")
+    st = rep.get("settings", {})
+    tot_med = rep.get("time_tot_median_ms", rep["solver_stats_ms"]["median"])
     return {
-        "peer": rep["peer"] + f", HPIPM partial condensing N_cond = {rep['qp_solver_cond_N']}",
+        "peer": rep["peer"] + f", HPIPM partial condensing N_cond = {rep['qp_solver_cond_N']}, "
+        f"QP warm start {rep.get('qp_solver_warm_start', 0)}",
+        "peer_settings": st,
+        "peer_sweep": rep.get("sweep", []),
+        "peer_cond_N": rep["qp_solver_cond_N"],
+        "peer_warm_start": rep.get("qp_solver_warm_start", 0),
         "peer_steps": rep["steps"],
         "peer_vk_median_ms": vk_med,
         "peer_vk_p99_ms": vk_p99,
+        "peer_vk_solver_median_ms": vk_work,
+        "peer_vk_feedback_median_ms": vk_fb,
         "peer_median_ms": rep["median_ms"],
         "peer_p99_ms": rep["p99_ms"],
         "peer_max_ms": rep["max_ms"],
+        "peer_time_tot_median_ms": tot_med,
+        "peer_time_tot_p99_ms": rep.get("time_tot_p99_ms", rep["solver_stats_ms"]["p99"]),
+        "peer_time_lin_median_ms": rep.get("time_lin_median_ms", rep["solver_lin_median_ms"]),
+        "peer_time_qp_median_ms": rep.get("time_qp_median_ms", rep["solver_qp_median_ms"]),
+        "peer_time_sim_median_ms": rep.get("time_sim_median_ms", float("nan")),
+        "peer_preparation_median_ms": rep.get("preparation_median_ms", float("nan")),
+        "peer_feedback_median_ms": rep.get("feedback_median_ms", float("nan")),
+        "peer_feedback_p99_ms": rep.get("feedback_p99_ms", float("nan")),
         "peer_solver_median_ms": rep["solver_stats_ms"]["median"],
         "peer_solver_p99_ms": rep["solver_stats_ms"]["p99"],
         "peer_solver_lin_median_ms": rep["solver_lin_median_ms"],
@@ -368,7 +415,8 @@ def _peer_part(steps: list, mpc, cfg) -> dict:
         "peer_qp_iterations_median": rep["qp_iterations_median"],
         "peer_ratio": vk_med / rep["median_ms"],
         "peer_p99_ratio": vk_p99 / rep["p99_ms"],
-        "peer_solver_ratio": vk_med / rep["solver_stats_ms"]["median"],
+        "peer_solver_ratio": vk_work / tot_med,
+        "peer_feedback_ratio": vk_fb / rep.get("feedback_median_ms", float("nan")),
         "peer_u0_abs_diff_median": rep["u0_abs_diff_median"],
         "peer_u0_abs_diff_max": rep["u0_abs_diff_max"],
         "peer_status_counts": rep["status_counts"],

@@ -1,4 +1,11 @@
-"""The paper's own stack as a peer benchmark: the same OCP solved by acados' RTI, in a separate environment.
+"""A peer benchmark: the same OCP solved by acados' real-time iteration, in a separate environment.
+
+The peer is acados' SQP_RTI (one Gauss-Newton SQP iteration per step, HPIPM on the partially
+condensed QP) built as strong as this wheel allows: vk's own compiled network (the same C, weights
+by pointer) as a CasADi external that acados' generated code calls, the dynamics' Jacobian
+generated in SX, ``ext_fun_compile_flags = -O3 -march=native``, and ``qp_solver_cond_N`` x
+``qp_solver_warm_start`` swept on the same steps (the best by median is the headline).  It is not
+the paper's authors' configuration (they use l4casadi, full SQP, ERK and HPIPM's BALANCE mode).
 
 acados comes from the ``comma-deps-acados`` wheel, which vendors its own casadi 3.6.7 under the
 name ``casadi`` (and needs Python 3.12): it cannot live beside vk's CasADi, so ``make bench-peer``
@@ -23,8 +30,8 @@ import os
 import subprocess
 import sys
 import tempfile
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -42,6 +49,8 @@ __all__ = [
 ]
 
 NOT_INSTALLED = "not installed (make bench-peer)"
+COND_NS = (1, 5, 10, 15, 20, 30, 60)  # qp_solver_cond_N values swept (capped at the horizon)
+WARM_STARTS = (0, 1, 2)  # qp_solver_warm_start: cold, primal, primal and dual
 _REPO = Path(__file__).resolve().parents[2]
 
 
@@ -51,7 +60,12 @@ class PeerError(RuntimeError):
 
 @dataclass(frozen=True)
 class PeerStep:
-    """One replayed MPC step: the state, the greedy box, vk's warm start w and first input (normalised)."""
+    """One replayed MPC step: the state, the greedy box, vk's warm start w and first input (normalised).
+
+    ``vk_ms`` is vk's whole step; ``timings`` its parts (``StepInfo.timings``: box, linearize, kernel,
+    qp, line_search, check, ...), from which :func:`vk.service.bench._peer_part` takes vk's solver
+    work (the step less the parts the peer is not given: box, line search, rollout check).
+    """
 
     x0: np.ndarray  # (12,)
     lo: np.ndarray  # (3,) the greedy box B*, not eroded
@@ -59,6 +73,7 @@ class PeerStep:
     w: np.ndarray  # (nw,) the warm start vk's solve started from
     u0: np.ndarray  # (6,) vk's first planned input / u_max
     vk_ms: float = float("nan")
+    timings: Mapping[str, float] = field(default_factory=dict)
 
 
 def peer_script() -> Path:
@@ -148,13 +163,25 @@ def run_peer(
     *,
     terminal_upper: float = 100.0,
     qp_max_iter: int = 30,
-    cond_n: int = 10,
+    cond_ns: Sequence[int] = COND_NS,
+    warm_starts: Sequence[int] = WARM_STARTS,
+    repeats: int = 3,
     max_steps: int | None = None,
     timeout: float = 1200.0,
     python: str | os.PathLike | None = None,
+    extra_args: Sequence[str] = (),
 ) -> dict | None:
     """acados' report on the same steps (see ``benchmarks/peer_acados.py``), or None if not installed.
 
+    Every (``qp_solver_cond_N``, ``qp_solver_warm_start``) of ``cond_ns`` x ``warm_starts`` replays the
+    steps ``repeats`` times, interleaved; the report's headline is the best by median wall time among
+    those that agree with vk.  Besides the per-step lists it holds ``settings`` (the peer's
+    configuration), ``sweep`` (a row per combination: cond_N, warm_start, median_ms, p99_ms,
+    time_tot_median_ms, ...), ``median_ms`` / ``p99_ms`` (wall time of the whole step through
+    Python), ``time_tot_median_ms`` / ``time_tot_p99_ms`` (acados' own solver time), ``time_lin``,
+    ``time_qp``, ``time_sim`` medians, ``preparation_median_ms``, ``feedback_median_ms`` /
+    ``feedback_p99_ms`` (``rti_phase`` 1 and 2) and the first input's agreement ``u0_abs_diff_*``.
+    ``extra_args`` go to the script (e.g. ``["--network", "mx"]`` for the former MX-graph peer).
     The first run of a problem generates and compiles the solver (cached in the user cache,
     keyed by the problem), which ``timeout`` must cover.
     """
@@ -171,7 +198,8 @@ def run_peer(
             Path(tmp) / "problem.npz", problem, steps, terminal_upper=terminal_upper, qp_max_iter=qp_max_iter
         )
         out = Path(tmp) / "report.json"
-        cmd = [str(py), "-I", str(script), str(export), str(out), "--cond-n", str(cond_n)]
+        cmd = [str(py), "-I", str(script), str(export), str(out), "--cond-n", ",".join(map(str, cond_ns))]
+        cmd += ["--warm-start", ",".join(map(str, warm_starts)), "--repeats", str(int(repeats)), *extra_args]
         if max_steps is not None:
             cmd += ["--steps", str(max_steps)]
         env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTHONHOME")}

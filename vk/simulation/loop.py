@@ -47,7 +47,9 @@ class Controller(Protocol):
     """The loop's view of a controller.
 
     It may also have ``prepare(x, world)``, the cold start :func:`fly` runs once before the
-    first step (a vehicle before take-off); its return value is not used.
+    first step (a vehicle before take-off); its return value is not used; and ``prepare_next()`` (its own,
+    or its MPC's as ``controller.mpc.prepare_next``), the preparation phase of a split real-time iteration,
+    which :func:`fly` calls after each step's input is applied, between samples.
     """
 
     def step(self, x: np.ndarray, world: ObstacleSet) -> tuple[np.ndarray, StepInfo]: ...
@@ -141,6 +143,15 @@ class Episode:
         return trajectory_frame(self.records)
 
 
+def _preparation_of(controller: Controller) -> Callable[[], Any] | None:
+    """The controller's ``prepare_next()`` (the preparation phase of a split real-time iteration, run between
+    samples), or its MPC's (``controller.mpc``, through the supervisor and guidance layers); None without one."""
+    f = getattr(controller, "prepare_next", None)
+    if f is None:
+        f = getattr(getattr(controller, "mpc", None), "prepare_next", None)
+    return f if callable(f) else None
+
+
 def fly(
     controller: Controller,
     plant: Plant,
@@ -186,6 +197,7 @@ def fly(
         cold_start(x, known(x))
         prepare_ms = (time.perf_counter() - t0) * 1e3
     records: list[StepRecord] = []
+    prepare_next = _preparation_of(controller)
     r = plant.platform.safety_radius if radius is None else radius
     t0 = time.perf_counter()
     limit = steps if budget is None else max(steps, int(budget()))
@@ -198,6 +210,8 @@ def fly(
         if not np.all(np.isfinite(u)):
             raise FloatingPointError(f"step {k}: the controller returned a non-finite input {u}")
         plant.step(u)
+        if prepare_next is not None:  # between samples: the next real-time iteration's preparation
+            prepare_next()
         clearance = path_clearance(plant.path, world, r)
         rec = StepRecord(k, k * plant.ts, x, np.asarray(u, dtype=float), clearance, info)
         records.append(rec)
