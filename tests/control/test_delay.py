@@ -5,17 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vk.config import PlantConfig, load_mpc, load_scenario
+from vk.config import PlantConfig, load_mpc
 from vk.control.delay import DelayCompensation
 from vk.geometry.boxes import ObstacleSet
 from vk.service.controller import compensated
 from vk.service.flight import flight_controller, run_flight
 from vk.simulation import Plant, fly
-
-
-@pytest.fixture(scope="module")
-def scenario():
-    return load_scenario("paper")
 
 
 def test_the_prediction_is_the_state_when_the_command_acts(scenario):

@@ -17,7 +17,6 @@ from vk.geometry.route import RouteStatus
 from vk.geometry.shrinking import greedy_box
 from vk.service.evaluate import fly_layout
 from vk.service.flight import with_terminal
-from vk.service.models import load_kernel
 
 START = np.array([0.0, 0.0, 1.0])
 GOAL = (-1.5, 1.5, 1.0)
@@ -27,11 +26,6 @@ def edge_spec(r: float, clear: float = 0.1) -> list[dict]:
     """A 1 x 1 x 2 m box whose vertical edge lies diagonally in front of START (+x, +y), ``r + clear`` away."""
     a = (r + clear) / np.sqrt(2)
     return [{"center": [a + 0.5, a + 0.5, 1.0], "size": [1.0, 1.0, 2.0]}]
-
-
-@pytest.fixture(scope="module")
-def kernel():
-    return load_kernel("shipped")
 
 
 @pytest.fixture(scope="module")

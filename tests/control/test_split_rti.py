@@ -6,26 +6,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vk.config import PlantConfig, load_mpc, load_scenario
+from vk.config import PlantConfig, load_mpc
 from vk.control.info import StepInfo
 from vk.control.mpc import MpcController
 from vk.geometry.boxes import ObstacleSet
-from vk.service.models import load_kernel
 from vk.simulation.loop import fly
 from vk.simulation.plant import Plant
 
 OPEN = ObstacleSet(np.zeros((0, 3)), np.zeros((0, 3)))
 TARGET = np.array([1.0, 0.0, 1.0, 0.0, 0.0, 0.0])
-
-
-@pytest.fixture(scope="module")
-def kernel():
-    return load_kernel("shipped")
-
-
-@pytest.fixture(scope="module")
-def scenario():
-    return load_scenario("paper")
 
 
 def controller(scenario, kernel, **solver):

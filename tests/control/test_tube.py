@@ -13,23 +13,12 @@ from vk.control.abort import AbortOcp, SafeAbort
 from vk.control.mpc import MpcController
 from vk.control.ocp import OcpProblem
 from vk.geometry.boxes import Box, ObstacleSet
-from vk.service.models import load_kernel
 from vk.simulation import Plant
 from vk.simulation import fly as fly_loop
 from vk.simulation.metrics import abort_speeds, outcome
 from vk.simulation.plant import STATE_COLUMNS
 
 TUBE = {"position_error": 0.05, "input_reserve": 0.08, "time_constant": 0.2}
-
-
-@pytest.fixture(scope="module")
-def scenario():
-    return load_scenario("paper")
-
-
-@pytest.fixture(scope="module")
-def kernel():
-    return load_kernel("shipped")
 
 
 def test_tube_profile_starts_at_zero_and_grows_to_its_bound():
