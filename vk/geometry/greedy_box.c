@@ -49,6 +49,23 @@ static int log_id(Log *g, int64_t id) {
     return 0;
 }
 
+/* the regrowth of face p of the box [L, H]: out to the nearest obstacle face lim (when found), at most to the
+   face of the bound [BL, BH]; the new coordinate in *nw, and 1 (the face moved) when it grows */
+static int regrow_face(int p, int found, double lim, const double *BL, const double *BH, double *L, double *H,
+                       double *nw) {
+    const int a = p / 2;
+    if (p % 2) {
+        *nw = found ? MIN1(BH[a], lim) : MIN1(BH[a], INFINITY);
+        if (!(*nw > H[a])) return 0;
+        H[a] = *nw;
+    } else {
+        *nw = found ? MAX1(BL[a], lim) : MAX1(BL[a], -INFINITY);
+        if (!(*nw < L[a])) return 0;
+        L[a] = *nw;
+    }
+    return 1;
+}
+
 /* ---- shape "cube": _shrink_small ---------------------------------------------------------------- */
 
 static int cube_overlaps(const double *ol, const double *oh, const double *L, const double *H) {
@@ -187,21 +204,8 @@ static int cube(const double *P, const double *IL, const double *IH, const doubl
                 }
             }
             double nw;
-            int grows;
-            if (p % 2) {
-                nw = found ? MIN1(IH[a], lim) : MIN1(IH[a], INFINITY);
-                grows = nw > H[a];
-            } else {
-                nw = found ? MAX1(IL[a], lim) : MAX1(IL[a], -INFINITY);
-                grows = nw < L[a];
-            }
-            if (grows) {
-                if (p % 2)
-                    H[a] = nw;
-                else
-                    L[a] = nw;
-                if (log_move(g, p, KIND_REGROW, nw, g->ne, 0)) return VK_BOX_FALLBACK;
-            }
+            if (regrow_face(p, found, lim, IL, IH, L, H, &nw) && log_move(g, p, KIND_REGROW, nw, g->ne, 0))
+                return VK_BOX_FALLBACK;
         }
     }
     return VK_BOX_OK;
@@ -389,21 +393,9 @@ static int sphere(const double *P, const double *IL, const double *IH, const dou
                 }
             }
             double nw;
-            int grows;
-            if (p % 2) {
-                nw = found ? MIN1(H0[a], lim) : MIN1(H0[a], INFINITY);
-                grows = nw > H[a];
-            } else {
-                nw = found ? MAX1(L0[a], lim) : MAX1(L0[a], -INFINITY);
-                grows = nw < L[a];
-            }
-            if (grows) {
-                if (p % 2)
-                    H[a] = nw;
-                else
-                    L[a] = nw;
-                if (log_move(g, p, KIND_REGROW, face_coord(p, nw, r, IL, IH), g->ne, 0)) return VK_BOX_FALLBACK;
-            }
+            if (regrow_face(p, found, lim, L0, H0, L, H, &nw) &&
+                log_move(g, p, KIND_REGROW, face_coord(p, nw, r, IL, IH), g->ne, 0))
+                return VK_BOX_FALLBACK;
         }
     }
     for (int a = 0; a < 3; a++) {
