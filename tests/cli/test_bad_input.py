@@ -370,9 +370,9 @@ def test_report_draws_with_the_evaluations_safety_radius(tiny, cwd, capsys, monk
     write_layouts(folder / "layouts.json", [Layout(name="L", start=(0, 0, 1), goal=(1, 0, 1))])
     pd.DataFrame({"step": [0], "t": [0.0]}).to_parquet(folder / "steps" / "L__none.parquet")
     seen = {}
-    fake = types.ModuleType("vk.service.eval_report")
+    fake = types.ModuleType("vk.service.eval_plots")
     fake.plot_episode = lambda df, layout, r, out, title: seen.update(r=r, layout=layout.name)
-    monkeypatch.setitem(sys.modules, "vk.service.eval_report", fake)
+    monkeypatch.setitem(sys.modules, "vk.service.eval_plots", fake)
     code, _, err = run(capsys, "report", "--episodes", str(folder), "--episode", "L__none")
     assert code == 0, err
     assert seen == {"r": 0.42, "layout": "L"}

@@ -12,14 +12,10 @@ import pytest
 
 from vk.config import ObstacleSpec
 from vk.geometry.layouts import Layout
-from vk.service.eval_report import (
-    OUTCOMES,
-    plot_episode,
-    plot_solve_times,
-    plot_time_to_goal,
-    worst_episodes,
-    write_report,
-)
+from vk.service.eval_plots import plot_episode, plot_solve_times, plot_time_to_goal
+from vk.service.eval_report import write_report
+from vk.service.eval_tables import worst_episodes
+from vk.simulation.metrics import OUTCOMES
 
 R = 0.557
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -300,7 +296,7 @@ def _study(horizons=(15, 25), ranges=(None,)) -> pd.DataFrame:
 
 
 def test_study_rates_are_wilson_intervals_per_variant_and_n():
-    from vk.service.eval_report import study_axes, study_rates
+    from vk.service.eval_tables import study_axes, study_rates
     from vk.simulation.metrics import wilson
 
     rates = study_rates(_study(), "horizon")
@@ -315,7 +311,8 @@ def test_study_rates_are_wilson_intervals_per_variant_and_n():
 
 
 def test_plot_rate_curves_has_one_line_and_band_per_variant_in_every_panel(tmp_path):
-    from vk.service.eval_report import CURVE_OUTCOMES, plot_rate_curves
+    from vk.service.eval_plots import plot_rate_curves
+    from vk.service.eval_tables import CURVE_OUTCOMES
 
     fig = plot_rate_curves(_study(), "horizon", tmp_path / "c.png")
     assert (tmp_path / "c.png").read_bytes()[:8] == PNG_MAGIC
@@ -356,7 +353,8 @@ def test_model_error_table_reports_tracking_errors_and_the_strict_abort():
     import numpy as np
     import pandas as pd
 
-    from vk.service.eval_report import _model_error_blocks, model_error_table
+    from vk.service.eval_report import _model_error_blocks
+    from vk.service.eval_tables import model_error_table
 
     nan = float("nan")
     ep = pd.DataFrame({

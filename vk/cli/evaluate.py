@@ -10,7 +10,6 @@ import sys
 from vk.cli.common import (
     TERMINAL_KINDS,
     UsageError,
-    _check_free_output,
     _presets,
     _replace,
     address_option,
@@ -192,7 +191,8 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
     from vk.config import ConfigError, EvalConfig, validate
     from vk.geometry.layouts import load_layouts
-    from vk.service.eval_report import plot_episode
+    from vk.service.eval_plots import plot_episode
+    from vk.service.outputs import check_output
 
     root = Path(args.episodes)
     steps = root / "steps" / f"{args.episode}.parquet"
@@ -207,7 +207,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
     if layout_name not in layouts:
         raise UsageError(f"--episode: layout {layout_name!r} is not in {root}/layouts.json")
     out = Path(args.out) if args.out else root / f"episode-{args.episode}.png"
-    _check_free_output(out, "--out", kind="file")
+    check_output(out, "--out", kind="file")  # the default path too (a given --out was checked before)
     stored = root / "config.json"
     try:  # the radius the evaluation flew with: its own platform's
         r = validate(EvalConfig, json.loads(stored.read_text()), str(stored)).platform.safety_radius

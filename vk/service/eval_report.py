@@ -5,7 +5,7 @@ family, computed elsewhere and shown as given), the layouts, a folder of per-ste
 ``<episode_id>.parquet`` (missing files are skipped with a note) and the safety radius of the evaluated
 platform.  :func:`write_report` assembles the report's sections; the figures are drawn by
 :mod:`vk.service.eval_plots`, the tables computed by :mod:`vk.service.eval_tables` and the page rendered by
-:mod:`vk.service.report_render` (the names of the first two are importable from here as well).
+:mod:`vk.service.report_render`.
 """
 
 from __future__ import annotations
@@ -31,8 +31,6 @@ from vk.service.eval_plots import (
 )
 from vk.service.eval_tables import (
     CURVE_OUTCOMES,
-    MAX_CELLS_DRAWN,
-    REQUIRED_COLUMNS,
     STUDY_AXES,
     check_episodes,
     guidance_pairs,
@@ -49,26 +47,7 @@ from vk.service.report_render import format_rate as _pct
 from vk.service.report_render import render_report
 from vk.simulation.metrics import OUTCOMES, describe_success
 
-__all__ = [
-    "CURVE_OUTCOMES",
-    "MAX_CELLS_DRAWN",
-    "OUTCOMES",
-    "REQUIRED_COLUMNS",
-    "STUDY_AXES",
-    "guidance_pairs",
-    "model_error_table",
-    "plot_clearance",
-    "plot_episode",
-    "plot_outcomes",
-    "plot_rate_curves",
-    "plot_solve_times",
-    "plot_step_time",
-    "plot_time_to_goal",
-    "study_axes",
-    "study_rates",
-    "worst_episodes",
-    "write_report",
-]
+__all__ = ["write_report"]
 
 _HOW_TO_READ = (
     "How to read: success = {success}; collision = the "
