@@ -184,14 +184,6 @@ def _unit_direction(d, option: str = "--d") -> np.ndarray:
     return d / norm
 
 
-def _check_free_output(path, option: str, kind: str = "folder") -> None:
-    """An output that already holds something is never overwritten (exit 1, like every 'already exists');
-    :func:`vk.service.outputs.check_output` without a run to resume."""
-    from vk.service.outputs import check_output
-
-    check_output(path, option, kind)
-
-
 def out_option(c: argparse.ArgumentParser, kind: str, text: str, resume: str | None = None, what: str = "run",
                **kwargs) -> None:  # fmt: skip
     """``--out``, checked before the command does any work (``vk.cli._preflight``): a ``kind="file"`` that

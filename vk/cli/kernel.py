@@ -7,7 +7,6 @@ import json
 
 from vk.cli.common import (
     UsageError,
-    _check_free_output,
     _count,
     _presets,
     address_option,
@@ -97,8 +96,7 @@ def _cmd_kernel_info(args: argparse.Namespace) -> int:
 def _cmd_kernel_export(args: argparse.Namespace) -> int:
     from vk.service.models import load_kernel
 
-    _check_free_output(args.out, "--out")
-    kernel = load_kernel(args.model, args.tracking_uri)
+    kernel = load_kernel(args.model, args.tracking_uri)  # --out was checked before the command ran
     out = kernel.save(args.out)
     info = {"exported": str(out), "model": args.model or "shipped", "n_params": kernel.n_params}
     print(json.dumps(info))  # JSON with or without --json
@@ -152,8 +150,6 @@ def _cmd_kernel_uncertain(args: argparse.Namespace) -> int:
     from vk.config import ConfigError
     from vk.service.uncertain import summary_table, uncertain_margin
 
-    if args.out is not None:
-        _check_free_output(args.out, "--out", "file")
     if not 0 <= args.alpha < 1:
         raise UsageError(f"--alpha: must be in [0, 1), got {args.alpha:g}")
     try:

@@ -11,7 +11,6 @@ each shard's entry names the Ray node that solved it.
 from __future__ import annotations
 
 import json
-import os
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -28,9 +27,9 @@ from vk.service.datasets import (
     solve_shard,
     verify_shard,
 )
+from vk.service.outputs import check_ray
 from vk.service.pool import ActorPool, ensure_ray, pool_size, vk_env_options
 from vk.service.provenance import code_version
-from vk.service.reach import check_ray_address
 
 __all__ = ["generate"]
 
@@ -92,8 +91,8 @@ def generate(
     ``before_shard(k, folder)`` (a test seam) runs in each worker before it solves shard k: a test
     kills the worker there."""
     out = dataset_dir(cfg)
-    if not ray.is_initialized() and (address or os.environ.get("RAY_ADDRESS")):  # before anything is written
-        check_ray_address(address or os.environ["RAY_ADDRESS"], "--address" if address else "RAY_ADDRESS")
+    if not ray.is_initialized():  # a malformed or dead cluster address fails now, before anything is written
+        check_ray(address)
     out.mkdir(parents=True, exist_ok=True)
     cfg_json = cfg.model_dump_json()
     cfg_file = out / "config.json"

@@ -23,7 +23,7 @@ from typing import Any
 
 import ray
 
-from vk.service.reach import check_ray_address
+from vk.service.outputs import check_ray, ray_source
 
 __all__ = ["WORKER_LOST", "ActorPool", "Outcome", "ensure_ray", "pool_size", "vk_env_options"]
 
@@ -41,10 +41,9 @@ def ensure_ray(address: str | None = None, num_cpus: int | None = None) -> None:
     else start a fresh local Ray with ``num_cpus``; no-op when already connected."""
     if ray.is_initialized():
         return
-    source = "--address" if address else "RAY_ADDRESS"
-    address = address or os.environ.get("RAY_ADDRESS")
+    address, source = ray_source(address)
     if address:
-        check_ray_address(address, source)  # fail in seconds, not after Ray's minutes of retries
+        check_ray(address, source)  # well formed and answering: fail in seconds, not after Ray's minutes of retries
         ray.init(address=address, log_to_driver=False)
     else:
         ray.init(address="local", num_cpus=num_cpus, include_dashboard=False, log_to_driver=False)

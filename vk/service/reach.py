@@ -14,7 +14,7 @@ import urllib.error
 import urllib.request
 from urllib.parse import urlsplit
 
-__all__ = ["Unreachable", "check_ray_address", "check_tracking_uri", "tracking_source"]
+__all__ = ["Unreachable", "check_ray_address", "check_tracking_uri"]
 
 
 class Unreachable(ConnectionError):
@@ -61,13 +61,6 @@ def check_ray_address(address: str, source: str = "--address") -> None:
             f"Ray cluster at {address} ({source}) is unreachable: {exc.strerror or exc}. Start one with "
             "`ray start --head`, or point --address / RAY_ADDRESS at a running head (host:6379)"
         ) from None
-
-
-def tracking_source(explicit: str | None) -> str:
-    """Where a tracking URI came from, for error messages."""
-    if explicit:
-        return "mlflow.tracking_uri / --tracking-uri"
-    return "MLFLOW_TRACKING_URI" if os.environ.get("MLFLOW_TRACKING_URI") else "embedded default"
 
 
 def check_tracking_uri(uri: str, source: str = "tracking URI") -> None:
