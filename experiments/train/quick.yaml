@@ -13,4 +13,8 @@ trials:
 threads_per_trial: 1
 slice_points: 21
 selection: {alpha: 0.05, max_overestimation: 0.05}   # 214 validation samples: 1 % would be 2 samples
+# The promotion gate (loose: a quick kernel is far from the paper's targets, see experiments/train/fatrop.yaml)
+# and the counterexample loop of `vk pipeline --config quick`.
+gate: {alpha: 0.05, max_heldout_overestimation: 0.1, max_falsesafe: 0.2, max_median_rel_error: 0.6, certify: quick-test}
+loop: {rounds: 1, probe: quick-probe, boundary: 100, near_walls: 100}
 mlflow: {experiment: vk-kernel, registered_model: vk-kernel, alias: champion}

@@ -1,4 +1,5 @@
-"""``vk kernel predict | info | export | falsesafe | uncertain`` (use or check a trained kernel) and ``vk train``."""
+"""``vk kernel predict | info | export | falsesafe | certify | uncertain`` (use or check a trained kernel) and
+``vk train``."""
 
 from __future__ import annotations
 
@@ -27,7 +28,10 @@ def _cmd_train(args: argparse.Namespace) -> int:
     from vk.service.outputs import check_tracking
     from vk.service.sweeps import run_sweep
 
-    cfg = configured(load_train(args.config), args, {"--dataset": ("dataset", args.dataset)})
+    dataset = args.dataset
+    if dataset is not None and "," in dataset:  # a union: --dataset base,counterexamples
+        dataset = tuple(d.strip() for d in dataset.split(",") if d.strip())
+    cfg = configured(load_train(args.config), args, {"--dataset": ("dataset", dataset)})
     source = "--tracking-uri" if args.tracking_uri else set_label(args, "mlflow.tracking_uri", "mlflow.tracking_uri")
     check_tracking(args.tracking_uri or cfg.mlflow.tracking_uri, source)  # well formed and answering, before any work
     result = run_sweep(cfg, address=args.address, tracking_uri=args.tracking_uri)
@@ -38,15 +42,18 @@ def _cmd_train(args: argparse.Namespace) -> int:
         print(f"MLflow: {result.tracking_uri} (experiment {cfg.mlflow.experiment}, parent run {result.parent_run_id})")
         if result.tracking_uri.startswith("sqlite:"):
             print(f"  browse: mlflow ui --backend-store-uri {result.tracking_uri}   (then open http://127.0.0.1:5000)")
-    return 0 if result.champion is not None else 1
+    return 0 if result.champion is not None and result.champion.get("alias") else 1
 
 
 def _sweep_table(result) -> str:
     from vk.service.sweeps import sweep_table
 
     c = result.champion
-    if c:
+    if c and c.get("alias"):
         last = f"champion: {c['name']} -> models:/{c['model']}@{c['alias']} (version {c['version']}, run {c['run_id']})"
+    elif c:
+        why = f"; gate: {c['gate']['reason']}" if c.get("gate") else ""
+        last = f"champion candidate: {c['name']} -> models:/{c['model']}/{c['version']}, NOT promoted{why}"
     else:
         last = "no champion: no finished trial met the over-estimation bound"
     return sweep_table(result.trials) + last
@@ -146,6 +153,54 @@ def _cmd_kernel_falsesafe(args: argparse.Namespace) -> int:
     return 0
 
 
+_CERTIFY_ARGS = {"dataset": "--dataset", "episodes": "--episodes", "alphas": "--alphas", "problems": "--problems",
+                 "near_walls": "--near-walls", "near_wall_gap": "--near-wall-gap", "model": "MODEL",
+                 "counterexample_alpha": "--counterexample-alpha", "vboc": "--vboc", "samples": "--problems",
+                 "certify": "--out"}  # fmt: skip
+
+
+def _alphas(text: str) -> list[float]:
+    try:
+        values = [float(t) for t in text.split(",") if t.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected margins like 0,0.05, got {text!r}") from None
+    if not values or any(not 0 <= a < 1 for a in values):
+        raise argparse.ArgumentTypeError(f"each margin must lie in [0, 1), got {text!r}")
+    return values
+
+
+def _cmd_kernel_certify(args: argparse.Namespace) -> int:
+    from vk.service.certification import CertifyInputError, certify
+
+    try:
+        result = certify(
+            args.model,
+            args.out,
+            dataset=args.dataset,
+            episodes=args.episodes,
+            problems=args.problems,
+            seed=args.seed,
+            near_wall_share=args.near_walls,
+            near_wall_gap=args.near_wall_gap,
+            alphas=args.alphas,
+            counterexample_alpha=args.counterexample_alpha,
+            vboc=args.vboc,
+            tracking_uri=args.tracking_uri,
+            address=args.address,
+            workers=args.workers,
+            progress=(lambda _: None) if args.json else print,
+        )
+    except CertifyInputError as exc:
+        raise UsageError(f"{_CERTIFY_ARGS.get(exc.argument, exc.argument)}: {exc}") from None
+    if args.json:
+        print(json.dumps({k: v for k, v in result.items() if k != "table"}, indent=2, default=str))
+        return 0
+    print(result["table"], end="")
+    print(f"{result['counterexamples']} counterexamples -> {result['out_dir']} (certify.json, certify.md, "
+          "counterexamples.parquet)")  # fmt: skip
+    return 0
+
+
 def _cmd_kernel_uncertain(args: argparse.Namespace) -> int:
     from vk.config import ConfigError
     from vk.service.uncertain import summary_table, uncertain_margin
@@ -181,7 +236,9 @@ def _add_train(sub) -> None:
         sub, "train", _cmd_train, "a kernel training sweep: trials on Ray, runs in MLflow, the best registered"
     )
     tr.add_argument("--config", default="quick", help=_presets("train", "quick"))
-    tr.add_argument("--dataset", help="dataset: a vboc preset, YAML or dataset folder (default: the config's)")
+    tr.add_argument(
+        "--dataset", help="dataset: a vboc preset, YAML or dataset folder, or a union A,B,... (default: the config's)"
+    )
     address_option(tr)
     tracking_option(tr)
     set_option(tr, "a field of the train config", "optim.epochs=5")
@@ -189,7 +246,9 @@ def _add_train(sub) -> None:
 
 
 def _add_kernel(sub) -> None:
-    kn = sub.add_parser("kernel", help="use or check a trained kernel: predict, info, export, falsesafe, uncertain")
+    kn = sub.add_parser(
+        "kernel", help="use or check a trained kernel: predict, info, export, falsesafe, certify, uncertain"
+    )
     ksub = kn.add_subparsers(dest="kernel", required=True, metavar="WHAT")
     kp = command(ksub, "predict", _cmd_kernel_predict, "add a phi column to a Parquet file with the 15 input columns")
     kp.add_argument("--input", required=True, metavar="FILE",
@@ -249,6 +308,56 @@ def _add_kernel(sub) -> None:
     address_option(kf)
     workers_option(kf)
     json_option(kf)
+    kc = command(ksub, "certify", _cmd_kernel_certify,
+                 "the kernel against certified VBOC labels (a dataset, generated on Ray when missing, or an "
+                 "evaluation's visited states, re-solved on Ray): false-safe rate with 95 % intervals, relative "
+                 "error, near walls; the counterexamples as Parquet, MLflow metrics on a model version")  # fmt: skip
+    kc.add_argument(
+        "model",
+        metavar="MODEL",
+        help="kernel: a folder, 'shipped', runs:/<run_id>, models:/<name>@<alias> or models:/<name>/<n>",
+    )
+    src = kc.add_mutually_exclusive_group(required=True)
+    src.add_argument("--dataset", metavar="REF",
+                     help="a VBOC preset or YAML file (generated or resumed; a fresh test set: a new --seed) or a "
+                          "dataset folder")  # fmt: skip
+    src.add_argument("--episodes", metavar="EVAL_DIR", help="an evaluation folder: its kernel-viable visited states")
+    out_option(kc, "folder", "output folder (a re-run of the same certification resumes there)",
+               resume="manifest.json", what="certify run", required=True)  # fmt: skip
+    kc.add_argument(
+        "--problems",
+        type=_count,
+        metavar="N",
+        help="with a preset: its problem count; with --episodes: states per cell (default 200)",
+    )
+    kc.add_argument(
+        "--seed",
+        type=int,
+        metavar="S",
+        help="with a preset: its seed (a new seed: problems never seen); with --episodes: the sample's",
+    )
+    kc.add_argument(
+        "--near-walls",
+        type=float,
+        metavar="SHARE",
+        help="with a preset: the share of problems moved next to a wall (sampling.near_wall_share)",
+    )
+    kc.add_argument(
+        "--near-wall-gap",
+        type=float,
+        default=0.1,
+        metavar="M",
+        help="near a wall: the smallest clearance min_j |b_j| - r below M metres (default 0.1)",
+    )
+    kc.add_argument("--alphas", type=_alphas, default=[0.0, 0.05], metavar="A,A",
+                    help="the margins of the false-safe rate (default 0,0.05)")  # fmt: skip
+    kc.add_argument("--counterexample-alpha", type=float, default=0.0, metavar="A",
+                    help="counterexamples: (1 - A) phi > gamma* (default 0)")  # fmt: skip
+    kc.add_argument("--vboc", default="paper", help=_presets("vboc", "paper") + ": the OCP (with --episodes)")
+    tracking_option(kc)
+    address_option(kc)
+    workers_option(kc)
+    json_option(kc)
     ku = command(ksub, "uncertain", _cmd_kernel_uncertain,
                  "VBOC labels for the nominal model and every vertex of a plant's mismatch on sampled problems: "
                  "kappa = uncertain / nominal label and the kernel margin alpha_u it implies")  # fmt: skip

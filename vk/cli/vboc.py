@@ -29,12 +29,30 @@ from vk.cli.common import (
 
 def _cmd_generate(args: argparse.Namespace) -> int:
     from vk.config import load_vboc
+    from vk.service.datasets import SourceError
     from vk.service.generate import generate
 
     cfg = configured(
         load_vboc(args.config), args, {"--workers": ("workers", args.workers), "--root": ("root", args.root)}
     )
-    manifest = generate(cfg, address=args.address)
+    if args.from_certify is not None:
+        from vk.config.vboc import VbocSourceConfig
+
+        if args.boundary < 0 or args.near_walls < 0:
+            raise UsageError("--boundary / --near-walls: must be >= 0")
+        source = VbocSourceConfig(certify=args.from_certify, boundary=args.boundary, near_walls=args.near_walls,
+                                  model=args.model)  # fmt: skip
+        name = args.name or f"{cfg.name}-cex"
+        cfg = type(cfg).model_validate(
+            cfg.model_dump(mode="json") | {"name": name, "problems": 1, "source": source.model_dump(mode="json")}
+        )
+    elif args.boundary or args.near_walls or args.model or args.name:
+        raise UsageError("--boundary / --near-walls / --model / --name: only with --from-certify")
+    try:
+        manifest = generate(cfg, address=args.address)
+    except SourceError as exc:
+        option = {"source.certify": "--from-certify", "source.model": "--model"}.get(exc.field, "--from-certify")
+        raise UsageError(f"{option}: {exc}") from None
     report = {k: manifest[k] for k in ("path", "totals", "throughput", "horizon", "dt")}
     if args.json:
         print(json.dumps(report, indent=2, default=str))
@@ -148,6 +166,20 @@ def _add_generate(sub) -> None:
     address_option(gen)
     workers_option(gen)
     gen.add_argument("--root", metavar="DIR", help="output root folder (default: the config's)")
+    gen.add_argument("--from-certify", metavar="CERT_DIR",
+                     help="a counterexample dataset: the problems of a `vk kernel certify` run (its counterexamples), "
+                          "with the config's platform, OCP and seed (folder <name>-cex-<hash>)")  # fmt: skip
+    gen.add_argument(
+        "--boundary",
+        type=int,
+        default=0,
+        metavar="N",
+        help="with --from-certify: N perturbations of the counterexamples (near the kernel's boundary)",
+    )
+    gen.add_argument("--near-walls", type=int, default=0, metavar="N",
+                     help="with --from-certify: N random problems next to a wall, d into it")  # fmt: skip
+    gen.add_argument("--model", metavar="REF", help="with --from-certify: refuse a certify run of another model")
+    gen.add_argument("--name", help="with --from-certify: the dataset's name (default: <config name>-cex)")
     set_option(gen, "a field of the vboc config", "problems=2000")
     json_option(gen)
 

@@ -12,9 +12,11 @@ from pydantic import Field, ValidationError, model_validator
 from vk.config.base import Fraction, Frozen, PosInt, PosReal
 
 __all__ = [
+    "GateConfig",
     "KernelArchConfig",
     "KernelOptimConfig",
     "KernelSplitConfig",
+    "LoopConfig",
     "MlflowConfig",
     "SelectionConfig",
     "TrainConfig",
@@ -108,6 +110,37 @@ class SelectionConfig(Frozen):
     max_overestimation: Annotated[float, Field(strict=True, ge=0, le=1)] = 0.01
 
 
+class GateConfig(Frozen):
+    """The promotion gate (``docs/kernel.md``): the sweep's champion becomes ``@alias`` only if it passes.
+
+    ``max_heldout_overestimation``: the test split's over-estimation rate at margin ``alpha``;
+    ``max_median_rel_error``: the median relative error |phi - gamma| / gamma (of the certify run
+    when there is one, else of the test split); ``max_falsesafe``: the certify run's false-safe
+    rate at ``alpha`` (the problems where (1 - alpha) phi > gamma*), checked only when ``certify``
+    names a dataset (a VBOC preset, YAML file or folder: a fresh test set the sweep never saw; it is
+    generated when missing).  A threshold of None is not checked.  Every threshold and value is a tag
+    of the registered version (``gate.*``), with ``gate.passed`` and ``gate.reason``.
+    """
+
+    alpha: Literal[0.0, 0.02, 0.05, 0.1] = 0.05  # a margin of the training's over-estimation metrics
+    max_heldout_overestimation: Annotated[float, Field(strict=True, ge=0, le=1)] | None = None
+    max_falsesafe: Annotated[float, Field(strict=True, ge=0, le=1)] | None = None
+    max_median_rel_error: Annotated[float, Field(strict=True, ge=0, le=10)] | None = None
+    certify: str | None = None
+
+
+class LoopConfig(Frozen):
+    """The counterexample loop of ``vk pipeline``: ``rounds`` times, certify the round's model on the
+    ``probe`` dataset (a VBOC preset/file/folder: problems drawn for finding counterexamples, never the
+    gate's test set), generate a counterexample dataset from it (its counterexamples, ``boundary``
+    perturbations of them, ``near_walls`` near-wall problems) and train again on the union."""
+
+    rounds: Annotated[int, Field(strict=True, ge=0, le=20)] = 1
+    probe: str | None = None
+    boundary: Annotated[int, Field(strict=True, ge=0)] = 0
+    near_walls: Annotated[int, Field(strict=True, ge=0)] = 0
+
+
 class MlflowConfig(Frozen):
     """Tracking: None means $MLFLOW_TRACKING_URI, else the embedded SQLite store ``mlflow.db`` in the cwd."""
 
@@ -118,15 +151,18 @@ class MlflowConfig(Frozen):
 
 
 class TrainConfig(Frozen):
-    """A training sweep on one dataset: a base trial, the sweep entries, selection and tracking.
+    """A training sweep on one dataset or a union: a base trial, the sweep entries, selection and tracking.
 
     ``dataset`` names a VBOC dataset preset or YAML file (its folder follows from the config
-    hash) or a dataset folder holding ``manifest.json``.  With no ``trials`` the sweep is the
-    base trial alone.
+    hash) or a dataset folder holding ``manifest.json``, or a list of them: the union (the same
+    platform and OCP; the first is the base, split by problem id as alone; counterexample datasets,
+    those with a ``source``, go to the training split whole, so the held-out splits stay the base's).
+    With no ``trials`` the sweep is the base trial alone.  ``gate``: the promotion gate (None: the
+    champion is aliased as before); ``loop``: the counterexample rounds of ``vk pipeline``.
     """
 
     name: Annotated[str, Field(pattern=r"^[A-Za-z0-9_.-]+$")]
-    dataset: str
+    dataset: str | tuple[str, ...]
     split: KernelSplitConfig = KernelSplitConfig()
     model: KernelArchConfig = KernelArchConfig()
     optim: KernelOptimConfig = KernelOptimConfig()
@@ -136,6 +172,21 @@ class TrainConfig(Frozen):
     slice_points: Annotated[int, Field(strict=True, ge=0, le=400)] = 21  # Fig. 2 OCP points (0: no figure)
     selection: SelectionConfig = SelectionConfig()
     mlflow: MlflowConfig = MlflowConfig()
+    gate: GateConfig | None = None
+    loop: LoopConfig | None = None
+
+    @property
+    def datasets(self) -> tuple[str, ...]:
+        """``dataset`` as a tuple (one ref or the union's)."""
+        return (self.dataset,) if isinstance(self.dataset, str) else tuple(self.dataset)
+
+    @model_validator(mode="after")
+    def _datasets_valid(self) -> TrainConfig:
+        if not self.datasets:
+            raise ValueError("dataset: give a dataset or a non-empty list of them")
+        if len(set(self.datasets)) != len(self.datasets):
+            raise ValueError(f"dataset: a dataset is listed twice in {list(self.datasets)}")
+        return self
 
     @model_validator(mode="after")
     def _trials_valid(self) -> TrainConfig:

@@ -14,7 +14,7 @@ from pydantic import Field, model_validator
 from vk.config.base import Frozen, PosReal
 from vk.config.platform import PlatformConfig, PlatformRef
 
-__all__ = ["VbocDatasetConfig", "VbocOcpConfig", "VbocSamplingConfig"]
+__all__ = ["VbocDatasetConfig", "VbocOcpConfig", "VbocSamplingConfig", "VbocSourceConfig"]
 
 
 class VbocOcpConfig(Frozen):
@@ -54,14 +54,42 @@ class VbocSamplingConfig(Frozen):
     +-``roll_pitch_max_deg`` (default: the largest square range where hover is
     feasible, computed from the platform), yaw uniform on the circle; d uniform
     on the unit sphere in R^6.
+
+    Near-wall problems (the counterexample loop, ``docs/kernel.md``): with probability
+    ``near_wall_share`` a problem drawn so is moved next to a wall: one face, drawn at random,
+    gets the clearance |b_face| - r uniform in [0, ``near_wall_gap``) m, and the direction's
+    component along that axis is turned to point into it.  A problem is *near a wall* when its
+    smallest clearance min_j |b_j| - r is below the gap.  ``near_wall_share: 0`` (default) draws
+    exactly the paper's problems: a dataset's config hash leaves both fields out then.
     """
 
     b_max: PosReal = 2.0
     roll_pitch_max_deg: Annotated[float, Field(strict=True, gt=0, lt=90)] | None = None
+    near_wall_share: Annotated[float, Field(strict=True, ge=0, le=1)] = 0.0
+    near_wall_gap: Annotated[float, Field(strict=True, gt=0, le=1.0)] = 0.1
+
+
+class VbocSourceConfig(Frozen):
+    """A counterexample dataset's problems (``vk generate --from-certify``): instead of random problems,
+    the counterexamples of the certify run ``certify`` (a ``vk kernel certify`` folder: the problems where
+    (1 - alpha) phi > gamma*), then ``boundary`` perturbations of them (eta by up to ``perturbation`` rad,
+    d by ``perturbation`` in norm then normalised, each face by up to ``perturbation`` m, kept valid) and
+    ``near_walls`` random problems next to a wall (near-wall sampling with share 1).  ``problems`` is
+    then their count, and ``counterexamples_sha256`` the checksum of the certify run's
+    ``counterexamples.parquet``: both are filled in by :func:`vk.service.datasets.resolve_source`.
+    ``model``: when given, the certify run's model must be this reference (else refused)."""
+
+    certify: str
+    boundary: Annotated[int, Field(strict=True, ge=0)] = 0
+    near_walls: Annotated[int, Field(strict=True, ge=0)] = 0
+    perturbation: Annotated[float, Field(strict=True, gt=0, le=0.5)] = 0.05
+    model: str | None = None
+    counterexamples_sha256: str | None = None
 
 
 class VbocDatasetConfig(Frozen):
-    """A VBOC dataset: ``problems`` random problems from ``seed``, in shards of ``shard_size``."""
+    """A VBOC dataset: ``problems`` random problems from ``seed``, in shards of ``shard_size``; with a
+    ``source``, the problems of a certify run's counterexamples (:class:`VbocSourceConfig`)."""
 
     name: Annotated[str, Field(pattern=r"^[A-Za-z0-9_.-]+$")]
     seed: Annotated[int, Field(strict=True, ge=0)] = 0
@@ -72,6 +100,7 @@ class VbocDatasetConfig(Frozen):
     platform: PlatformRef = PlatformConfig()
     ocp: VbocOcpConfig = VbocOcpConfig()
     sampling: VbocSamplingConfig = VbocSamplingConfig()
+    source: VbocSourceConfig | None = None
 
     @model_validator(mode="after")
     def _box_room(self) -> VbocDatasetConfig:

@@ -5,6 +5,14 @@ Layout: ``<root>/<name>-<config hash>/shard-NNNNN.parquet`` + ``manifest.json``
 sampled from ``numpy.random.default_rng([seed, i])``, so a shard's content does
 not depend on which worker solved it or in what order.  Every problem is a row,
 solved or not; only rows with ``success`` are labels.
+
+A counterexample dataset (a config with a ``source``: ``vk generate --from-certify``) has the same
+layout and schema; problem i is the i-th counterexample of the certify run, then perturbations of
+them and near-wall problems (:func:`source_problem`), its rows' ``provenance`` says which
+(``counterexample``, ``boundary``, ``near_wall``), and its manifest's ``source`` records the certify
+run, its model and their checksums.  Near-wall sampling (``sampling.near_wall_share``) draws the
+paper's problem from ``default_rng([seed, i])`` first, then moves it next to a wall with the same
+generator (:func:`vk.viability.certify.near_wall_problem`).
 """
 
 from __future__ import annotations
@@ -23,19 +31,23 @@ import pyarrow.parquet as pq
 from vk.config import VbocDatasetConfig
 from vk.files import atomic_path, sha256_file
 from vk.service.predict import InputFileError
-from vk.viability.vboc import INPUT_COLUMNS, VbocSolver, roll_pitch_range, sample_problem
+from vk.viability.vboc import INPUT_COLUMNS, VbocProblem, VbocSolver, roll_pitch_range, sample_problem
 
 __all__ = [
+    "COUNTEREXAMPLES",
     "INPUT_COLUMNS",
     "SCHEMA",
     "ManifestError",
+    "SourceError",
     "config_hash",
     "dataset_dir",
     "load_dataset",
     "read_manifest",
     "read_table",
+    "resolve_source",
     "shard_ranges",
     "solve_shard",
+    "source_problem",
     "verify_shard",
 ]
 
@@ -73,9 +85,129 @@ def json_digest(data) -> str:
     return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:12]
 
 
+def hashed_content(data: dict) -> dict:
+    """What of a dataset config's JSON (``cfg.model_dump(mode="json")`` or a stored ``config.json``)
+    determines its content: less ``root`` and ``workers``, less the near-wall sampling fields while
+    ``near_wall_share`` is 0 and less an unset ``source`` (so datasets made before those fields keep their
+    hash), and less the certify run's path and the model check (its ``counterexamples_sha256`` names its
+    content)."""
+    out = {k: v for k, v in data.items() if k not in ("root", "workers")}
+    sampling = dict(out.get("sampling") or {})
+    if not sampling.get("near_wall_share"):
+        sampling.pop("near_wall_share", None)
+        sampling.pop("near_wall_gap", None)
+    out["sampling"] = sampling
+    if out.get("source") is None:
+        out.pop("source", None)
+    else:
+        out["source"] = {k: v for k, v in out["source"].items() if k not in ("certify", "model")}
+    return out
+
+
 def config_hash(cfg: VbocDatasetConfig) -> str:
     """Hash of everything that determines the dataset's content (not where or how many workers)."""
-    return json_digest(cfg.model_dump(mode="json", exclude={"root", "workers"}))
+    return json_digest(hashed_content(cfg.model_dump(mode="json")))
+
+
+COUNTEREXAMPLES = "counterexamples.parquet"  # a certify run's file of problems where (1 - alpha) phi > gamma*
+
+
+class SourceError(ValueError):
+    """A counterexample dataset's ``source`` that cannot be used (``field``: which; the CLI's exit code 2)."""
+
+    def __init__(self, field: str, message: str):
+        super().__init__(f"{field}: {message}")
+        self.field = field
+
+
+def resolve_source(cfg: VbocDatasetConfig) -> VbocDatasetConfig:
+    """``cfg`` with its ``source`` resolved: the certify folder absolute, ``counterexamples_sha256`` its
+    counterexamples' checksum and ``problems`` their count plus ``boundary`` plus ``near_walls``.  Refused
+    (:class:`SourceError`) when the folder is not a certify run, was certified with another OCP or platform
+    than ``cfg``'s (an unrelated dataset), names another model than ``source.model``, or its counterexamples
+    changed since the config recorded their checksum.  A config without a source is returned as it is."""
+    src = cfg.source
+    if src is None:
+        return cfg
+    folder = Path(src.certify).resolve()
+    info_file, ce_file = folder / "certify.json", folder / COUNTEREXAMPLES
+    if not info_file.is_file() or not ce_file.is_file():
+        raise SourceError(
+            "source.certify",
+            f"{folder} is not a certify run (no certify.json and {COUNTEREXAMPLES}; make one with vk kernel certify)",
+        )
+    try:
+        info = json.loads(info_file.read_text())
+        ocp, platform = info["ocp"], info["platform"]
+    except (ValueError, KeyError, TypeError) as exc:
+        raise SourceError("source.certify", f"{info_file}: not a certify run's record ({exc})") from None
+    if ocp != cfg.ocp.model_dump(mode="json") or platform != cfg.platform.model_dump(mode="json"):
+        raise SourceError(
+            "source.certify",
+            f"{folder} certified the kernel with another OCP or platform than this "
+            "dataset's: its problems would mix labels of another problem",
+        )
+    if src.model is not None and src.model != info.get("model", {}).get("ref"):
+        raise SourceError(
+            "source.model", f"the certify run checked {info.get('model', {}).get('ref')!r}, not {src.model!r}"
+        )
+    sha = sha256_file(ce_file)
+    if src.counterexamples_sha256 is not None and src.counterexamples_sha256 != sha:
+        raise SourceError(
+            "source.counterexamples_sha256",
+            f"{ce_file} changed since this dataset was configured "
+            f"(checksum {sha[:12]}, recorded "
+            f"{src.counterexamples_sha256[:12]})",
+        )
+    n = pq.read_metadata(ce_file).num_rows
+    total = n + src.boundary + src.near_walls
+    if total < 1:
+        raise SourceError(
+            "source", f"{folder} has no counterexamples and source.boundary + near_walls is 0: no problems"
+        )
+    source = src.model_copy(update={"certify": str(folder), "counterexamples_sha256": sha})
+    return cfg.model_copy(update={"source": source, "problems": total})
+
+
+_SOURCE_INPUTS: dict[str, np.ndarray] = {}
+
+
+def _source_inputs(cfg: VbocDatasetConfig) -> np.ndarray:
+    """The counterexamples' 15 inputs (n, 15) of a resolved source (cached per process)."""
+    key = f"{cfg.source.certify}:{cfg.source.counterexamples_sha256}"
+    if key not in _SOURCE_INPUTS:
+        file = Path(cfg.source.certify) / COUNTEREXAMPLES
+        if sha256_file(file) != cfg.source.counterexamples_sha256:
+            raise SourceError("source.counterexamples_sha256", f"{file} changed while the dataset was generated")
+        _SOURCE_INPUTS[key] = pd.read_parquet(file, columns=INPUT_COLUMNS).to_numpy(dtype=float)
+    return _SOURCE_INPUTS[key]
+
+
+def source_problem(cfg: VbocDatasetConfig, i: int) -> tuple[VbocProblem, str]:
+    """Problem ``i`` of the dataset and its provenance: ``ocp`` (the paper's random problem, moved next to a wall
+    with probability ``sampling.near_wall_share``: ``near_wall``), or for a resolved ``source`` the i-th
+    counterexample, a perturbation of counterexample (i - n) mod n (``boundary``; a random problem turned into
+    a near wall when there are none), or a near-wall problem; each from ``default_rng([seed, i])``."""
+    from vk.viability.certify import near_wall_problem, perturb_problem
+
+    r = cfg.platform.safety_radius
+    rp = roll_pitch_range(cfg.platform, cfg.sampling)
+    rng = np.random.default_rng([cfg.seed, i])
+    gap = cfg.sampling.near_wall_gap
+    if cfg.source is None:
+        problem = sample_problem(rng, cfg.sampling, r, rp)
+        if cfg.sampling.near_wall_share > 0 and rng.uniform() < cfg.sampling.near_wall_share:
+            return near_wall_problem(rng, problem, r, gap), "near_wall"
+        return problem, "ocp"
+    z = _source_inputs(cfg)
+    n = len(z)
+    if i < n:
+        return VbocProblem(z[i, 0:3], z[i, 3:9], z[i, 9:15]), "counterexample"
+    if i < n + cfg.source.boundary:
+        if n:
+            return perturb_problem(rng, z[(i - n) % n], cfg.source.perturbation, r, rp, cfg.sampling.b_max), "boundary"
+        return near_wall_problem(rng, sample_problem(rng, cfg.sampling, r, rp), r, gap), "boundary"
+    return near_wall_problem(rng, sample_problem(rng, cfg.sampling, r, rp), r, gap), "near_wall"
 
 
 def dataset_dir(cfg: VbocDatasetConfig) -> Path:
@@ -100,12 +232,11 @@ def content_hash(table: pa.Table) -> str:
 def solve_shard(solver: VbocSolver, cfg: VbocDatasetConfig, index: int, out_dir: Path) -> dict:
     """Solve shard ``index`` and write it atomically; returns its manifest entry."""
     ids = shard_ranges(cfg)[index]
-    r = cfg.platform.safety_radius
-    rp = roll_pitch_range(cfg.platform, cfg.sampling)
-    rows = []
+    rows, kinds = [], []
     t0 = time.perf_counter()
     for i in ids:
-        problem = sample_problem(np.random.default_rng([cfg.seed, i]), cfg.sampling, r, rp)
+        problem, kind = source_problem(cfg, i)
+        kinds.append(kind)
         res = solver.solve(problem, key=(cfg.seed, i))
         rows.append(
             [
@@ -124,7 +255,7 @@ def solve_shard(solver: VbocSolver, cfg: VbocDatasetConfig, index: int, out_dir:
     df = pd.DataFrame(rows, columns=[*CONTENT_COLUMNS, "solve_time_s"])
     df["horizon"] = cfg.ocp.horizon
     df["dt"] = cfg.ocp.dt
-    df["provenance"] = "ocp"
+    df["provenance"] = kinds
     meta = dict(SCHEMA.metadata)
     meta[b"config_hash"] = config_hash(cfg).encode()
     meta[b"shard"] = str(index).encode()

@@ -6,6 +6,11 @@ the driver keeps one shard in flight per actor, records each finished shard in
 shards and rebuilds missing or corrupt ones.  A worker that dies (its process or its
 node) is replaced and its shard goes to the workers that are left (``vk.service.pool``);
 each shard's entry names the Ray node that solved it.
+
+A counterexample dataset (``vk generate --from-certify CERT_DIR``: a config with a ``source``) is
+generated the same way, its problems from the certify run (:func:`vk.service.datasets.source_problem`);
+its manifest's ``source`` records the certify run (folder, config hash, kernel, model reference and
+MLflow version) and the counterexamples' checksum.  A certify run of another OCP or platform is refused.
 """
 
 from __future__ import annotations
@@ -22,7 +27,9 @@ from vk.files import atomic_write_text
 from vk.service.datasets import (
     config_hash,
     dataset_dir,
+    hashed_content,
     plot_dataset,
+    resolve_source,
     shard_ranges,
     solve_shard,
     verify_shard,
@@ -90,6 +97,7 @@ def generate(
 
     ``before_shard(k, folder)`` (a test seam) runs in each worker before it solves shard k: a test
     kills the worker there."""
+    cfg = resolve_source(cfg)
     out = dataset_dir(cfg)
     if not ray.is_initialized():  # a malformed or dead cluster address fails now, before anything is written
         check_ray(address)
@@ -97,8 +105,8 @@ def generate(
     cfg_json = cfg.model_dump_json()
     cfg_file = out / "config.json"
     stored = json.loads(cfg_file.read_text()) if cfg_file.exists() else None
-    content = cfg.model_dump(mode="json", exclude={"root", "workers"})
-    if stored is not None and {k: v for k, v in stored.items() if k not in ("root", "workers")} != content:
+    content = hashed_content(cfg.model_dump(mode="json"))
+    if stored is not None and hashed_content(stored) != content:
         raise FileExistsError(f"{out} holds a dataset of another config ({cfg_file}); not overwriting")
     if stored is None:
         _write_json_atomic(cfg_file, json.loads(cfg_json))
@@ -127,6 +135,7 @@ def generate(
         "config": json.loads(cfg_json),
         "horizon": cfg.ocp.horizon,
         "dt": cfg.ocp.dt,
+        **({"source": _source_record(cfg)} if cfg.source is not None else {}),
     }
     t_start = time.perf_counter()
     if todo:
@@ -185,6 +194,24 @@ def generate(
     )
     final["path"] = str(out)
     return final
+
+
+def _source_record(cfg: VbocDatasetConfig) -> dict:
+    """A counterexample dataset's provenance: the certify run and the model it checked."""
+    folder = Path(cfg.source.certify)
+    info = json.loads((folder / "certify.json").read_text())
+    return {
+        "certify": folder.name,
+        "certify_config_hash": info.get("config_hash"),
+        "certify_dataset": info.get("dataset"),
+        "model": info.get("model"),
+        "alpha": info.get("counterexample_alpha"),
+        "counterexamples": cfg.problems - cfg.source.boundary - cfg.source.near_walls,
+        "counterexamples_sha256": cfg.source.counterexamples_sha256,
+        "boundary": cfg.source.boundary,
+        "near_walls": cfg.source.near_walls,
+        "perturbation": cfg.source.perturbation,
+    }
 
 
 def _manifest(

@@ -20,6 +20,16 @@ still marked FAILED; a trial that raises is logged FAILED with its error and the
 sweep goes on.  Re-running the same sweep resumes its parent run and skips trials
 that already FINISHED.
 
+A sweep trains on one dataset or a union (``dataset: [base, counterexamples, ...]``,
+:func:`load_training_data`): the first is split by problem id as alone; a counterexample dataset
+(one with a ``source``) goes to the training split whole, so the held-out splits stay the base's
+and a round's test metrics compare with the last; every part is recorded by name and config hash.
+
+With a ``gate`` in the config the champion is registered without the alias, then checked
+(:func:`apply_gate`: held-out over-estimation, median relative error, and the false-safe rate of a
+certify run on the gate's fresh test set); it becomes ``@alias`` only if every threshold passes.  The
+version is tagged ``gate.passed``, ``gate.reason`` and each threshold and value.
+
 Trials are plain Ray tasks (``num_cpus = threads_per_trial``): a sweep is a fixed
 list of configurations, each trial logs to its own MLflow run, and Ray's scheduler
 bounds the parallelism — Ray Tune's searchers, schedulers and result folders would
@@ -50,7 +60,16 @@ from vk.service.models import ARTIFACT, experiment_id, recorded_tracking_uri
 from vk.service.outputs import check_tracking
 from vk.viability.vboc import INPUT_COLUMNS
 
-__all__ = ["DatasetInfo", "SweepResult", "load_training_data", "resolve_dataset", "run_sweep", "sweep_table"]
+__all__ = [
+    "DatasetInfo",
+    "SweepResult",
+    "apply_gate",
+    "gate_checks",
+    "load_training_data",
+    "resolve_dataset",
+    "run_sweep",
+    "sweep_table",
+]
 
 SPLITS = ("train", "val", "test")
 
@@ -74,10 +93,17 @@ class DatasetInfo:
     attitude_max_deg: float
     b_max: float
     folder: str = field(default="", repr=False)  # the absolute folder here: used, never recorded
+    parts: tuple[dict[str, Any], ...] = ()  # a union's datasets (name, config_hash, manifest_sha256, ...); () alone
+
+    @property
+    def data_hash(self) -> str:
+        """The data's hash: the dataset's config hash, or for a union a digest of its parts' hashes."""
+        return json_digest([p["config_hash"] for p in self.parts]) if self.parts else self.config_hash
 
     def record(self) -> dict[str, Any]:
         """What a kernel's metadata and the MLflow params hold: no absolute path."""
-        return {k: v for k, v in self.__dict__.items() if k != "folder"}
+        out = {k: v for k, v in self.__dict__.items() if k not in ("folder", "parts")}
+        return out | ({"parts": list(self.parts), "union_hash": self.data_hash} if self.parts else {})
 
     def params(self) -> dict[str, Any]:
         return {f"dataset.{k}": v for k, v in self.record().items()}
@@ -90,7 +116,9 @@ def resolve_dataset(ref: str) -> Path:
         return path
     if path.is_dir():
         raise ConfigError(str(path), [("dataset", "folder has no manifest.json (not a vk dataset)")])
-    cfg = load_vboc(ref)
+    from vk.service.datasets import resolve_source
+
+    cfg = resolve_source(load_vboc(ref))
     folder = dataset_dir(cfg)
     if not (folder / "manifest.json").is_file():
         raise FileNotFoundError(
@@ -102,16 +130,58 @@ def resolve_dataset(ref: str) -> Path:
     return folder
 
 
-def load_training_data(ref: str, split) -> tuple[dict[str, tuple[np.ndarray, np.ndarray]], DatasetInfo]:
-    """(inputs, gamma) per split and the dataset's provenance; verifies the shards' checksums."""
+def _union_part(ref: str, base: dict | None) -> tuple[Path, dict, Any]:
+    """(folder, manifest, labelled rows) of one dataset of a union, refused when its platform or OCP differ from
+    the base's (an unrelated dataset)."""
     folder = resolve_dataset(ref)
     manifest = read_manifest(folder)
+    if base is not None:
+        for key in ("platform", "ocp"):
+            if manifest["config"].get(key) != base["config"].get(key):
+                raise ConfigError(
+                    str(ref),
+                    [
+                        (
+                            "dataset",
+                            f"its {key} differs from the first dataset's "
+                            f"({base['name']}): not one problem, not a union",
+                        )
+                    ],
+                )
     df = load_dataset(folder)
     if len(df) == 0:
         raise ValueError(f"dataset {folder} has no labelled samples")
-    from vk.viability.training import split_ids
+    return folder, manifest, df
 
+
+def load_training_data(
+    ref: str | tuple[str, ...] | list[str], split
+) -> tuple[dict[str, tuple[np.ndarray, np.ndarray]], DatasetInfo]:
+    """(inputs, gamma) per split and the dataset's provenance; verifies the shards' checksums.
+
+    ``ref``: a dataset, or a list of them (the union: see the module docstring)."""
+    refs = [ref] if isinstance(ref, str) else list(ref)
+    from vk.viability.training import TRAIN, split_ids
+
+    folder, manifest, df = _union_part(refs[0], None)
     which = split_ids(df["problem_id"].to_numpy(), split.seed, split.val, split.test)
+    parts, frames, whiches = [], [df], [which]
+    if len(refs) > 1:
+        parts.append(_part_record(folder, manifest, len(df)))
+        for r in refs[1:]:
+            f, m, d = _union_part(r, manifest)
+            if "source" in m:  # a counterexample dataset: training data only
+                w = np.full(len(d), TRAIN, dtype=np.int8)
+            else:
+                salt = int(m["config_hash"][:7], 16)  # another random dataset: its own split, by problem id
+                w = split_ids(d["problem_id"].to_numpy(), split.seed + salt, split.val, split.test)
+            parts.append(_part_record(f, m, len(d)))
+            frames.append(d)
+            whiches.append(w)
+    import pandas as pd
+
+    df = pd.concat(frames, ignore_index=True)
+    which = np.concatenate(whiches)
     X, g = df[INPUT_COLUMNS].to_numpy(), df["gamma"].to_numpy()
     data = {name: (X[which == k], g[which == k]) for k, name in enumerate(SPLITS)}
     for name, (_, gs) in data.items():
@@ -131,8 +201,17 @@ def load_training_data(ref: str, split) -> tuple[dict[str, tuple[np.ndarray, np.
         attitude_max_deg=float(cfg["platform"]["attitude_max_deg"]),
         b_max=float(cfg["sampling"]["b_max"]),
         folder=str(folder.resolve()),
+        parts=tuple(parts),
     )
     return data, info
+
+
+def _part_record(folder: Path, manifest: dict, labelled: int) -> dict[str, Any]:
+    src = manifest.get("source")
+    return {"name": manifest["name"], "config_hash": manifest["config_hash"], "path": folder.resolve().name,
+            "manifest_sha256": sha256_file(folder / "manifest.json"), "labelled": labelled,
+            **({"source_certify": src.get("certify"), "source_model": (src.get("model") or {}).get("ref")}
+               if src else {})}  # fmt: skip
 
 
 def code_record() -> dict[str, Any]:
@@ -166,12 +245,12 @@ def _flatten(prefix: str, data: Any) -> dict[str, Any]:
 
 
 def trial_hash(trial: TrialConfig, info: DatasetInfo, cfg: TrainConfig) -> str:
-    doc = {"trial": trial.model_dump(mode="json"), "data": info.config_hash, "split": cfg.split.model_dump()}
+    doc = {"trial": trial.model_dump(mode="json"), "data": info.data_hash, "split": cfg.split.model_dump()}
     return json_digest(doc)
 
 
 def sweep_hash(cfg: TrainConfig, info: DatasetInfo) -> str:
-    doc = {"cfg": cfg.model_dump(mode="json", exclude={"mlflow"}), "data": info.config_hash}
+    doc = {"cfg": cfg.model_dump(mode="json", exclude={"mlflow", "gate", "loop"}), "data": info.data_hash}
     return json_digest(doc)
 
 
@@ -330,8 +409,14 @@ def run_sweep(
     log: Callable[[str], None] | None = None,
     slice_df=None,
     progress_every: float = 30.0,
+    promote: bool = True,
+    certify_root: str | Path | None = None,
 ) -> SweepResult:
-    """Run (or resume) the sweep ``cfg`` on Ray, then register the champion (see module docstring)."""
+    """Run (or resume) the sweep ``cfg`` on Ray, then register the champion (see module docstring).
+
+    ``promote``: alias the champion (through the gate when the config has one); False registers it only (a
+    round of ``vk pipeline``).  ``certify_root``: where the gate's certify run writes (default: ``certify``
+    beside the dataset root)."""
     import ray
     from mlflow.tracking import MlflowClient
 
@@ -342,7 +427,7 @@ def run_sweep(
     log = log or _print
     source = "--tracking-uri" if tracking_uri else "mlflow.tracking_uri"
     uri = check_tracking(tracking_uri or cfg.mlflow.tracking_uri, source)  # well formed and answering, before any work
-    data, info = load_training_data(cfg.dataset, cfg.split)
+    data, info = load_training_data(cfg.datasets if len(cfg.datasets) > 1 else cfg.dataset, cfg.split)
     sizes = {k: len(v[1]) for k, v in data.items()}
     log(
         f"dataset {info.name} ({info.folder}): {info.labelled} labels, split {sizes}, "
@@ -409,6 +494,11 @@ def run_sweep(
             "vk.code_version": code_version(),
             "vk.dataset.path": info.path,
             "vk.dataset.manifest_sha256": info.manifest_sha256,
+            **(
+                {"vk.dataset.union": ",".join(f"{p['name']}-{p['config_hash']}" for p in info.parts)}
+                if info.parts
+                else {}
+            ),
         }
         run = client.create_run(exp_id, tags=tags, run_name=trial.name)
         params = _flatten("", trial.model_dump(mode="json")) | info.params()
@@ -456,11 +546,21 @@ def run_sweep(
     ordered = [results[t.name] for t in trials]
     champion = select_champion(ordered, cfg)
     if champion is not None:
-        champion = register(client, cfg, champion, info)
-        log(
-            f"champion: {champion['name']} (run {champion['run_id']}) registered as "
-            f"models:/{champion['model']}@{champion['alias']} (version {champion['version']})"
-        )
+        champion = register(client, cfg, champion, info, alias=promote and cfg.gate is None)
+        if promote and cfg.gate is not None:
+            root = Path(certify_root) if certify_root else Path(info.folder).parent.parent / "certify"
+            champion = apply_gate(client, cfg, champion, uri, root, address=address, log=log)
+        if champion.get("alias"):
+            log(
+                f"champion: {champion['name']} (run {champion['run_id']}) registered as "
+                f"models:/{champion['model']}@{champion['alias']} (version {champion['version']})"
+            )
+        else:
+            log(
+                f"champion candidate: {champion['name']} (run {champion['run_id']}) registered as "
+                f"models:/{champion['model']}/{champion['version']}, not aliased"
+                + (f" (gate: {champion['gate']['reason']})" if champion.get("gate") else "")
+            )
     else:
         log(
             f"no trial qualified as champion (needs FINISHED and val over-estimation at alpha = "
@@ -505,11 +605,14 @@ def select_champion(trials: list[dict[str, Any]], cfg: TrainConfig) -> dict[str,
     return min(ok, key=lambda t: t["val"]["rel_err_mean"]) if ok else None
 
 
-def register(client, cfg: TrainConfig, champion: dict[str, Any], info: DatasetInfo) -> dict[str, Any]:
-    """Register the champion's kernel folder as a new version of the model, alias ``cfg.mlflow.alias``."""
+def register(
+    client, cfg: TrainConfig, champion: dict[str, Any], info: DatasetInfo, alias: bool = True
+) -> dict[str, Any]:
+    """Register the champion's kernel folder as a new version of the model, alias ``cfg.mlflow.alias`` (when
+    ``alias``; else ``alias`` is None in the result)."""
     from mlflow.exceptions import MlflowException
 
-    name, alias = cfg.mlflow.registered_model, cfg.mlflow.alias
+    name = cfg.mlflow.registered_model
     try:
         client.get_registered_model(name)
     except MlflowException:
@@ -521,6 +624,8 @@ def register(client, cfg: TrainConfig, champion: dict[str, Any], info: DatasetIn
     test = champion["test"]
     tags = {f"test_{k}": f"{v:.6g}" for k, v in test.items()}
     tags |= {"dataset": info.name, "dataset_hash": info.config_hash, "horizon": str(info.horizon), "dt": str(info.dt)}
+    if info.parts:
+        tags["dataset_union"] = ",".join(f"{p['name']}-{p['config_hash']}" for p in info.parts)
     description = (
         f"trial {champion['name']} of sweep {cfg.name} on dataset {info.name} ({info.config_hash}, "
         f"{info.labelled} labels, M = {info.horizon}, dt = {info.dt} s). Test: median rel err "
@@ -535,8 +640,88 @@ def register(client, cfg: TrainConfig, champion: dict[str, Any], info: DatasetIn
         version = client.create_model_version(
             name, source, run_id=champion["run_id"], tags=tags, description=description
         )
-    client.set_registered_model_alias(name, alias, version.version)
-    return {**champion, "model": name, "alias": alias, "version": str(version.version)}
+    if not alias:
+        return {**champion, "model": name, "alias": None, "version": str(version.version)}
+    client.set_registered_model_alias(name, cfg.mlflow.alias, version.version)
+    return {**champion, "model": name, "alias": cfg.mlflow.alias, "version": str(version.version)}
+
+
+def gate_checks(cfg: TrainConfig, test: dict[str, float], certified: dict | None) -> list[dict[str, Any]]:
+    """The gate's checks: per threshold set in ``cfg.gate``, ``{name, threshold, value, passed}``.
+
+    Held-out over-estimation: the test split's rate at ``gate.alpha``; median relative error: the certify
+    run's (all problems) when there is one, else the test split's; false-safe: the certify run's rate at
+    ``gate.alpha`` (a failed check when the gate names a certify dataset and there is no result)."""
+    from vk.service.certification import _akey
+
+    g = cfg.gate
+    checks = []
+    if g.max_heldout_overestimation is not None:
+        value = test.get(f"overest_{round(g.alpha * 100)}")
+        if value is None:  # a margin the training metrics do not hold: from the test split's table
+            value = float("nan")
+        checks.append({"name": "heldout_overestimation", "threshold": g.max_heldout_overestimation, "value": value})
+    if g.max_median_rel_error is not None:
+        value = certified["all"]["rel_err_median"] if certified else test.get("rel_err_median", float("nan"))
+        checks.append({"name": "median_rel_error", "threshold": g.max_median_rel_error, "value": value})
+    if g.max_falsesafe is not None:
+        value = certified["all"].get(f"falsesafe_{_akey(g.alpha)}") if certified else None
+        checks.append({"name": "falsesafe", "threshold": g.max_falsesafe,
+                       "value": float("nan") if value is None else value})  # fmt: skip
+    for c in checks:
+        c["passed"] = bool(math.isfinite(c["value"]) and c["value"] <= c["threshold"])
+    return checks
+
+
+def apply_gate(
+    client,
+    cfg: TrainConfig,
+    champion: dict[str, Any],
+    uri: str,
+    certify_root: Path,
+    *,
+    certified: dict | None = None,
+    address: str | None = None,
+    log: Callable[[str], None] = print,
+) -> dict[str, Any]:
+    """Gate the registered version of ``champion``: certify it on ``gate.certify`` (unless ``certified``, a
+    certify run's metrics, is given), tag the version (``gate.*``) and alias it only if every check passes.
+    Returns the champion with ``gate`` ({passed, reason, checks}) and ``alias`` (None when it failed)."""
+    name, version = champion["model"], champion["version"]
+    if certified is None and cfg.gate.certify is not None and cfg.gate.max_falsesafe is not None:
+        from vk.service.certification import certify
+
+        out = Path(certify_root) / f"gate-{name}-v{version}-{json_digest([uri, name, version, cfg.gate.certify])}"
+        res = certify(f"models:/{name}/{version}", out, dataset=cfg.gate.certify, alphas=(0.0, cfg.gate.alpha),
+                      tracking_uri=uri, address=address, progress=log, label="gate")  # fmt: skip
+        certified = res["metrics"]
+    checks = gate_checks(cfg, champion["test"], certified)
+    failed = [c for c in checks if not c["passed"]]
+    reason = (
+        "; ".join(
+            f"{c['name']} {c['value']:.4g} > {c['threshold']:.4g}"
+            if math.isfinite(c["value"])
+            else f"{c['name']}: no value (no certify run)"
+            for c in failed
+        )
+        or "all checks passed"
+    )
+    tags = {"gate.passed": str(not failed).lower(), "gate.reason": reason, "gate.alpha": f"{cfg.gate.alpha:g}"}
+    for c in checks:
+        tags[f"gate.{c['name']}.threshold"] = f"{c['threshold']:.6g}"
+        tags[f"gate.{c['name']}.value"] = f"{c['value']:.6g}"
+        tags[f"gate.{c['name']}.passed"] = str(c["passed"]).lower()
+    if cfg.gate.certify is not None:
+        tags["gate.certify_dataset"] = cfg.gate.certify
+    for k, v in tags.items():
+        client.set_model_version_tag(name, version, k, v)
+    gate = {"passed": not failed, "reason": reason, "checks": checks}
+    if failed:
+        log(f"gate: version {version} of {name} NOT promoted: {reason}")
+        return {**champion, "alias": None, "gate": gate}
+    client.set_registered_model_alias(name, cfg.mlflow.alias, version)
+    log(f"gate: version {version} of {name} passed ({len(checks)} checks): models:/{name}@{cfg.mlflow.alias}")
+    return {**champion, "alias": cfg.mlflow.alias, "gate": gate}
 
 
 def sweep_table(trials: list[dict[str, Any]]) -> str:
@@ -560,9 +745,11 @@ def sweep_table(trials: list[dict[str, Any]]) -> str:
 def _log_sweep_summary(client, parent_id: str, trials: list[dict[str, Any]], champion) -> None:
     text = sweep_table(trials)
     if champion:
-        text += (
-            f"\nchampion: {champion['name']} (run {champion['run_id']}), "
+        text += f"\nchampion: {champion['name']} (run {champion['run_id']}), " + (
             f"models:/{champion['model']}@{champion['alias']} version {champion['version']}\n"
+            if champion.get("alias")
+            else f"models:/{champion['model']}/{champion['version']} (not aliased"
+            + (f"; gate: {champion['gate']['reason']})\n" if champion.get("gate") else ")\n")
         )
         client.set_tag(parent_id, "vk.champion_run_id", champion["run_id"])
     with tempfile.TemporaryDirectory() as tmp:

@@ -22,6 +22,12 @@ can stay in the box).  :func:`kernel_margins` is the kernel's exact margin
 h = (1 - alpha) phi(eta, d, b) - ||nu|| (:meth:`vk.control.terminal.KernelTerminal.margin`,
 +inf at rest) for many states at once, and :func:`sample_visited` draws, with a seed, states of a
 closed loop's per-step tables where the kernel said viable (h >= 0 with the step's own box).
+
+The counterexample loop (``vk kernel certify``, ``vk generate --from-certify``; ``docs/kernel.md``)
+draws its problems here: :func:`clearance` (the distance from the position to the nearest face of
+the box eroded by r, min_j |b_j| - r: a problem is *near a wall* when it is below a gap),
+:func:`near_wall_problem` (a problem of eq. (5) moved next to a wall, its direction turned into it)
+and :func:`perturb_problem` (a problem near a counterexample: near the kernel's predicted boundary).
 """
 
 from __future__ import annotations
@@ -41,8 +47,11 @@ __all__ = [
     "STATE_NAMES",
     "VERDICTS",
     "Certificate",
+    "clearance",
     "kernel_b_max",
     "kernel_margins",
+    "near_wall_problem",
+    "perturb_problem",
     "sample_visited",
     "state_problem",
     "viability_gap",
@@ -78,6 +87,45 @@ def kernel_margins(
     phi = np.atleast_1d(kernel(z))
     h = np.where(speed > 0, (1.0 - alpha) * phi - speed, np.inf)
     return h, phi
+
+
+def clearance(b, r: float) -> np.ndarray:
+    """min_j |b_j| - r per problem (b: (6,) or (n, 6) face distances, eq. (5)'s box): how far the position is
+    from the nearest face of the box eroded by the safety radius r (m; >= 0 for a valid problem)."""
+    b = np.atleast_2d(np.asarray(b, dtype=float))
+    return np.abs(b).min(axis=1) - r
+
+
+def near_wall_problem(rng: np.random.Generator, problem: VbocProblem, r: float, gap: float) -> VbocProblem:
+    """``problem`` moved next to a wall: one face j, drawn from ``rng``, gets |b_j| = r + U(0, gap), and the
+    direction's component along j's axis is turned to point into that face (sign of the face), d stays a
+    unit vector.  The other faces, eta and the rest of d are kept."""
+    b = np.array(problem.b, dtype=float)
+    d = np.array(problem.d, dtype=float)
+    j = int(rng.integers(6))
+    sign = -1.0 if j % 2 == 0 else 1.0  # lo faces are negative distances
+    b[j] = sign * (r + rng.uniform(0.0, gap))
+    axis = j // 2  # v_x, v_y, v_z: the world velocity components of d
+    d[axis] = sign * abs(d[axis])
+    return VbocProblem(np.array(problem.eta0, dtype=float), d / np.linalg.norm(d), b)
+
+
+def perturb_problem(
+    rng: np.random.Generator, z, scale: float, r: float, roll_pitch_max: float, b_max: float
+) -> VbocProblem:
+    """A problem near the 15 inputs ``z`` (eta, d, b): roll and pitch moved by U(-scale, scale) rad (kept within
+    +-``roll_pitch_max``), yaw likewise (wrapped), d by a normal step of norm ~``scale`` then normalised, each face
+    by U(-scale, scale) m kept within [r, b_max] in magnitude on its own side."""
+    z = np.asarray(z, dtype=float).reshape(15)
+    eta = z[0:3] + rng.uniform(-scale, scale, 3)
+    eta[:2] = np.clip(eta[:2], -roll_pitch_max, roll_pitch_max)
+    eta[2] = (eta[2] + np.pi) % (2 * np.pi) - np.pi
+    d = z[3:9] + rng.normal(size=6) * scale / np.sqrt(6)
+    d /= np.linalg.norm(d)
+    b = z[9:15] + rng.uniform(-scale, scale, 6)
+    b[0::2] = np.clip(b[0::2], -b_max, -r)
+    b[1::2] = np.clip(b[1::2], r, b_max)
+    return VbocProblem(eta, d, b)
 
 
 def state_problem(x, lo, hi, b_max: float = 2.0) -> VbocProblem | None:

@@ -1,0 +1,9 @@
+# The quick pipeline's fresh test set (the gate's): 400 problems of the quick OCP, seed 7, a third near a wall.
+name: quick-test
+seed: 7
+problems: 400
+shard_size: 100
+root: data/vboc
+platform: alpha-ted6r
+ocp: {horizon: 25, dt: 0.04, substeps: 2, retries: 2}
+sampling: {b_max: 2.0, near_wall_share: 0.33, near_wall_gap: 0.1}
