@@ -71,6 +71,7 @@ nav:
       - The learned kernel: kernel.md
       - The safe MPC: mpc.md
       - Route guidance: guidance.md
+      - Moving obstacles: moving.md
       - Evaluation: evaluation.md
       - Safe under model error: robustness.md
       - The platform: platform.md

@@ -259,6 +259,45 @@ def test_layout_numbers_beyond_the_bound_are_refused(layout, field, cwd, capsys)
     assert code == 2 and str(path) in err and field in err and "10000" in err
 
 
+_BOX = {"center": [3, 0, 1], "size": [1, 1, 1]}
+
+
+@pytest.mark.parametrize(
+    ("obstacle", "field", "reason"),
+    [
+        (_BOX | {"velocity": [float("nan"), 0, 0]}, "[0].obstacles.0.velocity.0", "finite"),
+        (_BOX | {"velocity": [0, 12, 0]}, "[0].obstacles.0.velocity", "above the bound"),
+        (_BOX | {"path": {"points": [[3, 0, 1], [4, 0, 1], [9, 0, 1]], "times": [0, 1, 1]}},
+         "[0].obstacles.0.path.times.2", "would jump"),
+        (_BOX | {"path": {"points": [[5, 0, 1], [6, 0, 1]], "speed": 1}}, "[0].obstacles.0.path.points.0", "jump"),
+        (_BOX | {"path": {"points": [[3, 0, 1], [40, 0, 1]], "times": [0, 1]}}, "[0].obstacles.0.path.times.1",
+         "above the bound"),
+    ],
+)  # fmt: skip
+def test_bad_moving_obstacles_are_exit_2_naming_the_field(obstacle, field, reason, cwd, capsys):
+    path = cwd / "moving.json"
+    path.write_text(json.dumps([{"name": "m", "start": [0, 0, 1], "goal": [6, 0, 1], "obstacles": [obstacle]}]))
+    before = snapshot(cwd)
+    code, _, err = run(capsys, "layouts", str(path))
+    assert code == 2 and str(path) in err and field in err and reason in err, err
+    assert snapshot(cwd) == before
+
+
+@pytest.mark.parametrize("bad", ["0", "-1", "nan", "inf", "11", "1,1", "fast", ""])
+def test_bad_obstacle_speeds_are_exit_2_before_anything_is_written(bad, tiny, cwd, capsys):
+    before = snapshot(cwd)
+    code, _, err = run(capsys, "evaluate", "--config", tiny, f"--obstacle-speeds={bad}", "--no-mlflow")
+    assert code == 2 and "--obstacle-speeds" in err, err
+    assert snapshot(cwd) == before
+
+
+def test_bad_obstacle_speeds_in_the_config_name_the_field(tiny, cwd, capsys):
+    before = snapshot(cwd)
+    code, _, err = run(capsys, "evaluate", "--config", tiny, "--set", "obstacle_speeds=[0.5,20]", "--no-mlflow")
+    assert code == 2 and "obstacle_speeds" in err and "(0, 10]" in err, err
+    assert snapshot(cwd) == before
+
+
 def test_the_bound_is_in_the_field_descriptions_and_its_edge_is_accepted(cwd, capsys):
     from vk.config import ObstacleSpec, ScenarioConfig
 

@@ -26,10 +26,10 @@ def test_without_horizons_the_config_hash_leaves_the_axis_out(tmp_path):
     # a config that sets none of the study axes (``horizons``, ``sensing_ranges``, ``speeds``, ``plants``), no oracle
     # and no variant's ``sensing``, ``position_weight``, ``speed``, ``resume`` or ``input_delay`` is hashed without them
     content = cfg.model_dump(mode="json", exclude={"root", "workers", "inflight_per_worker", "mlflow", "layout_file"})
-    for field in ("horizons", "sensing_ranges", "speeds", "oracle", "stop_settled", "plants"):
+    for field in ("horizons", "sensing_ranges", "speeds", "oracle", "stop_settled", "plants", "obstacle_speeds"):
         content.pop(field)
     for v in content["variants"]:
-        for field in ("sensing", "position_weight", "speed", "resume", "input_delay"):
+        for field in ("sensing", "position_weight", "speed", "resume", "input_delay", "obstacle_speed"):
             v.pop(field)
     old = json_digest({"config": content, "layouts": [lay.model_dump(mode="json") for lay in layouts]})
     assert eval_hash(cfg, layouts) == old

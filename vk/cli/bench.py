@@ -102,6 +102,9 @@ def _cmd_bench_mpc(args: argparse.Namespace) -> int:
             f"max {report['max_ms']:.2f}; IPOPT on {report['baseline_steps']} of the same steps: median "
             f"{report['baseline_median_ms']:.1f} ms -> speedup {report['speedup']:.0f}x"
         )
+        if report.get("moving_obstacles"):
+            print(f"scenario {report['scenario']}: {report['moving_obstacles']} moving obstacle(s), the box among "
+                  f"their sweep over {report['window_s']:.2f} s (docs/moving.md)")  # fmt: skip
         print(
             f"N = {report['horizon']}, QP: {report['qp_solver']} on the {report['hpipm_build']} HPIPM build, "
             f"interior-point iterations median {report['qp_iterations_median']:.0f}, max {report['qp_iterations_max']}"
@@ -140,7 +143,8 @@ def add_parser(sub) -> None:
                     + _presets("scenario", "paper"))  # fmt: skip
     model_options(bk)
     json_option(bk)
-    bm = command(bsub, "mpc", _cmd_bench_mpc, "MPC step time on the paper flight, against IPOPT on the same steps")
+    bm = command(bsub, "mpc", _cmd_bench_mpc, "MPC step time on the paper flight (or --scenario, e.g. paper-moving), "
+                 "against IPOPT on the same steps")  # fmt: skip
     flight_options(bm)
     bm.add_argument("--baseline-every", type=_count, default=10, metavar="K",
                     help="solve IPOPT on every k-th step (default 10)")  # fmt: skip

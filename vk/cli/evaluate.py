@@ -6,6 +6,7 @@ import argparse
 import json
 import math
 import sys
+from pathlib import Path
 
 from vk.cli.common import (
     TERMINAL_KINDS,
@@ -28,7 +29,7 @@ from vk.cli.common import (
 
 def _eval_config(args: argparse.Namespace):
     """The evaluation config from --config, narrowed by --layouts, --terminal, --horizons, --speeds, --plants,
-    --model, --workers."""
+    --obstacle-speeds, --model, --workers."""
     from pathlib import Path
 
     from vk.config import load_eval
@@ -57,6 +58,8 @@ def _eval_config(args: argparse.Namespace):
         options["--speeds"] = ("speeds", _speeds(args.speeds))
     if args.plants is not None:
         options["--plants"] = ("plants", _plants(args.plants))
+    if args.obstacle_speeds is not None:
+        options["--obstacle-speeds"] = ("obstacle_speeds", _obstacle_speeds(args.obstacle_speeds))
     options |= {
         "--model": ("model", args.model),
         "--workers": ("workers", args.workers),
@@ -92,6 +95,22 @@ def _speeds(text: str) -> list[float]:
         raise UsageError(f"--speeds: every speed must be a finite number > 0 (m/s); got {', '.join(bad)} in {text!r}")
     if len(set(values)) != len(values):
         raise UsageError(f"--speeds: duplicate speeds in {text!r}")
+    return values
+
+
+def _obstacle_speeds(text: str) -> list[float]:
+    """``--obstacle-speeds 0.5,1,2``: a comma-separated list of obstacle speeds (m/s), each finite, > 0 and at most
+    MAX_OBSTACLE_SPEED_MPS, no duplicates."""
+    from vk.config.base import MAX_OBSTACLE_SPEED_MPS
+
+    values = _number_list(text, "--obstacle-speeds", float, "numbers (m/s)", "0.5,1,2")
+    bad = [t.strip() for t, v in zip(text.split(","), values, strict=True)
+           if not (math.isfinite(v) and 0 < v <= MAX_OBSTACLE_SPEED_MPS)]  # fmt: skip
+    if bad:
+        raise UsageError(f"--obstacle-speeds: every speed must be a finite number in (0, {MAX_OBSTACLE_SPEED_MPS:g}] "
+                         f"(m/s, MAX_OBSTACLE_SPEED_MPS); got {', '.join(bad)} in {text!r}")  # fmt: skip
+    if len(set(values)) != len(values):
+        raise UsageError(f"--obstacle-speeds: duplicate speeds in {text!r}")
     return values
 
 
@@ -185,8 +204,6 @@ def _eval_table(summary: dict) -> str:
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
     import pandas as pd
 
     from vk.config import ConfigError, EvalConfig, validate
@@ -214,9 +231,45 @@ def _cmd_report(args: argparse.Namespace) -> int:
     except (OSError, ValueError) as exc:
         reason = exc if isinstance(exc, ConfigError) else f"{stored}: {exc}"
         raise UsageError(f"--episodes: {root} holds no readable evaluation config ({reason})") from None
-    plot_episode(df, layouts[layout_name], r, out, title=args.episode)
-    print(json.dumps({"png": str(out), "episode": args.episode}) if args.json else out)
+    layout = _flown_layout(root, args.episode, layouts[layout_name])
+    extra: dict[str, Path] = {}
+    if layout.moving and len(df):  # moving obstacles: snapshots and an animation beside the PNG
+        extra = {"snapshots": out.with_name(f"{out.stem}-snapshots.png"), "gif": out.with_suffix(".gif")}
+        for p in extra.values():
+            check_output(p, "--out", kind="file")
+    plot_episode(df, layout, r, out, title=args.episode)
+    if extra:
+        import matplotlib.pyplot as plt
+
+        from vk.service.moving_plots import animate_episode, plot_snapshots
+
+        plt.close(plot_snapshots(df, layout, r, extra["snapshots"], title=args.episode))
+        animate_episode(df, layout, r, extra["gif"], title=args.episode)
+    if args.json:
+        print(json.dumps({"png": str(out), "episode": args.episode, **{k: str(p) for k, p in extra.items()}}))
+    else:
+        print("\n".join(str(p) for p in [out, *extra.values()]))
     return 0
+
+
+def _flown_layout(root, episode: str, layout):
+    """The layout an episode flew: at its cell's obstacle speed (the ``obstacle_speed`` of its stored row, else the
+    ``@o<speed>`` of its cell name; :func:`vk.service.episodes.flown_layout`)."""
+    import re
+
+    from vk.geometry.layouts import at_obstacle_speed
+
+    speed = None
+    row_file = root / "episodes" / f"{episode}.json"
+    try:
+        value = json.loads(row_file.read_text()).get("obstacle_speed") if row_file.is_file() else None
+        speed = float(value) if value is not None and math.isfinite(float(value)) else None
+    except (OSError, ValueError, TypeError):
+        speed = None
+    if speed is None:
+        m = re.search(r"@o([0-9.eE+-]+)(?=@|$)", episode.split("__", 1)[-1])
+        speed = float(m.group(1)) if m else None
+    return at_obstacle_speed(layout, speed)
 
 
 def _cmd_pipeline(args: argparse.Namespace) -> int:
@@ -263,6 +316,9 @@ def add_parser(sub) -> None:
                     help="run every variant at each simulated plant on the same layouts: presets, YAML files or "
                          "inline specs <base>+<field>=<value>[+...] (a bare <field>=<value> means nominal+...), "
                          "e.g. nominal,mismatch,mismatch+input_delay=1,wind_x=2")  # fmt: skip
+    ev.add_argument("--obstacle-speeds", metavar="V,V,...",
+                    help="run every variant with the layouts' moving obstacles at each speed (m/s; each keeps where "
+                         "and when it crosses the start-goal line) on the same layouts, e.g. 0.5,1,2")  # fmt: skip
     ev.add_argument("--bench", action="store_true",
                     help="before the sweep, time the MPC step (vk bench mpc) at each horizon and terminal; stored as "
                          "bench.json in the evaluation folder and drawn in the report")  # fmt: skip

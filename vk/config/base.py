@@ -26,6 +26,7 @@ from pydantic_core import InitErrorDetails, PydanticCustomError
 
 __all__ = [
     "MAX_COORDINATE_M",
+    "MAX_OBSTACLE_SPEED_MPS",
     "MAX_SIZE_M",
     "REFERENCE_ERROR",
     "ConfigError",
@@ -65,6 +66,11 @@ MAX_COORDINATE_M = 1e4
 #: m: the bound on every size in a config or a layout / obstacles file (an obstacle's side lengths, the box's
 #: half-width): sizes lie in (0, 1e4] m.
 MAX_SIZE_M = 1e4
+#: m/s: the bound on a moving obstacle's speed in a layout / obstacles file or a scenario (the norm of its
+#: ``velocity``, every segment of its ``path``) and on an evaluation's ``obstacle_speeds``: 10 m/s, well above the
+#: 0.5-2 m/s of the ``moving`` family and about what the hexarotor itself can fly; a faster one is refused with
+#: the file and the field named.
+MAX_OBSTACLE_SPEED_MPS = 10.0
 Coordinate = Annotated[
     float,
     Field(

@@ -12,7 +12,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BeforeValidator, Field, ValidationInfo, field_validator, model_validator
 
-from vk.config.base import Frozen, Name, PosInt, PosReal, context_base, field_errors
+from vk.config.base import MAX_OBSTACLE_SPEED_MPS, Frozen, Name, PosInt, PosReal, context_base, field_errors
 from vk.config.mpc import TerminalKind
 from vk.config.platform import PlatformConfig, PlatformRef
 from vk.config.scenario import BoxConfig, SuccessConfig
@@ -41,7 +41,7 @@ def _relative_file(value: Any, info: ValidationInfo) -> Any:
 class LayoutFamilySpec(Frozen):
     """``count`` layouts of a generator family (``vk.geometry.generators``), with its keyword ``params``."""
 
-    family: Literal["paper-like", "clutter", "gap", "ceiling"]
+    family: Literal["paper-like", "clutter", "gap", "ceiling", "moving"]
     count: Annotated[int, Field(strict=True, ge=0, le=100000)]
     params: dict[str, Any] = {}  # noqa: RUF012 (a pydantic field: copied per instance)
 
@@ -91,6 +91,9 @@ class VariantSpec(Frozen):
     (``mpc.abort.resume``); None (default): the MPC config's setting.
     ``input_delay``: the actuator delay (samples) the controller compensates (``mpc.input_delay``,
     :mod:`vk.control.delay`); None (default): the MPC config's.
+    ``obstacle_speed``: m/s, every constant-velocity obstacle of the layouts moves at this speed, keeping its
+    direction and where and when it crosses the start-goal line (:func:`vk.geometry.layouts.at_obstacle_speed`);
+    None (default): the layouts' own speeds.
     """
 
     name: Name
@@ -104,6 +107,9 @@ class VariantSpec(Frozen):
     speed: Annotated[float | None, Field(strict=True, gt=0, le=SPEED_MAX, allow_inf_nan=False)] = None
     resume: bool | None = None
     input_delay: Annotated[int | None, Field(strict=True, ge=0, le=10)] = None
+    obstacle_speed: Annotated[
+        float | None, Field(strict=True, gt=0, le=MAX_OBSTACLE_SPEED_MPS, allow_inf_nan=False)
+    ] = None
 
 
 def plant_label(plant: str) -> str:
@@ -153,6 +159,10 @@ class EvalConfig(Frozen):
     name's characters outside ``[A-Za-z0-9_.+=-]`` as ``_``: :func:`plant_label`).
     Names unique and non-empty; that each loads is checked by the evaluation before it writes.  None (the
     default): every variant at its own plant, and the hash is the one it had before this field existed.
+    ``obstacle_speeds``: obstacle speeds (m/s, each in (0, MAX_OBSTACLE_SPEED_MPS = 10]) to run every variant (and
+    horizon, range, speed) at, each cell with ``obstacle_speed`` set (:class:`VariantSpec`: the moving obstacles
+    at that speed, crossing where and when they did; cells named ``...@v<v>@o<speed>``, before ``@P<plant>``).
+    None (the default): the layouts' own speeds, and the hash is the one it had before this field existed.
     """
 
     name: Name
@@ -181,6 +191,22 @@ class EvalConfig(Frozen):
     oracle: bool = False
     stop_settled: Annotated[float | None, Field(strict=True, gt=0, le=60, allow_inf_nan=False)] = None
     plants: tuple[Annotated[str, Field(strict=True)], ...] | None = None
+    obstacle_speeds: tuple[Annotated[float, Field(strict=True, allow_inf_nan=False)], ...] | None = None
+
+    @field_validator("obstacle_speeds")
+    @classmethod
+    def _obstacle_speeds(cls, value: tuple[float, ...] | None) -> tuple[float, ...] | None:
+        if value is None:
+            return value
+        bad = [v for v in value if not 0 < v <= MAX_OBSTACLE_SPEED_MPS]
+        if not value or bad:
+            raise ValueError(
+                f"every obstacle speed must be a number in (0, {MAX_OBSTACLE_SPEED_MPS:g}] (m/s, "
+                f"MAX_OBSTACLE_SPEED_MPS), got {bad or '[]'}"
+            )
+        if len(set(value)) != len(value):
+            raise ValueError(f"duplicate obstacle speeds in {list(value)}")
+        return value
 
     @field_validator("plants")
     @classmethod

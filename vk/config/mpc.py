@@ -23,6 +23,7 @@ __all__ = [
     "AbortConfig",
     "FeasibilityConfig",
     "GuidanceConfig",
+    "MovingConfig",
     "MpcConfig",
     "SolverConfig",
     "TerminalConfig",
@@ -186,6 +187,10 @@ class GuidanceConfig(Frozen):
     motion over the last step) instead of zero, so that the vehicle cruises with it (:meth:`at_speed`).
     ``budget_growth``: a replanned, longer route extends the budget (the path flown plus the new route, at
     ``speed``, plus ``settle``), to at most this many times the first route's budget.
+    ``moving`` (moving obstacles, docs/moving.md; nothing changes in a static world): ``static`` plans the route
+    among the obstacles that do not move (the MPC's swept box handles the movers) and replans when that static
+    part changes and blocks it; ``predicted`` plans among the whole world swept over the MPC's window
+    (:attr:`MpcConfig.window_s`) and re-checks the route against the newest sweep every ``replan_interval`` steps.
     """
 
     kind: Literal["none", "route"] = "none"
@@ -200,6 +205,7 @@ class GuidanceConfig(Frozen):
     scale_duration: bool = True
     velocity_feedforward: bool = False
     budget_growth: Annotated[float, Field(strict=True, ge=1.0, le=100.0, allow_inf_nan=False)] = 2.0
+    moving: Literal["static", "predicted"] = "static"
 
     def at_speed(self, v: float) -> GuidanceConfig:
         """This guidance asked to cruise at ``v`` m/s: the reference moves along the route at v
@@ -245,6 +251,26 @@ class TubeConfig(Frozen):
         return [self.position_error * g for g in grow], [self.input_reserve * g for g in grow[:horizon]]
 
 
+class MovingConfig(Frozen):
+    """The MPC among moving obstacles (issue 26; the safety argument: docs/moving.md).  A static world is not touched.
+
+    ``predict``: ``swept`` (default): the greedy box B* (paper eq. 7), hence the MPC's position bounds (eq. 8), the
+    kernel's b (eq. 9) and the abort's box (eq. 10), is computed among the obstacles swept over the window
+    T_w = (N + M) Ts + ``hold_s`` (:attr:`MpcConfig.window_s`; M = ``abort.horizon``): a feasible plan, its abort's
+    stop and a hold of ``hold_s`` after it meet no obstacle that moves as predicted.  ``current``: among the
+    obstacles where they are now, as if they were static (the naive controller: no guarantee; a baseline).
+    ``hold_s`` (s, in [0, 60]): T_hold, how long after the abort's stop the box must stay free; within it a
+    re-plan must succeed (``abort.resume``) for the guarantee to go on.
+    ``pieces`` (1..64): the window is cut into this many equal parts and each moving obstacle is swept over each
+    part (one box per part, each the exact bounding box of its motion then): the union is much tighter than one
+    bounding box of a motion that is not along an axis, and as safe (it covers every position over the window).
+    """
+
+    predict: Literal["swept", "current"] = "swept"
+    hold_s: Annotated[float, Field(strict=True, ge=0, le=60.0, allow_inf_nan=False)] = 1.0
+    pieces: Annotated[int, Field(strict=True, ge=1, le=64)] = 8
+
+
 class MpcConfig(Frozen):
     """The terminal-constraint MPC (paper eq. 8-9) and its solver.
 
@@ -264,6 +290,8 @@ class MpcConfig(Frozen):
     ``input_delay``: samples by which the vehicle's actuators apply each command late, compensated: the controller
     plans from the state predicted that far ahead with its model and the inputs already sent
     (:mod:`vk.control.delay`); 0 (default, the paper): none.
+    ``moving``: the box among moving obstacles (:class:`MovingConfig`, docs/moving.md; a static world is not
+    touched).
     """
 
     name: str = "paper"
@@ -283,3 +311,10 @@ class MpcConfig(Frozen):
     realtime: bool = False
     tube: TubeConfig = TubeConfig()
     input_delay: Annotated[int, Field(strict=True, ge=0, le=10)] = 0
+    moving: MovingConfig = MovingConfig()
+
+    @property
+    def window_s(self) -> float:
+        """T_w = (N + M) Ts + ``moving.hold_s`` (s): the time a plan's box must stay free of moving obstacles (the
+        plan's N steps, the abort's M = ``abort.horizon`` steps to stop, the hold after it; docs/moving.md)."""
+        return (self.horizon + self.abort.horizon) * self.ts + self.moving.hold_s

@@ -46,6 +46,15 @@ kernel called viable from which the next problem had no solution).
 feasible, the supervisor returns to ``nominal`` (transition ``hold->nominal``); otherwise it keeps holding
 and tries again every ``resume_interval`` steps.  A state at rest is viable (it can hold there), so every
 stored plan is still one whose safe state is viable: the guarantee is the paper's, per mission leg.
+
+Moving obstacles (docs/moving.md): the stored plan's box was computed among the obstacles swept over the window
+T_w = (N + M) Ts + ``moving.hold_s`` from the plan's step (:meth:`vk.control.mpc.MpcController.box_world`), so the
+backup, the abort's stop and a hold of ``hold_s`` inside it are free of them while they move as predicted.  When an
+abort begins, the box is checked again against the obstacles swept over what is left of that window
+(:attr:`AbortRecord.box_clear`: False only when they did not move as predicted).  A step flown on a stored plan,
+abort or hold after its window has run out, or with no plan at all, is a *lapse* (:attr:`SafeAbort.lapses`,
+:attr:`SafeAbort.lapse_step`): the guarantee's precondition (a feasible plan at least every T_w) has failed
+there.  A static world counts none: its box is free for ever.
 """
 
 from __future__ import annotations
@@ -60,6 +69,7 @@ import numpy as np
 
 from vk.config import AbortConfig
 from vk.control.info import StepInfo
+from vk.control.moving import box_free_over, is_moving, window_knots
 from vk.control.mpc import MpcController, Plan
 from vk.control.ocp import NU, OcpProblem, stage_function
 from vk.control.terminal import kernel_inputs
@@ -211,6 +221,7 @@ class AbortRecord:
     resumed_step: int | None = None  # the step nominal flight resumed (``abort.resume``), if it did
     deviation: float = float("nan")  # m: the vehicle's distance from the abort plan's start when the abort began
     replan: str = ""  # ``abort.replan``: "" (not asked), "kept" (within tolerance), "replanned", "failed"
+    box_clear: bool | None = None  # moving obstacles: the box free of their sweep over the rest of the window
 
 
 #: the columns of :meth:`RfFailure.as_row`: step, stage, margin, x_0..x_11, box lo/hi, kernel inputs z_0..z_14,
@@ -281,6 +292,8 @@ class SafeAbort:
         self.abort_log: list[AbortRecord] = []
         self.resumes = 0
         self.rf_failures: list[RfFailure] = []
+        self.lapses = 0  # steps flown outside the moving-obstacle guarantee (see the module docstring)
+        self.lapse_step: int | None = None  # the first of them
         self._forget_abort()
         self.mpc.reset()
 
@@ -400,6 +413,32 @@ class SafeAbort:
         self.plan, self.counter, self.mode, self._plan_step = plan, 0, Mode.NOMINAL, k
         self._forget_abort()
         return plan.U[0], replace(plan.step_info(), solve_ms=ms, timings={**plan.timings, "resume": ms})
+
+    def _covered_s(self, k: int) -> float:
+        """Moving obstacles: s of the stored plan's window left after step k's sample (< 0: run out)."""
+        j = 0 if self._plan_step is None else self._plan_step  # None: the cold start's plan, at step 0's state
+        return self.mpc.cfg.window_s - (k + 1 - j) * self.mpc.cfg.ts
+
+    def _box_clear(self, world: ObstacleSet, k: int) -> bool | None:
+        """Moving obstacles, as the abort begins at step k: whether the stored plan's box is free of the obstacles
+        swept over what is left of its window (None in a static world, where it is free for ever)."""
+        if not is_moving(world) or self.plan is None or self.plan.box is None:
+            return None
+        shape = getattr(getattr(self.mpc, "box_cfg", None), "shape", "sphere")
+        cfg = self.mpc.cfg
+        since = cfg.window_s - self._covered_s(k) - cfg.ts  # s since the stored plan's step
+        knots = window_knots(cfg.window_s, cfg.moving.pieces, since)  # the parts of its sweep still ahead
+        return box_free_over(self.plan.box, world, knots, self.mpc.problem.radius, shape)
+
+    def _count_lapse(self, k: int) -> None:
+        """Moving obstacles: step k is a lapse when it flies no plan, or a stored plan (backup, abort, hold) whose
+        window has run out before the end of its sample."""
+        if self.mode is Mode.NOMINAL:
+            return
+        if self.mode is Mode.NO_PLAN or self.plan is None or self._covered_s(k) < -1e-9:
+            self.lapses += 1
+            if self.lapse_step is None:
+                self.lapse_step = k
 
     def _tracking_gains(self, X: np.ndarray, U: np.ndarray) -> np.ndarray:
         """Time-varying LQR gains K_k (k, 6, 12) along (X, U [Hz^2]): u = U_k + u_max K_k (X_k - x)."""
@@ -543,10 +582,12 @@ class SafeAbort:
                         abort_ms = replan_ms if not np.isfinite(abort_ms) else abort_ms + replan_ms
                     self.abort_log.append(
                         AbortRecord(k, safe, self.abort_plan.success, self.abort_plan.status,
-                                    deviation=deviation, replan=replan)
+                                    deviation=deviation, replan=replan, box_clear=self._box_clear(obstacles, k))
                     )  # fmt: skip
                     u = self._abort_input(state)
                     info = replace(info, box=self.abort_plan.box, predicted=self.abort_plan.X, safe_index=-1)
+        if is_moving(obstacles):
+            self._count_lapse(k)
         pending = self._abort_future is not None and self.abort_plan is None
         info = replace(
             info,

@@ -25,6 +25,12 @@ Time budget: :meth:`RouteGuidance.budget_s` grows with every route found, from t
 The safety layer is the paper's and is untouched: box state constraint, terminal constraint
 and safe abort live in the wrapped supervisor.  Per step, :attr:`RouteGuidance.log` holds the
 reference, the guidance time (ms, without planning) and whether the step replanned.
+
+Moving obstacles (docs/moving.md; ``guidance.moving``): the route box is chosen among the obstacles swept over the
+MPC's window, as the MPC's own box (:meth:`vk.control.mpc.MpcController.box_world`); the route is planned among
+:meth:`RouteGuidance.route_world`: the static part of the world (``static``: the obstacles that do not move; a new
+set only when that part changes) or the world swept over the window (``predicted``: renewed every
+``replan_interval`` steps).  A static world is used as it is.
 """
 
 from __future__ import annotations
@@ -37,6 +43,7 @@ import numpy as np
 
 from vk.config.mpc import GuidanceConfig
 from vk.control.info import StepInfo
+from vk.control.moving import is_moving, static_part
 from vk.geometry.boxes import Box, ObstacleSet
 from vk.geometry.route import Route, RouteStatus, distance_to_route, plan_route, route_blocked
 from vk.geometry.shrinking import PositionInObstacleError, sphere_core_box, sphere_free_boxes
@@ -304,6 +311,26 @@ class RouteGuidance:
         self._box_ms = 0.0
         self._k = 0
         self._travelled, self._last_p = 0.0, None
+        self._view: ObstacleSet | None = None  # moving obstacles: the world routes are planned among
+        self._view_k = -(10**9)
+
+    def route_world(self, world: ObstacleSet) -> ObstacleSet:
+        """The obstacles the route is planned and checked among: ``world`` when static; among moving obstacles
+        (``guidance.moving``), its static part (``static``; the same object while that part does not change) or
+        the world swept over the MPC's window (``predicted``; the same object for ``replan_interval`` steps)."""
+        if not is_moving(world):
+            return world
+        last = self._view
+        if self.cfg.moving == "static":
+            view = static_part(world)
+            if last is not None and np.array_equal(last.lo, view.lo) and np.array_equal(last.hi, view.hi):
+                return last
+        else:
+            if last is not None and self._k - self._view_k < self.cfg.replan_interval:
+                return last
+            view, self._view_k = self.mpc.box_world(world), self._k
+        self._view = view
+        return view
 
     def reset(self) -> None:
         self.supervisor.reset()
@@ -385,6 +412,7 @@ class RouteGuidance:
 
     def _maybe_replan(self, x: np.ndarray, world: ObstacleSet) -> bool:
         g, k = self.cfg, self._k
+        world = self.route_world(world)
         if self.route is None:  # none found yet: the goal is the reference; try again now and then
             if k - self._last_replan >= g.replan_interval:
                 self._last_replan = k
@@ -418,7 +446,10 @@ class RouteGuidance:
             half = np.asarray(self.mpc.box_cfg.half_width, dtype=float)
             end = min(s0 + 2 * float(np.max(half)) * np.sqrt(3), arc[-1])
             ahead = _points_at(pts, arc, np.append(np.arange(s0 + 0.1, end, 0.1), end))
-            chosen = route_box(x[:3], ahead.reshape(-1, 3), world, half, clearance, self.mpc.box_cfg.shape, self.radius)
+            boxes_among = self.mpc.box_world(world)  # among moving obstacles, their sweep (the MPC's own box's)
+            chosen = route_box(
+                x[:3], ahead.reshape(-1, 3), boxes_among, half, clearance, self.mpc.box_cfg.shape, self.radius
+            )
             if chosen is not None:
                 box = chosen[0]
                 self.mpc.use_box(x[:3], world, box)
@@ -462,9 +493,9 @@ class RouteGuidance:
     def prepare(self, x: np.ndarray, world: ObstacleSet):
         """Plan (when no route yet), set the first reference, then the supervisor's cold start."""
         if self.route is None and not self.plans:
-            self.plan(x, world, "initial", -1)
+            self.plan(x, self.route_world(world), "initial", -1)
         self._last_replan = 0 if self.route is None else self._last_replan
-        self._world = world
+        self._world = self.route_world(world)
         self._ref = None
         ref = self.reference(np.asarray(x, float), world)
         prepare = getattr(self.supervisor, "prepare", None)

@@ -36,6 +36,11 @@ plan's ``safe_index`` s is the last stage of its rollout that passes the kernel 
 next solve imposes the row at s - 1; an infeasible one moves it to r - 1 (the stored plan's safe state is a
 step nearer).  For the other kinds ``safe_index`` is N: the state the safe abort starts from
 (:mod:`vk.control.abort`) is always ``plan.X[plan.safe_index]``.
+
+Moving obstacles (docs/moving.md): in a world whose obstacles move, the greedy box is computed among the obstacles
+swept over the window T_w = (N + M) Ts + ``moving.hold_s`` (:meth:`MpcController.box_world`,
+:mod:`vk.control.moving`), so the one box of the solve, the kernel's b on it and the abort's stop in it are free
+over the plan, the stop and the hold.  A static world is used as it is (the paper's path, to the bit).
 """
 
 from __future__ import annotations
@@ -47,6 +52,7 @@ import numpy as np
 
 from vk.config import BoxConfig, MpcConfig, PlatformConfig
 from vk.control.info import StepInfo
+from vk.control.moving import box_world, is_moving
 from vk.control.ocp import OcpProblem
 from vk.control.sqp import SqpSolver
 from vk.control.terminal import KernelTerminal, RecedingConstraint, uses_kernel
@@ -134,6 +140,7 @@ class MpcController:
         self._next: tuple | None = None  # (Prepared, the iterate it was made from, _prepared, problem)
         self._predicted: np.ndarray | None = None  # the last plan's x_1: where the next solve is expected
         self._obstacles: ObstacleSet | None = None  # the last solve's (the predicted box is among them)
+        self._sweep: tuple[ObstacleSet, ObstacleSet] | None = None  # (a moving world, its sweep over the window)
         self._reset_stage()
 
     def set_target(self, target: np.ndarray, keep_warm_start: bool = False) -> None:
@@ -197,14 +204,35 @@ class MpcController:
             )
         return plan
 
+    @property
+    def window_s(self) -> float:
+        """T_w (s): how long a plan's box must stay free of movers (:attr:`vk.config.mpc.MpcConfig.window_s`)."""
+        return self.cfg.window_s
+
+    def box_world(self, obstacles: ObstacleSet) -> ObstacleSet:
+        """The obstacles the greedy box is computed among: ``obstacles`` itself when static (the paper), else each
+        one swept over [0, T_w] after the set's origin (``moving.predict: swept``; ``current``: the snapshot).
+        The last sweep is kept, so one world gives one (identical) sweep within a control step."""
+        if not is_moving(obstacles) or self.cfg.moving.predict == "current":
+            return obstacles
+        c = self._sweep
+        if c is not None and c[0] is obstacles:
+            return c[1]
+        m = self.cfg.moving
+        swept = box_world(obstacles, self.window_s, m.predict, pieces=m.pieces)
+        self._sweep = (obstacles, swept)
+        return swept
+
     def box(self, position: np.ndarray, obstacles: ObstacleSet) -> Box:
         """The greedy box B* around ``position`` (not eroded), of the box config's ``shape``: ``cube``, an
         obstacle-free box; ``sphere``, the implied box of the centre box (its erosion by r keeps every
-        centre's r-sphere free; the box itself may overlap an obstacle's edge or corner).
+        centre's r-sphere free; the box itself may overlap an obstacle's edge or corner).  Among moving
+        obstacles, the box among their sweep over the window (:meth:`box_world`).
 
         The last result is kept: a second call at the same position among the same obstacle set
         (the guidance layer's, then the solve's, in one control step) does not recompute it.
         """
+        obstacles = self.box_world(obstacles)
         p = np.asarray(position, dtype=float)
         key = p.tobytes()
         c = self._box_cache
@@ -222,7 +250,9 @@ class MpcController:
         """Make ``box`` the box of the next solve at ``position`` among ``obstacles`` (instead of the greedy
         box), e.g. the route guidance's choice among free boxes.  It must be free for the box config's
         ``shape`` (:meth:`vk.geometry.boxes.ObstacleSet.admits`: ``cube``, obstacle-free; ``sphere``, its
-        erosion by r at least r from every obstacle); the solve checks the rollout against it like any box."""
+        erosion by r at least r from every obstacle; among moving obstacles, free of their sweep,
+        :meth:`box_world`); the solve checks the rollout against it like any box."""
+        obstacles = self.box_world(obstacles)
         if not obstacles.admits(box, self.platform.safety_radius, self.box_cfg.shape):
             what = "overlaps an obstacle" if self.box_cfg.shape == "cube" else "lets an r-sphere meet an obstacle"
             raise ValueError(f"use_box: the box {box} {what}")
@@ -262,8 +292,12 @@ class MpcController:
         w[:NX] = self._predicted
         box = None
         if self.cfg.solver.prepare_kernel and self.solver.has_kernel_row and self._obstacles is not None:
+            world = self._obstacles
+            if is_moving(world) and self.cfg.moving.predict != "current":  # the next sample's window
+                m = self.cfg.moving
+                world = box_world(world, self.window_s, m.predict, t0=self.cfg.ts, pieces=m.pieces)
             try:
-                box = self._greedy(self._predicted[:3], self._obstacles)
+                box = self._greedy(self._predicted[:3], world)
             except PositionInObstacleError:
                 box = None
         t_box = (time.perf_counter() - t0) * 1e3

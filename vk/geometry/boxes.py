@@ -8,6 +8,28 @@ Conventions (paper Sec. III, docs/platform.md):
   reference position p0 to the six faces: ``lo = p0 + b[0::2]``, ``hi = p0 + b[1::2]``.
 * The box eroded by r, ``B(p0, b, r) = {p | p0 + b_lo + r <= p <= p0 + b_hi - r}``,
   is where the centre of an r-sphere may be without leaving the box.
+
+**Moving obstacles** (issue 26; docs/formats.md, "Moving obstacles").  An :class:`ObstacleSet` has a time
+origin, ``time`` (s since the start of the flight, 0 for a set built from a layout), and its obstacles may move:
+
+* ``lo``, ``hi``: the boxes where they are at the set's origin.  Every method of a static set (``overlapping``,
+  ``admits``, ``box_distance``, ``clearance``, ``min_clearance``, ``containing``, ``__iter__``, ``__getitem__``,
+  ``len``) works on these positions, so a static set behaves bit for bit as before.
+* ``velocity`` (n, 3), m/s: each obstacle's velocity at the origin (zeros by default; a constant velocity, or
+  the current segment's velocity of an obstacle with a ``path``); ``paths``: per obstacle None or its
+  piecewise-linear path ``(times, offsets)`` in absolute time (s since the flight start) with the centre's
+  offsets from where it is at time 0, held before the first and after the last knot.
+* ``moving`` (bool): whether any obstacle moves; ``max_speed`` (float, m/s): the fastest any obstacle moves.
+* ``at(t)``: the obstacles t seconds after this set's origin, as a set whose own origin is that time
+  (``world.at(t1).at(t2)`` is ``world.at(t1 + t2)``: positions are computed from absolute time, never
+  accumulated); a static set returns itself.
+* ``swept(t0, t1)``: static boxes, each the exact bounding box of everything its obstacle occupies for times in
+  [t0, t1] after the origin (a box moving linearly, or along a piecewise-linear path: the boxes at t0, t1 and at
+  every path knot in between); a static set returns itself.
+* ``corners_at(times)``: ``(lo, hi)`` of shape (len(times), n, 3) at those times after the origin (the plant's
+  substep clearance, :func:`vk.simulation.plant.path_clearance`); ``subset(mask)``: the obstacles of a mask with
+  their motion (the sensed map of :mod:`vk.simulation.sensing`).
+* ``from_specs`` reads ``velocity`` / ``path`` from the specs (:class:`vk.config.scenario.ObstacleSpec`).
 """
 
 from __future__ import annotations
@@ -146,12 +168,19 @@ def signed_distance(p: Sequence[float], lo: np.ndarray, hi: np.ndarray) -> np.nd
     return np.where(inside > 0, -inside, outside)
 
 
+Path = tuple[np.ndarray, np.ndarray]  # (times (k,), offsets (k, 3)): a piecewise-linear path of a centre
+
+
 @dataclass(frozen=True, eq=False)
 class ObstacleSet:
-    """n axis-aligned box obstacles stored as arrays lo (n, 3), hi (n, 3)."""
+    """n axis-aligned box obstacles stored as arrays lo (n, 3), hi (n, 3): where they are at the set's origin
+    ``time``; with ``velocity`` (n, 3) and ``paths`` they move (the module docstring, "Moving obstacles")."""
 
     lo: np.ndarray
     hi: np.ndarray
+    velocity: np.ndarray | None = None
+    paths: tuple[Path | None, ...] | None = None
+    time: float = 0.0
 
     def __post_init__(self) -> None:
         lo = np.array(self.lo, dtype=float).reshape(-1, 3)
@@ -167,6 +196,130 @@ class ObstacleSet:
         hi.setflags(write=False)
         object.__setattr__(self, "lo", lo)
         object.__setattr__(self, "hi", hi)
+        v = np.zeros_like(lo) if self.velocity is None else np.array(self.velocity, dtype=float).reshape(-1, 3)
+        if v.shape != lo.shape or not np.all(np.isfinite(v)):
+            raise ValueError(f"velocity must be finite, of shape {lo.shape}, got {v.shape}")
+        paths = self.paths
+        if paths is not None:
+            if len(paths) != len(lo):
+                raise ValueError(f"paths must have one entry per obstacle ({len(lo)}), got {len(paths)}")
+            paths = tuple(None if p is None else _path(p, i) for i, p in enumerate(paths))
+            if all(p is None for p in paths):
+                paths = None
+        if not np.isfinite(self.time):
+            raise ValueError(f"time must be finite, got {self.time}")
+        object.__setattr__(self, "time", float(self.time))
+        object.__setattr__(self, "paths", paths)
+        if paths is not None:  # a path's velocity is its current segment's
+            for i, p in enumerate(paths):
+                if p is not None:
+                    v[i] = _path_velocity(p, self.time)
+        v.setflags(write=False)
+        object.__setattr__(self, "velocity", v)
+        object.__setattr__(self, "_moving", self._any_motion())
+        # the boxes at absolute time 0, from which every at(t) is computed (no accumulated rounding)
+        if self.time == 0.0 or not self.moving:
+            lo0, hi0 = lo, hi
+        else:
+            off = self._offsets(np.array([self.time]))[0]
+            lo0, hi0 = lo - off, hi - off
+        object.__setattr__(self, "_lo0", lo0)
+        object.__setattr__(self, "_hi0", hi0)
+
+    # --- motion ---------------------------------------------------------------------------------------------
+
+    @property
+    def moving(self) -> bool:
+        """Whether any obstacle moves (a nonzero velocity, or a path that goes somewhere)."""
+        return self._moving
+
+    def _any_motion(self) -> bool:
+        if self.paths is not None and any(p is not None and np.ptp(p[1], axis=0).any() for p in self.paths):
+            return True
+        return bool(np.any(self._constant_velocity()))
+
+    @property
+    def max_speed(self) -> float:
+        """The fastest any obstacle moves, m/s (a constant velocity's norm, a path's fastest segment; 0 static)."""
+        speeds = [0.0]
+        const = self._constant_velocity()
+        if len(const):
+            speeds.append(float(np.linalg.norm(const, axis=1).max()))
+        for p in self.paths or ():
+            if p is not None and len(p[0]) > 1:
+                seg = np.linalg.norm(np.diff(p[1], axis=0), axis=1) / np.diff(p[0])
+                speeds.append(float(seg.max()))
+        return max(speeds)
+
+    def _constant_velocity(self) -> np.ndarray:
+        """The velocity of the obstacles without a path (rows of path obstacles zero)."""
+        if self.paths is None:
+            return self.velocity
+        v = np.array(self.velocity)
+        v[[p is not None for p in self.paths]] = 0.0
+        return v
+
+    def _offsets(self, times: np.ndarray) -> np.ndarray:
+        """The centres' offsets (len(times), n, 3) at absolute ``times`` from where they are at time 0."""
+        times = np.asarray(times, dtype=float).reshape(-1)
+        off = times[:, None, None] * self._constant_velocity()[None]
+        for i, p in enumerate(self.paths or ()):
+            if p is not None:
+                off[:, i] = np.stack([np.interp(times, p[0], p[1][:, a]) for a in range(3)], axis=1)
+        return off
+
+    def _moved(self, time: float) -> ObstacleSet:
+        """This set with its origin at absolute ``time``."""
+        off = self._offsets(np.array([time]))[0]
+        out = ObstacleSet(self._lo0 + off, self._hi0 + off, self._constant_velocity(), self.paths, time)
+        object.__setattr__(out, "_lo0", self._lo0)
+        object.__setattr__(out, "_hi0", self._hi0)
+        return out
+
+    def at(self, t: float) -> ObstacleSet:
+        """The obstacles ``t`` s after this set's origin, as a set whose origin is that time (itself if static)."""
+        if not self.moving:
+            return self
+        return self._moved(self.time + float(t))
+
+    def corners_at(self, times: Sequence[float] | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(lo, hi), each (len(times), n, 3): the boxes at ``times`` s after the origin."""
+        times = np.asarray(times, dtype=float).reshape(-1)
+        if not self.moving:
+            return np.broadcast_to(self.lo, (len(times), *self.lo.shape)), np.broadcast_to(
+                self.hi, (len(times), *self.hi.shape)
+            )
+        off = self._offsets(self.time + times)
+        return self._lo0[None] + off, self._hi0[None] + off
+
+    def swept(self, t0: float, t1: float) -> ObstacleSet:
+        """Static boxes, each the bounding box of everything its obstacle occupies for times in [t0, t1] after the
+        origin (exact: the boxes at t0 and t1 and at every path knot strictly between); itself if static."""
+        if not t1 >= t0:
+            raise ValueError(f"swept needs t0 <= t1, got t0 = {t0}, t1 = {t1}")
+        if not self.moving:
+            return self
+        lo, hi = self.corners_at([t0, t1])
+        lo, hi = lo.min(axis=0), hi.max(axis=0)
+        a, b = self.time + t0, self.time + t1
+        for i, p in enumerate(self.paths or ()):
+            if p is not None:
+                inner = p[1][(p[0] > a) & (p[0] < b)]
+                if len(inner):
+                    lo[i] = np.minimum(lo[i], self._lo0[i] + inner.min(axis=0))
+                    hi[i] = np.maximum(hi[i], self._hi0[i] + inner.max(axis=0))
+        return ObstacleSet(lo, hi)
+
+    def subset(self, mask: np.ndarray | Sequence[bool]) -> ObstacleSet:
+        """The obstacles of ``mask`` (boolean, one per obstacle), with their motion and this set's origin."""
+        mask = np.asarray(mask, dtype=bool)
+        if not self.moving:
+            return ObstacleSet(self.lo[mask], self.hi[mask])
+        paths = None if self.paths is None else tuple(p for p, m in zip(self.paths, mask, strict=True) if m)
+        out = ObstacleSet(self.lo[mask], self.hi[mask], self._constant_velocity()[mask], paths, self.time)
+        object.__setattr__(out, "_lo0", self._lo0[mask])
+        object.__setattr__(out, "_hi0", self._hi0[mask])
+        return out
 
     @classmethod
     def from_boxes(cls, boxes: Iterable[Box]) -> ObstacleSet:
@@ -175,12 +328,21 @@ class ObstacleSet:
 
     @classmethod
     def from_specs(cls, specs: Iterable[object]) -> ObstacleSet:
-        """From objects or mappings with ``center`` and ``size`` (full side lengths)."""
-        boxes = []
+        """From objects or mappings with ``center`` and ``size`` (full side lengths) and, optionally,
+        ``velocity`` (m/s) and ``path`` (:class:`vk.config.scenario.ObstaclePath` or its mapping); the set's origin
+        is the start of the flight (time 0)."""
+        boxes, velocity, paths = [], [], []
         for s in specs:
-            c, z = (s["center"], s["size"]) if isinstance(s, dict) else (s.center, s.size)
+            get = s.get if isinstance(s, dict) else lambda k, d=None, s=s: getattr(s, k, d)
+            c, z = get("center"), get("size")
             boxes.append(Box.from_center_size(c, z))
-        return cls.from_boxes(boxes)
+            v = get("velocity")
+            velocity.append(_vec3(0.0 if v is None else v, "velocity"))
+            paths.append(_spec_path(get("path"), c))
+        out = cls.from_boxes(boxes)
+        if not any(v.any() for v in velocity) and all(p is None for p in paths):
+            return out  # a static set, exactly as before
+        return cls(out.lo, out.hi, np.array(velocity).reshape(-1, 3), tuple(paths))
 
     def __len__(self) -> int:
         return self.lo.shape[0]
@@ -230,3 +392,36 @@ class ObstacleSet:
     def min_clearance(self, p: Sequence[float], r: float = 0.0) -> float:
         """Smallest clearance of the r-sphere at p to any obstacle (inf when there are none)."""
         return float(self.clearance(p, r).min()) if len(self) else float("inf")
+
+
+def _path(p: Path, i: int) -> Path:
+    """A checked path (times increasing, offsets (k, 3), all finite), read-only."""
+    times, offsets = np.array(p[0], dtype=float).reshape(-1), np.array(p[1], dtype=float).reshape(-1, 3)
+    if len(times) != len(offsets) or not len(times):
+        raise ValueError(f"obstacle {i}: a path needs as many times as offsets, got {len(times)} and {len(offsets)}")
+    if not (np.all(np.isfinite(times)) and np.all(np.isfinite(offsets))) or np.any(np.diff(times) <= 0):
+        raise ValueError(f"obstacle {i}: a path's times must be finite and increasing and its offsets finite")
+    times.setflags(write=False)
+    offsets.setflags(write=False)
+    return times, offsets
+
+
+def _path_velocity(p: Path, time: float) -> np.ndarray:
+    """The velocity of a path at absolute ``time`` (zero before its first and from its last knot)."""
+    times, offsets = p
+    j = int(np.searchsorted(times, time, side="right")) - 1
+    if j < 0 or j >= len(times) - 1:
+        return np.zeros(3)
+    return (offsets[j + 1] - offsets[j]) / (times[j + 1] - times[j])
+
+
+def _spec_path(path: object, center: Sequence[float]) -> Path | None:
+    """The ``(times, offsets)`` of a spec's path (an ObstaclePath or its mapping), offsets from ``center``."""
+    if path is None:
+        return None
+    if isinstance(path, dict):
+        from vk.config.scenario import ObstaclePath
+
+        path = ObstaclePath.model_validate(path)
+    times, points = path.knots()
+    return np.array(times, dtype=float), np.array(points, dtype=float) - _vec3(center, "center")

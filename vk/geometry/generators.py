@@ -7,7 +7,14 @@ axis-aligned boxes (centre, full side lengths), world z up, metres.  Layout ``i`
 (``ObstacleSet.clearance(p, r) >= margin``); a draw that does not is resampled, at most :data:`TRIES` times, then
 RuntimeError.  Scenes stay within about 6 m, as the MPC flies 5 s with an obstacle-free box of at most +-2 m around
 the vehicle.  The families and their parameters (keywords of :func:`generate_layouts`) are documented on the
-``_paper_like``, ``_clutter``, ``_gap`` and ``_ceiling`` functions below.
+``_paper_like``, ``_clutter``, ``_gap``, ``_ceiling`` and ``_moving`` functions below.
+
+``moving`` (issue 26): obstacles that cross the straight line from start to goal at constant velocities
+(``ObstacleSpec.velocity``), timed to cross it about where a vehicle cruising at ``cruise`` m/s would be then;
+start and goal are clear at t = 0 whatever speed an evaluation's ``obstacle_speeds`` axis gives them
+(:func:`vk.geometry.layouts.at_obstacle_speed`).  The ``gap`` family keeps its four wall boxes (no ``workspace``):
+closing it with a workspace would change the greedy box near the wall's outer edges and so the existing gap
+layouts' outcomes.
 """
 
 from __future__ import annotations
@@ -20,18 +27,19 @@ from typing import Any
 import numpy as np
 
 from vk.config import ObstacleSpec
+from vk.config.base import MAX_OBSTACLE_SPEED_MPS
 from vk.geometry.boxes import ObstacleSet
 from vk.geometry.layouts import Layout
 
 __all__ = ["FAMILIES", "PAPER_GOAL", "TRIES", "generate_family_set", "generate_layouts"]
 
-FAMILIES = ("paper-like", "clutter", "gap", "ceiling")
+FAMILIES = ("paper-like", "clutter", "gap", "ceiling", "moving")
 TRIES = 200  # rejection-sampling budget per drawn item (an obstacle, a start, a goal)
 PAPER_GOAL = (2.0, 0.0, 4.0)
 WALL_Y, WALL_Z, WALL_THICKNESS = (-3.0, 3.0), (-1.0, 5.0), 0.3
 SLAB_THICKNESS = 0.3
 
-BoxCS = tuple[np.ndarray, np.ndarray]  # (centre, full side lengths)
+BoxCS = tuple[np.ndarray, ...]  # (centre, full side lengths[, velocity]): the centre where it is at t = 0
 
 
 @dataclass
@@ -44,10 +52,10 @@ class _Draw:
     where: str
 
     def free(self, p: np.ndarray, boxes: list[BoxCS]) -> bool:
-        """The r-sphere at p keeps at least ``margin`` from every box."""
+        """The r-sphere at p keeps at least ``margin`` from every box (where it is at t = 0)."""
         if not boxes:
             return True
-        obs = ObstacleSet.from_specs({"center": c, "size": s} for c, s in boxes)
+        obs = ObstacleSet.from_specs({"center": b[0], "size": b[1]} for b in boxes)
         return bool(obs.clearance(p, self.r).min() >= self.margin)
 
     def retry(self, draw: Callable[[], Any], ok: Callable[[Any], bool], what: str) -> Any:
@@ -158,7 +166,88 @@ def _ceiling(d: _Draw, *, height=(1.5, 3.0), sides=(1.5, 3.0), offset=0.5, rise=
     return start, d.retry(goal, lambda p: d.free(p, boxes), "goal"), boxes, None
 
 
-_GENERATORS = dict(zip(FAMILIES, (_paper_like, _clutter, _gap, _ceiling), strict=True))
+def _moving(
+    d: _Draw,
+    *,
+    obstacles=3,
+    speed=(0.5, 2.0),
+    cruise=2.5,
+    delay=0.3,
+    lag=(-0.5, 0.5),
+    distance=(3.5, 5.0),
+    height=(1.0, 2.5),
+    crossing=(0.3, 0.7),
+    sides=(0.3, 0.6),
+    approach=(0.0, 0.0),
+):
+    """Obstacles crossing the straight line from start to goal.
+
+    Start (0, 0, z) with z uniform in ``height``; goal at a horizontal distance uniform in ``distance`` in a
+    uniform direction, its z uniform in ``height``.  Each of the ``obstacles`` boxes (sides uniform in
+    ``sides`` per axis) moves at a constant velocity perpendicular to the line, in a uniform direction around it,
+    at a speed uniform in ``speed`` (m/s); it crosses the line at the point a fraction f (uniform in ``crossing``)
+    of the way from start to goal, at time t_c = ``delay`` + f L / ``cruise`` + U(``lag``) s (at least 0.05 s),
+    about when a vehicle that takes off in ``delay`` s and then cruises at ``cruise`` m/s gets there (measured on
+    three layouts with their obstacles removed: the paper MPC with route guidance reaches 1, 1.5, 2 and 2.5 m along
+    the line after 0.70-0.74, 0.88-0.94, 1.06-1.14 and 1.24-1.36 s).  ``approach`` (degrees, in [0, 80]): the
+    velocity leans toward the start by an angle uniform in it, out of the plane perpendicular to the line (0: a
+    pure crossing; 60: the obstacle comes at the vehicle, its speed along the line sin 60 = 0.87 of its speed), so
+    the free box's face ahead of the vehicle moves toward it; (0, 0), the default, draws nothing and leaves the
+    layouts as they were.  Its centre at t = 0 is that point minus velocity * t_c.  A box is redrawn unless its
+    bounding sphere keeps the start's and goal's r-spheres at least ``margin`` away along its whole track, so start
+    and goal are clear at t = 0 at every speed up to MAX_OBSTACLE_SPEED_MPS (the ``obstacle_speeds`` axis keeps the
+    crossing and changes the speed).  reachable: None.
+    """
+    if not 0 < speed[0] <= speed[1] <= MAX_OBSTACLE_SPEED_MPS:
+        raise ValueError(f"speed must satisfy 0 < low <= high <= {MAX_OBSTACLE_SPEED_MPS:g} m/s, got {speed}")
+    if not 0 < crossing[0] <= crossing[1] < 1:
+        raise ValueError(f"crossing must satisfy 0 < low <= high < 1, got {crossing}")
+    if not (cruise > 0 and delay >= 0):
+        raise ValueError(f"cruise must be > 0 m/s and delay >= 0 s, got cruise={cruise}, delay={delay}")
+    if not 0 <= approach[0] <= approach[1] <= 80:
+        raise ValueError(f"approach must satisfy 0 <= low <= high <= 80 degrees, got {approach}")
+    start = np.array([0.0, 0.0, d.rng.uniform(*height)])
+    heading, dist = d.rng.uniform(-np.pi, np.pi), d.rng.uniform(*distance)
+    goal = np.array([dist * np.cos(heading), dist * np.sin(heading), d.rng.uniform(*height)])
+    axis = goal - start
+    length = float(np.linalg.norm(axis))
+    u = axis / length
+    e1 = np.cross(u, np.eye(3)[int(np.argmin(np.abs(u)))])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(u, e1)
+
+    def box() -> BoxCS:
+        f, phi = d.rng.uniform(*crossing), d.rng.uniform(0, 2 * np.pi)
+        size, v = d.rng.uniform(*sides, 3), d.rng.uniform(*speed)
+        t_c = max(0.05, delay + f * length / cruise + d.rng.uniform(*lag))
+        across = np.cos(phi) * e1 + np.sin(phi) * e2
+        if approach[1] > 0:  # drawn only then: the pure-crossing layouts stay what they were
+            a = np.radians(d.rng.uniform(*approach))
+            across = np.cos(a) * across - np.sin(a) * u
+        velocity = v * across
+        return start + f * axis - velocity * t_c, size, velocity
+
+    def clear(b: BoxCS) -> bool:
+        # the track is a straight line through the crossing point: its distance from start and from goal
+        c, w = _crossing_point(b, start, u), b[2] / np.linalg.norm(b[2])
+        f = float(np.dot(c - start, u)) / length
+        reach = float(np.linalg.norm(b[1])) / 2 + d.r + d.margin
+        far = all(np.linalg.norm(np.cross(p - c, w)) >= reach for p in (start, goal))
+        return f * length >= reach and (1 - f) * length >= reach and far and d.free(start, [b]) and d.free(goal, [b])
+
+    return start, goal, [d.retry(box, clear, "obstacle") for _ in range(obstacles)], None
+
+
+def _crossing_point(b: BoxCS, start: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """Where the centre of the moving box ``b`` (centre at t = 0, size, velocity) meets the line start + s u."""
+    c, v = b[0], b[2]
+    rel = c - start
+    perp_c, perp_v = rel - np.dot(rel, u) * u, v - np.dot(v, u) * u
+    t = -float(np.dot(perp_c, perp_v) / np.dot(perp_v, perp_v))
+    return c + v * t
+
+
+_GENERATORS = dict(zip(FAMILIES, (_paper_like, _clutter, _gap, _ceiling, _moving), strict=True))
 
 
 def _vec(a: np.ndarray) -> tuple[float, float, float]:
@@ -188,7 +277,10 @@ def generate_layouts(family: str, count: int, seed: int, r: float, margin: float
         start, goal, boxes, reachable = fn(d, **params)
         if not (d.free(start, boxes) and d.free(goal, boxes)):  # guaranteed by the families; kept as a guard
             raise RuntimeError(f"{d.where}: start or goal closer than margin {margin} m to an obstacle")
-        obstacles = tuple(ObstacleSpec(center=_vec(c), size=_vec(s)) for c, s in boxes)
+        obstacles = tuple(
+            ObstacleSpec(center=_vec(b[0]), size=_vec(b[1]), **({"velocity": _vec(b[2])} if len(b) > 2 else {}))
+            for b in boxes
+        )
         layouts.append(
             Layout(
                 name=name, start=_vec(start), goal=_vec(goal), obstacles=obstacles, family=family, reachable=reachable

@@ -258,6 +258,9 @@ def bench_mpc(
     With ``peer`` and the acados peer installed (``make bench-peer``, :mod:`vk.service.peer`),
     acados' RTI replays the same nominal feasible steps (state, box; its own shifted warm start):
     ``peer_median_ms``, ``peer_p99_ms``, ``peer_ratio`` (vk median / peer median on those steps).
+    The scene is the scenario's (``vk bench mpc --scenario``): with moving obstacles (``paper-moving``, docs/moving.md)
+    each step gets them where they are then, and the box is computed among their sweep over the window
+    (``moving_obstacles``, ``window_s`` in the report); the step time includes the sweep.
     """
     from vk.config import PlantConfig
     from vk.control.ocp import IpoptReference
@@ -317,6 +320,8 @@ def bench_mpc(
     peer_part = _peer_part(peer_steps, mpc, cfg) if peer else {}
     return {
         "scenario": scenario.name,
+        "moving_obstacles": int(sum(bool(getattr(o, "moving", False)) for o in scenario.obstacles)),
+        "window_s": cfg.window_s if obstacles.moving else None,
         "terminal": cfg.terminal.kind,
         "kernel": None if kernel is None else kernel.meta.get("name"),
         "steps": len(ms_a),

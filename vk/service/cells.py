@@ -1,8 +1,9 @@
 """An evaluation's cells and what identifies its results: cell expansion, each cell's MPC config, the config
 content and its hash (the evaluation folder's name).
 
-A cell is a variant at one point of the study axes (``horizons``, ``sensing_ranges``, ``speeds``, ``plants``),
-named ``<variant>@N<N>@R<R>@v<v>@P<plant>`` (each suffix only with its axis).
+A cell is a variant at one point of the study axes (``horizons``, ``sensing_ranges``, ``speeds``,
+``obstacle_speeds``, ``plants``), named ``<variant>@N<N>@R<R>@v<v>@o<speed>@P<plant>`` (each suffix only with its
+axis).
 """
 
 from __future__ import annotations
@@ -22,13 +23,14 @@ def episode_id(layout: Layout, variant_name: str) -> str:
 
 
 def eval_cells(cfg: EvalConfig) -> list[tuple[VariantSpec, int | None]]:
-    """The evaluation's cells: (variant, horizon N or None), horizon-major, then sensing range, speed, plant,
-    variant.
+    """The evaluation's cells: (variant, horizon N or None), horizon-major, then sensing range, speed, obstacle
+    speed, plant, variant.
 
     Without ``horizons`` and ``sensing_ranges``: the variants as given, N None (each at its MPC config's N).
     With ``horizons``: every variant at every N, as a copy of the variant named ``<variant>@N<N>``; with
     ``sensing_ranges``: every variant (at every N) at every range R, as a copy with ``sensing: {range: R}``
     named ``...@R<R>``; with ``speeds``: at every cruise speed v, as a copy with ``speed: v`` named ``...@v<v>``;
+    with ``obstacle_speeds``: at every obstacle speed o, as a copy with ``obstacle_speed: o`` named ``...@o<o>``;
     with ``plants``: at every plant P, as a copy with ``plant: P`` named ``...@P<P>`` (the last suffix;
     :func:`vk.config.eval.plant_label`: a YAML path's ``/`` as ``_``)
     (e.g. ``kernel@N25@R1.5@v4@Pmismatch``: the name of its episodes' ``variant`` column, episode ids and
@@ -38,25 +40,32 @@ def eval_cells(cfg: EvalConfig) -> list[tuple[VariantSpec, int | None]]:
     for n in cfg.horizons or (None,):
         for r in cfg.sensing_ranges or (None,):
             for s in cfg.speeds or (None,):
-                for plant in cfg.plants or (None,):
-                    for v in cfg.variants:
-                        cells.append((_cell(v, n, r, s, plant), n))
+                for o in cfg.obstacle_speeds or (None,):
+                    for plant in cfg.plants or (None,):
+                        for v in cfg.variants:
+                            cells.append((_cell(v, n, r, s, plant, o), n))
     return cells
 
 
-def _cell(v: VariantSpec, n: int | None, r: float | None, s: float | None, plant: str | None) -> VariantSpec:
-    """The variant ``v`` at horizon ``n``, sensing range ``r``, speed ``s`` and plant ``plant`` (None: its own)."""
-    if n is None and r is None and s is None and plant is None:
+def _cell(
+    v: VariantSpec, n: int | None, r: float | None, s: float | None, plant: str | None, o: float | None = None
+) -> VariantSpec:
+    """The variant ``v`` at horizon ``n``, sensing range ``r``, speed ``s``, plant ``plant`` and obstacle speed ``o``
+    (None: its own)."""
+    if n is None and r is None and s is None and plant is None and o is None:
         return v
     changes: dict = {}
     if r is not None:
         changes["sensing"] = {"range": r}
     if s is not None:
         changes["speed"] = float(s)
+    if o is not None:
+        changes["obstacle_speed"] = float(o)
     if plant is not None:
         changes["plant"] = plant
     name = v.name + (f"@N{n}" if n is not None else "") + (f"@R{r:g}" if r else "")
-    name += (f"@v{s:g}" if s is not None else "") + (f"@P{plant_label(plant)}" if plant else "")
+    name += (f"@v{s:g}" if s is not None else "") + (f"@o{o:g}" if o is not None else "")
+    name += f"@P{plant_label(plant)}" if plant else ""
     # a cell's name joins the axes with "@", which a variant's own name may not hold: set, not validated
     return override(v, changes).model_copy(update={"name": name})
 
@@ -89,6 +98,7 @@ def _hash_exclude(cfg: EvalConfig) -> set[str]:
     exclude |= {"horizons"} if cfg.horizons is None else set()
     exclude |= {"plants"} if cfg.plants is None else set()
     exclude |= {"speeds"} if cfg.speeds is None else set()
+    exclude |= {"obstacle_speeds"} if cfg.obstacle_speeds is None else set()
     exclude |= set() if cfg.oracle else {"oracle"}
     exclude |= {"stop_settled"} if cfg.stop_settled is None else set()
     return exclude | ({"sensing_ranges"} if cfg.sensing_ranges is None else set())
@@ -96,7 +106,14 @@ def _hash_exclude(cfg: EvalConfig) -> set[str]:
 
 #: Optional variant fields at their defaults: left out of the config's content (hash, stored-config check), so a
 #: variant that does not set them has the content of a variant without such fields.
-_OPTIONAL_DEFAULTS = {"sensing": None, "position_weight": 1.0, "speed": None, "resume": None, "input_delay": None}
+_OPTIONAL_DEFAULTS = {
+    "sensing": None,
+    "position_weight": 1.0,
+    "speed": None,
+    "resume": None,
+    "input_delay": None,
+    "obstacle_speed": None,
+}
 
 
 def stored_content(content: dict) -> dict:

@@ -3,8 +3,11 @@
 
 An episode plans first when its variant has route guidance (its time budget grows with the route; an
 unreachable goal is outcome ``no-route``, not flown), flies with a :class:`vk.simulation.sensing.Sensor` when
-its variant has ``sensing``, and is one row of the episodes table plus its per-step table.  An episode that
-raises is outcome ``error`` with its reason, never the end of the batch.
+its variant has ``sensing``, and is one row of the episodes table plus its per-step table.  Moving obstacles
+(issue 26): a cell of the ``obstacle_speeds`` axis flies its layout with the obstacles at its speed
+(:func:`flown_layout`); the row has ``obstacle_speed`` (NaN without the axis), ``moving_obstacles`` and
+``max_obstacle_speed``, and the per-step table's ``t`` with the layout places every obstacle at every step.
+An episode that raises is outcome ``error`` with its reason, never the end of the batch.
 """
 
 from __future__ import annotations
@@ -21,12 +24,12 @@ from vk.config import EvalConfig, load_mpc, load_plant
 from vk.control.abort import SafeAbort
 from vk.control.terminal import uses_kernel
 from vk.files import json_default
-from vk.geometry.layouts import Layout
+from vk.geometry.layouts import Layout, at_obstacle_speed
 from vk.service.cells import cell_mpc_config, episode_id, eval_cells
 from vk.service.controller import Controller, build_controller
 from vk.simulation.metrics import episode_metrics
 
-__all__ = ["EpisodeRunner", "InjectedFault", "fly_layout"]
+__all__ = ["COVERED_TERMINALS", "EpisodeRunner", "InjectedFault", "flown_layout", "fly_layout", "guarantee_covers"]
 
 _EMPTY_STEPS = ["step", "t", "clearance", "mode", "status", "solve_ms"]  # an episode that failed before its first step
 
@@ -117,6 +120,9 @@ class EpisodeRunner:
             "sensing_range": float(variant.sensing.range) if variant.sensing is not None else float("nan"),
             "position_weight": float(variant.position_weight),
             "obstacles": len(layout.obstacles),
+            "obstacle_speed": _obstacle_speed(variant),
+            "moving_obstacles": sum(ob.moving for ob in layout.obstacles),
+            "max_obstacle_speed": layout.obstacle_set(walls=False).max_speed if layout.moving else 0.0,
             "sensed_obstacles": len(layout.obstacles) if variant.sensing is None else 0,
             "reachable": layout.reachable,
             "seed": seed,
@@ -143,6 +149,9 @@ class EpisodeRunner:
             **_route_fields(guidance),
             "wall_s": time.perf_counter() - t0,
         }
+        row["resume"] = bool(mpc_cfg.abort.resume)
+        row["predict"] = mpc_cfg.moving.predict
+        row["covered"] = guarantee_covers(row, variant, mpc_cfg)
         df.insert(0, "episode_id", row["episode_id"])
         return row, df
 
@@ -162,6 +171,7 @@ class EpisodeRunner:
             eid = episode_id(layout, variant.name)
             if eid in self.faults:
                 raise InjectedFault(f"injected failure (episode {eid} is in the runner's faults)")
+            layout = flown_layout(layout, variant)  # a cell of the obstacle_speeds axis: its obstacles at its speed
             controller = self._controller(variant)
             obstacles = layout.obstacle_set()
             x0 = np.zeros(12)
@@ -267,6 +277,19 @@ def fly_layout(
     return EpisodeRunner(cfg, kernel).run(layout, variant, seed)
 
 
+def flown_layout(layout: Layout, variant) -> Layout:
+    """The layout a cell flies: with ``obstacle_speed`` (the ``obstacle_speeds`` axis) its constant-velocity
+    obstacles at that speed, crossing where and when they did (:func:`vk.geometry.layouts.at_obstacle_speed`);
+    otherwise the layout itself.  ``vk report`` redraws an episode's obstacles with it."""
+    return at_obstacle_speed(layout, getattr(variant, "obstacle_speed", None))
+
+
+def _obstacle_speed(variant) -> float:
+    """The cell's obstacle speed (m/s; the ``obstacle_speed`` column), NaN without the axis."""
+    o = getattr(variant, "obstacle_speed", None)
+    return float("nan") if o is None else float(o)
+
+
 def _settled(cfg: EvalConfig, goal: np.ndarray, records: list, ts: float):
     """``fly``'s ``until``: True once the last ``cfg.stop_settled`` s of steps all met the success criterion
     in nominal mode (the vehicle holds the goal)."""
@@ -283,13 +306,36 @@ def _settled(cfg: EvalConfig, goal: np.ndarray, records: list, ts: float):
     return until
 
 
+#: the terminal sets the moving-obstacle guarantee covers: hard constraints whose states are viable in the box
+COVERED_TERMINALS = ("kernel", "receding", "equilibrium")
+
+
+def guarantee_covers(row: dict, variant, mpc_cfg) -> bool:
+    """Whether an episode's cell is inside the moving-obstacle guarantee's assumptions (docs/moving.md, A1-A5):
+    obstacles that move (as the layout says: A1), a hard terminal set of viable states (:data:`COVERED_TERMINALS`:
+    the kernel, its receding form, or rest) with the safe abort on and the mission resuming from rest (A3, A4),
+    the nominal plant (A5), every obstacle known (no sensing limit: A2) and the box among the obstacles' sweep
+    (``mpc.moving.predict: swept``).  False for a static layout (the paper's own guarantee covers it) and for
+    every other cell."""
+    return bool(
+        row["moving_obstacles"] > 0
+        and variant.terminal in COVERED_TERMINALS
+        and variant.abort
+        and mpc_cfg.abort.resume
+        and variant.plant == "nominal"
+        and variant.sensing is None
+        and mpc_cfg.moving.predict == "swept"
+    )
+
+
 def _supervisor_fields(abort: SafeAbort | None) -> dict:
     """The episode row's abort columns from its safe-abort supervisor (None: an episode that flew no step): aborts,
     aborts that ended at rest, resumes, recursive-feasibility failures and their states (``rf_states``, JSON
     rows of :data:`vk.control.abort.RF_COLUMNS`, moved to ``rf_failures.parquet`` by the evaluation)."""
     if abort is None:
         return {"aborts": 0, "aborts_at_rest": 0, "abort_replans": 0, "abort_replan_failures": 0,
-                "abort_deviation_max_m": float("nan"), "resumes": 0, "rf_failures": 0, "rf_states": ""}  # fmt: skip
+                "abort_deviation_max_m": float("nan"), "resumes": 0, "rf_failures": 0, "rf_states": "",
+                "lapses": 0, "lapse_step": -1}  # fmt: skip
     rf = list(abort.rf_failures)
     return {
         "aborts": int(abort.aborts),
@@ -302,6 +348,9 @@ def _supervisor_fields(abort: SafeAbort | None) -> dict:
         "resumes": int(abort.resumes),
         "rf_failures": len(rf),
         "rf_states": json.dumps([f.as_row() for f in rf], default=json_default) if rf else "",
+        # moving obstacles: steps flown outside the guarantee (a stored plan past its window, or no plan), the first
+        "lapses": int(abort.lapses),
+        "lapse_step": -1 if abort.lapse_step is None else int(abort.lapse_step),
     }
 
 

@@ -215,7 +215,8 @@ def plot_episode(
     df = checked_trajectory(steps, ["t", *_POS, *_VEL, "mode", *_BOX])
     t, P = df["t"].to_numpy(float), df[_POS].to_numpy(float)
     mode = df["mode"].astype(str).to_numpy()
-    obstacles, start, goal = layout.obstacle_set(), np.asarray(layout.start), np.asarray(layout.goal)
+    # the listed obstacles (a workspace's slabs would hide the scene), where they are at t = 0
+    obstacles, start, goal = layout.obstacle_set(walls=False), np.asarray(layout.start), np.asarray(layout.goal)
     route = None if route is None or len(route) == 0 else np.asarray(route, dtype=float).reshape(-1, 3)
     pts = np.vstack([obstacles.lo, obstacles.hi, P, start, goal] + ([route] if route is not None else []))
     limits = (pts.min(axis=0) - r, pts.max(axis=0) + r)
@@ -254,6 +255,7 @@ def plot_episode(
         tr.grid(alpha=0.3)
         tr.legend(fontsize=7, ncols=3, loc="best")
     tr.set_xlabel("t [s]  (shaded: mode != nominal; dotted: goal / zero)")
-    fig.suptitle(title or f"Episode on layout {layout.name}")
+    fig.suptitle((title or f"Episode on layout {layout.name}")
+                 + (" (moving obstacles drawn where they are at t = 0)" if layout.moving else ""))  # fmt: skip
     fig.tight_layout()
     return _save(fig, path)

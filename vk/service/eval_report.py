@@ -187,6 +187,44 @@ def _claims_blocks(out: Path, episodes: pd.DataFrame, files: dict) -> list[tuple
     ]
 
 
+def _guarantee_blocks(out: Path, episodes: pd.DataFrame, files: dict) -> list[tuple]:
+    """Moving obstacles (issue 26): per cell, whether the guarantee's assumptions hold (docs/moving.md) and what
+    happened; the targets checked; ``guarantee.json`` with the table.  Empty without moving obstacles."""
+    from vk.service.eval_tables import guarantee_checks, guarantee_table
+
+    table = guarantee_table(episodes)
+    if not len(table):
+        return []
+    files["guarantee.json"] = atomic_write_text(out / "guarantee.json", table.to_json(orient="records", indent=1)
+                                                + "\n")  # fmt: skip
+    head = ["cell", "terminal", "box among", "obstacle speed [m/s]", "n", "covered", "collisions",
+            "collisions without lapse", "episodes with a lapse", "success", "time to goal median [s]"]  # fmt: skip
+    rows = [
+        [r.variant, r.terminal, "sweep" if r.predict == "swept" else "snapshot", _num(r.obstacle_speed, "g"), r.n,
+         "yes" if r.covered else "no", r.collisions,
+         r.collisions_no_lapse, r.lapse_episodes, f"{100 * r.success_rate:.0f} % ({r.success})",
+         _num(r.time_to_goal_s, ".2f")]
+        for r in table.itertuples()
+    ]  # fmt: skip
+    checks = [[c["target"], c["result"], {True: "met", False: "NOT met", None: "n/a"}[c["met"]]]
+              for c in guarantee_checks(table)]  # fmt: skip
+    return [
+        ("h2", "Moving obstacles: the guarantee, cell by cell"),
+        (
+            "p",
+            "Covered: the cell is inside the guarantee's assumptions (docs/moving.md, A1-A5): obstacles moving as "
+            "the layout says and all known (no sensing limit), the nominal plant, a hard terminal set of viable "
+            "states (kernel, receding or rest) with the abort on and the mission resuming from rest, the box among "
+            "the obstacles' sweep over the window (box among: sweep; snapshot: the obstacles where they are now, "
+            "blind to motion, mpc.moving.predict: current). A lapse is a step "
+            "flown outside the guarantee (a stored plan past its window, or no plan); collisions without a lapse "
+            "are the ones that count against it.",
+        ),
+        ("table", ["target", "measured", "verdict"], checks),
+        ("table", head, rows),
+    ]
+
+
 def _model_error_blocks(episodes: pd.DataFrame) -> list[tuple]:
     """The model-error section: shown when a variant flew a plant other than the nominal one."""
     if "plant" not in episodes or set(map(str, episodes["plant"])) <= {"nominal"}:
@@ -273,6 +311,58 @@ def _robustness_blocks(out: Path, episodes: pd.DataFrame, files: dict) -> list[t
     if axes:
         blocks.append(("table", ["variant", *(f"largest safe {axis_label(a)}" for a in axes)], safe_rows))
     blocks += [("table", head, rows), ("img", "robustness_vs_level.png")]
+    return blocks
+
+
+#: the most animations (GIF) a report draws: the worst moving episode of each variant, up to this many
+MAX_ANIMATIONS = 3
+
+
+def _moving_blocks(out: Path, worst: pd.DataFrame, layouts: dict[str, Layout], steps_dir: Path, r: float,
+                   missing: list[str], files: dict) -> list[tuple]:  # fmt: skip
+    """Moving obstacles (issue 26): the worst episode among moving obstacles of each cell of ``worst`` over time,
+    as snapshots (``moving-<id>.png``, :func:`vk.service.moving_plots.plot_snapshots`) and, for the worst of each
+    variant (at most :data:`MAX_ANIMATIONS`), an animation (``moving-<id>.gif``); the obstacles are where they were
+    in the cell's flight (its ``obstacle_speed``: :func:`vk.service.episodes.flown_layout`)."""
+    if "moving_obstacles" not in worst.columns:
+        return []
+    rows = worst[pd.to_numeric(worst["moving_obstacles"], errors="coerce").fillna(0) > 0]
+    rows = rows[[str(e) not in missing and lay in layouts for e, lay in zip(rows["episode_id"], rows["layout"],
+                                                                          strict=True)]]  # fmt: skip
+    if not len(rows):
+        return []
+    from vk.geometry.layouts import at_obstacle_speed
+    from vk.service.moving_plots import animate_episode, plot_snapshots
+
+    rows = rows.drop_duplicates("variant")  # the worst of each cell (or of each variant in a large study)
+    base = rows["variant"].astype(str).str.split("@").str[0]
+    animate = set(rows.groupby(base.to_numpy(), sort=False)["episode_id"].first().head(MAX_ANIMATIONS))
+    blocks: list[tuple] = [
+        ("h2", "Moving obstacles: the worst episodes over time"),
+        ("p", "Snapshots of the worst episodes among moving obstacles: from above and from the side along the "
+              "start-goal line, the obstacles where they were at that time (red: moving, the arrow their velocity "
+              "over 0.5 s), the path so far and the vehicle's r-sphere; one snapshot is the step of the smallest "
+              "clearance. Animations (GIF) of the worst episode of each variant are linked below."),
+    ]  # fmt: skip
+    links = []
+    for _, w in rows.iterrows():
+        eid = str(w["episode_id"])
+        steps = pd.read_parquet(steps_dir / f"{eid}.parquet")
+        if not len(steps):
+            continue
+        speed = pd.to_numeric(pd.Series([w.get("obstacle_speed")]), errors="coerce").iloc[0]
+        layout = at_obstacle_speed(layouts[w["layout"]], float(speed) if np.isfinite(speed) else None)
+        title = f"{eid}: {w['variant']}, {w['outcome']}, min clearance {_num(w['min_clearance_m'])} m"
+        png = f"moving-{eid}.png"
+        plt.close(plot_snapshots(steps, layout, r, out / png, title=title))
+        files[png] = out / png
+        blocks += [("h3", eid), ("img", png)]
+        if eid in animate:
+            gif = f"moving-{eid}.gif"
+            animate_episode(steps, layout, r, out / gif, title=f"{eid} ({w['outcome']})")
+            links.append([w["variant"], (gif, gif)])
+    if links:
+        blocks += [("h3", "Animations"), ("table", ["variant", "animation (GIF)"], links)]
     return blocks
 
 
@@ -370,6 +460,7 @@ def write_report(
     blocks += _claims_blocks(out, episodes, files)
     blocks += _robustness_blocks(out, episodes, files)
     blocks += _model_error_blocks(episodes)
+    blocks += _guarantee_blocks(out, episodes, files)
     blocks += [("h2", "Clearance, solve times, time to goal")]
 
     def stat(v: str, key: str, q: str | None = None, fmt: str = ".3f") -> str:
@@ -409,6 +500,7 @@ def write_report(
     head = ["variant", "episode", "layout", "family", "outcome", "reason", "min clearance [m]", "final error [m]"]
     blocks += [("h2", "Worst episodes (smallest min clearance, collisions first)"), ("table", head, rows)]
     blocks += [("img", n) for n in files if n.startswith("worst-")]
+    blocks += _moving_blocks(out, worst, layouts, steps_dir, r, missing, files)
     blocks += [
         ("h2", "Configuration"),
         ("pre", json.dumps(summary.get("config", {}), indent=1, sort_keys=True, default=str)),

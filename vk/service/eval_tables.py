@@ -21,6 +21,8 @@ __all__ = [
     "REQUIRED_COLUMNS",
     "STUDY_AXES",
     "check_episodes",
+    "guarantee_checks",
+    "guarantee_table",
     "guidance_pairs",
     "model_error_table",
     "route_points",
@@ -54,6 +56,7 @@ STUDY_AXES = {
     "horizon": (r"@N\d+", "MPC horizon N"),
     "sensing_range": (r"@R[^@]+", "sensing range R [m]"),
     "speed": (r"@v[^@]+", "requested cruise speed v [m/s]"),
+    "obstacle_speed": (r"@o[^@]+", "obstacle speed [m/s]"),
 }
 #: The outcomes drawn against a study axis, in panel order.
 CURVE_OUTCOMES = ("collision", "abort-failed", "abort-triggered", "success")
@@ -198,3 +201,78 @@ def model_error_table(episodes: pd.DataFrame) -> pd.DataFrame:
             else float("nan"),
         })  # fmt: skip
     return pd.DataFrame(rows)
+
+
+def guarantee_table(episodes: pd.DataFrame) -> pd.DataFrame:
+    """Moving obstacles (issue 26, docs/moving.md): per cell with moving obstacles, its terminal set, what its
+    box was computed among (``predict``: ``swept``, or ``current``: blind to motion), obstacle speed, episodes,
+    whether the cell is inside the guarantee's assumptions (``covered``: every episode's ``covered``),
+    collisions, collisions in episodes without a lapse (the ones that count against the guarantee), episodes
+    with a lapse (a step flown outside the guarantee), success and the median time to goal.  Empty when no
+    episode met a moving obstacle."""
+    cols = ["variant", "terminal", "predict", "obstacle_speed", "n", "covered", "collisions", "collisions_no_lapse",
+            "lapse_episodes", "success", "success_rate", "time_to_goal_s"]  # fmt: skip
+    if "moving_obstacles" not in episodes:
+        return pd.DataFrame(columns=cols)
+    movers = episodes[pd.to_numeric(episodes["moving_obstacles"], errors="coerce").fillna(0) > 0]
+    rows = []
+    for v in variant_names(movers):
+        g = movers[movers["variant"] == v]
+        lapses = pd.to_numeric(g["lapses"], errors="coerce").fillna(0) if "lapses" in g else pd.Series(0, g.index)
+        collided = g["collision"].astype(bool)
+        ok = g["outcome"] == "success"
+        ttg = pd.to_numeric(g.loc[ok, "time_to_goal_s"], errors="coerce").dropna()
+        speed = pd.to_numeric(g["obstacle_speed"], errors="coerce") if "obstacle_speed" in g else pd.Series()
+        rows.append({
+            "variant": v,
+            "terminal": str(g["terminal"].iloc[0]),
+            "predict": str(g["predict"].iloc[0]) if "predict" in g else "swept",
+            "obstacle_speed": float(speed.iloc[0]) if len(speed) and np.isfinite(speed.iloc[0]) else float("nan"),
+            "n": len(g),
+            "covered": bool(g["covered"].astype(bool).all()) if "covered" in g else False,
+            "collisions": int(collided.sum()),
+            "collisions_no_lapse": int((collided & (lapses == 0)).sum()),
+            "lapse_episodes": int((lapses > 0).sum()),
+            "success": int(ok.sum()),
+            "success_rate": float(ok.mean()),
+            "time_to_goal_s": float(ttg.median()) if len(ttg) else float("nan"),
+        })  # fmt: skip
+    return pd.DataFrame(rows, columns=cols)
+
+
+def guarantee_checks(table: pd.DataFrame, success_speed: float = 1.0, success_target: float = 0.8) -> list[dict]:
+    """The moving-obstacle targets on :func:`guarantee_table` (issue 26): the covered cells have no collision;
+    a cell without terminal set (``none``, box among the sweep) collides somewhere; a controller blind to motion
+    (``predict: current``) collides somewhere (the study is not harmless); a kernel cell (box among the sweep) at
+    ``success_speed`` m/s succeeds at least ``success_target``.  Each: target, result, met (None: no such cell)."""
+
+    def rows(mask) -> pd.DataFrame:
+        return table[mask] if len(table) else table
+
+    def collides(cells: pd.DataFrame, target: str) -> dict:
+        hit = cells[cells["collisions"] > 0] if len(cells) else cells
+        named = f" ({', '.join(map(str, hit['variant']))})" if len(hit) else ""
+        return {"target": target, "result": f"collides in {len(hit)} of {len(cells)} cells{named}" if len(cells)
+                else "no such cell", "met": bool(len(hit) > 0) if len(cells) else None}  # fmt: skip
+
+    swept = table["predict"] != "current" if len(table) else None
+    cov = rows(table["covered"].astype(bool)) if len(table) else table
+    out = [{
+        "target": "kernel with abort: 0 collisions in every covered cell",
+        "result": f"{int(cov['collisions'].sum())} collisions in {len(cov)} covered cells "
+                  f"({', '.join(map(str, cov['variant'])) or 'none'})" if len(cov) else "no covered cell",
+        "met": bool(cov["collisions"].sum() == 0) if len(cov) else None,
+    }]  # fmt: skip
+    out.append(collides(rows((table["terminal"] == "none") & swept) if len(table) else table,
+                        "none (no terminal set, box among the sweep) collides in at least one cell"))  # fmt: skip
+    out.append(collides(rows(~swept) if len(table) else table,
+                        "a controller blind to motion (predict: current) collides in at least one cell"))  # fmt: skip
+    kern = rows((table["terminal"] == "kernel") & swept & np.isclose(table["obstacle_speed"], success_speed)) if len(
+        table) else table  # fmt: skip
+    out.append({
+        "target": f"kernel success >= {100 * success_target:.0f} % at obstacle speed {success_speed:g} m/s",
+        "result": ", ".join(f"{r.variant}: {100 * r.success_rate:.0f} % ({r.success}/{r.n})"
+                            for r in kern.itertuples()) or "no such cell",
+        "met": bool((kern["success_rate"] >= success_target).all()) if len(kern) else None,
+    })  # fmt: skip
+    return out

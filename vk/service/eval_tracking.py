@@ -46,6 +46,7 @@ def log_evaluation(cfg: EvalConfig, out: Path, summary: dict) -> str:
         **({"horizons": ",".join(map(str, cfg.horizons))} if cfg.horizons else {}),
         **({"sensing_ranges": ",".join(f"{r:g}" for r in cfg.sensing_ranges)} if cfg.sensing_ranges else {}),
         **({"plants": ",".join(cfg.plants)[:6000]} if cfg.plants else {}),
+        **({"obstacle_speeds": ",".join(f"{o:g}" for o in cfg.obstacle_speeds)} if cfg.obstacle_speeds else {}),
         "layouts": summary["layouts"],
         "episodes": summary["episodes"],
         "duration": cfg.duration,
@@ -56,7 +57,7 @@ def log_evaluation(cfg: EvalConfig, out: Path, summary: dict) -> str:
     for k, v in params.items():
         if k not in existing:
             client.log_param(run_id, k, v)
-    if cfg.horizons or cfg.sensing_ranges or cfg.speeds or cfg.plants:  # cell names (``@v4``) are no metric names
+    if cfg.horizons or cfg.sensing_ranges or cfg.speeds or cfg.plants or cfg.obstacle_speeds:  # ``@v4``: no metric
         _log_cells(client, exp_id, run_id, cfg, out, summary)
     else:
         for variant, s in summary["variants"].items():
@@ -104,6 +105,8 @@ def _log_cells(client, exp_id: str, parent: str, cfg: EvalConfig, out: Path, sum
             params["plant"] = v.plant
         if v.speed is not None:
             params["speed"] = v.speed
+        if v.obstacle_speed is not None:
+            params["obstacle_speed"] = v.obstacle_speed
         for k, val in params.items():
             if k not in existing:
                 client.log_param(child, k, val)

@@ -178,6 +178,11 @@ def fly(
     ``sensor`` (:class:`vk.simulation.sensing.Sensor`, range-limited sensing): the controller's
     ``prepare`` and every ``step`` get the obstacles sensed so far at the current position instead of
     ``world``; the plant and the clearance always use ``world``.
+    Moving obstacles (``world.moving``, :class:`~vk.geometry.boxes.ObstacleSet`; ``world``'s origin is the start of
+    the flight): ``prepare`` gets ``world.at(0)`` and step k ``world.at(k * ts)`` (through the sensor, which senses
+    them where they are then), and the clearance of each plant substep j is taken against the obstacles at
+    ``k * ts + j * ts / substeps`` (:func:`vk.simulation.plant.path_clearance`).  A static world takes exactly the
+    code path it always had.
     ``budget`` (steps): a budget that may grow during the flight (e.g. with a replanned, longer route:
     ``lambda: round(guidance.budget_s(duration) / ts)``).  It is read after the cold start and after every
     step, and the loop runs while k < the largest of ``steps`` and every value read so far: a growing
@@ -186,15 +191,20 @@ def fly(
     (e.g. once it has settled at its goal).
     """
 
-    def known(x: np.ndarray) -> ObstacleSet:
-        return world if sensor is None else sensor.sense(x[:3])
+    moving = world.moving
+
+    def known(x: np.ndarray, k: int) -> ObstacleSet:
+        if not moving:  # a static world: exactly the calls it always had
+            return world if sensor is None else sensor.sense(x[:3])
+        t = k * plant.ts  # the obstacles where they are now (sensed there: the sensor senses at their positions)
+        return world.at(t) if sensor is None else sensor.sense(x[:3], t)
 
     prepare_ms = NAN
     cold_start = getattr(controller, "prepare", None) if prepare else None
     if cold_start is not None:
         t0 = time.perf_counter()
         x = plant.x.copy()
-        cold_start(x, known(x))
+        cold_start(x, known(x, 0))
         prepare_ms = (time.perf_counter() - t0) * 1e3
     records: list[StepRecord] = []
     prepare_next = _preparation_of(controller)
@@ -206,13 +216,16 @@ def fly(
         x = plant.x.copy()
         if before_step is not None:
             before_step(k, x, controller)
-        u, info = controller.step(x, known(x))
+        u, info = controller.step(x, known(x, k))
         if not np.all(np.isfinite(u)):
             raise FloatingPointError(f"step {k}: the controller returned a non-finite input {u}")
         plant.step(u)
         if prepare_next is not None:  # between samples: the next real-time iteration's preparation
             prepare_next()
-        clearance = path_clearance(plant.path, world, r)
+        if moving:  # each substep against the obstacles where they are at its time
+            clearance = path_clearance(plant.path, world, r, k * plant.ts, plant.ts / plant.substeps)
+        else:
+            clearance = path_clearance(plant.path, world, r)
         rec = StepRecord(k, k * plant.ts, x, np.asarray(u, dtype=float), clearance, info)
         records.append(rec)
         if on_step is not None:

@@ -5,7 +5,8 @@ mass, inertia, rotor coefficients) by RK4 at ``dt`` = 0.1 ms with the input held
 control sample (zero-order hold), optionally with Gaussian input noise, an input delay of one
 or two samples and a constant wind force (:class:`vk.config.PlantConfig`).  It returns the
 state at the end of the sample and the positions at every substep, so a collision between
-two samples is not missed.
+two samples is not missed: :func:`path_clearance` compares each substep's position with the obstacles where they
+are at that substep's time (moving obstacles, :meth:`vk.geometry.boxes.ObstacleSet.at`).
 
 Delay and wind live in the plant only: the controller's model and its compiled functions are
 never touched.  The wind is an extra world-frame force in the plant's own integrator
@@ -29,7 +30,7 @@ from vk.geometry.boxes import ObstacleSet
 from vk.model.dynamics import STATE_COLUMNS, RigidBodyModel, discretize
 from vk.model.hexarotor import hexarotor_model
 
-__all__ = ["STATE_COLUMNS", "Plant", "WindyModel", "path_clearance", "replace_platform"]
+__all__ = ["STATE_COLUMNS", "Plant", "WindyModel", "path_clearance", "replace_platform", "substep_clearances"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -113,16 +114,37 @@ def replace_platform(platform: PlatformConfig, cfg: PlantConfig) -> PlatformConf
     return cfg.true_platform(platform)
 
 
-def path_clearance(path: np.ndarray, obstacles: ObstacleSet, r: float) -> float:
+def path_clearance(
+    path: np.ndarray, obstacles: ObstacleSet, r: float, t0: float = 0.0, dt: float | None = None
+) -> float:
     """Smallest clearance of the r-sphere centred at any point of ``path`` (n, 3) to any obstacle.
 
     Clearance is the Euclidean distance to the box minus r, and minus the depth when the
     centre is inside a box; negative means the sphere overlaps an obstacle.
+    Moving obstacles (:meth:`ObstacleSet.at`): point j of ``path`` is compared with the obstacles where they are at
+    ``t0 + j * dt`` s after the set's origin (the plant's substeps: ``t0`` the sample's start, ``dt`` = ts /
+    substeps); ``dt`` is required then.  A static set takes the code path it always had (``t0``, ``dt`` unused).
     """
     if not len(obstacles):
         return float("inf")
+    return float(substep_clearances(path, obstacles, r, t0, dt).min())
+
+
+def substep_clearances(
+    path: np.ndarray, obstacles: ObstacleSet, r: float, t0: float = 0.0, dt: float | None = None
+) -> np.ndarray:
+    """The clearance of the r-sphere at every point of ``path`` (n,) to the nearest obstacle, point j against the
+    obstacles at ``t0 + j * dt`` when they move (:func:`path_clearance`, point by point: where in a sample a
+    collision happens); inf without obstacles."""
     P = np.asarray(path, dtype=float)[:, None, :]  # (n, 1, 3)
-    lo, hi = obstacles.lo[None], obstacles.hi[None]  # (1, m, 3)
+    if not len(obstacles):
+        return np.full(P.shape[0], np.inf)
+    if obstacles.moving:
+        if dt is None:
+            raise ValueError("path_clearance among moving obstacles needs dt, the time between path points")
+        lo, hi = obstacles.corners_at(t0 + dt * np.arange(P.shape[0]))  # (n, m, 3): where they are at each point
+    else:
+        lo, hi = obstacles.lo[None], obstacles.hi[None]  # (1, m, 3)
     outside = np.linalg.norm(np.maximum(np.maximum(lo - P, P - hi), 0.0), axis=2)
     depth = np.minimum(P - lo, hi - P).min(axis=2)
-    return float((np.where(depth > 0, -depth, outside) - r).min())
+    return (np.where(depth > 0, -depth, outside) - r).min(axis=1)

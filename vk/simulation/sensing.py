@@ -73,8 +73,19 @@ class Sensor:
         """The sensed cube p +- R."""
         return Box.around(np.asarray(position, dtype=float)[:3], self.range)
 
-    def sense(self, position: Sequence[float]) -> ObstacleSet:
-        """Sense at ``position``: the map of every obstacle sensed so far (the same object when nothing is new)."""
+    def sense(self, position: Sequence[float], t: float = 0.0) -> ObstacleSet:
+        """Sense at ``position``: the map of every obstacle sensed so far (the same object when nothing is new).
+
+        Moving obstacles (``world.moving``): at time ``t`` (s after the world's origin) an obstacle is sensed where
+        it is then, and the map holds every sensed obstacle where it is at ``t``, with its motion
+        (:meth:`~vk.geometry.boxes.ObstacleSet.subset` of ``world.at(t)``; a vehicle that has seen an obstacle
+        keeps tracking it): a new object at every call.
+        """
+        if self.world.moving:
+            now = self.world.at(t)
+            self.known |= now.overlapping(self.cube(position))
+            self._map = now.subset(self.known)
+            return self._map
         new = self.world.overlapping(self.cube(position)) & ~self.known
         if new.any():
             self.known |= new
