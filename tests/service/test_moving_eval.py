@@ -140,7 +140,7 @@ def test_the_obstacle_speeds_option_sets_the_axis():
 
     cfg = _eval_config(_parser().parse_args(["evaluate", "--config", "moving", "--obstacle-speeds", "0.5, 1.5"]))
     assert cfg.obstacle_speeds == (0.5, 1.5)
-    assert [v.name for v, _ in eval_cells(cfg)][:4] == ["kernel@o0.5", "equilibrium@o0.5", "none@o0.5", "kernel@o1.5"]
+    assert [v.name for v, _ in eval_cells(cfg)][::5] == ["kernel@o0.5", "kernel@o1.5"]
 
 
 def _cell(variant, terminal, speed, outcomes, lapses, covered, predict="swept"):

@@ -73,10 +73,10 @@ def test_without_plants_the_config_hash_leaves_the_axis_out(tmp_path):
     layouts = _layouts(cfg)
     # the hash of the config's content without the axes' fields: an axis left unset does not change it
     content = cfg.model_dump(mode="json", exclude={"root", "workers", "inflight_per_worker", "mlflow", "layout_file"})
-    for field in ("horizons", "sensing_ranges", "speeds", "oracle", "stop_settled", "plants"):
+    for field in ("horizons", "sensing_ranges", "speeds", "oracle", "stop_settled", "plants", "obstacle_speeds"):
         content.pop(field)
     for v in content["variants"]:
-        for field in ("sensing", "position_weight", "speed", "resume", "input_delay"):
+        for field in ("sensing", "position_weight", "speed", "resume", "input_delay", "obstacle_speed"):
             v.pop(field, None)
     old = json_digest({"config": content, "layouts": [lay.model_dump(mode="json") for lay in layouts]})
     assert eval_hash(cfg, layouts) == old
@@ -137,8 +137,8 @@ def test_the_plants_option_and_set_reach_the_config():
     from vk.cli.evaluate import _eval_config
 
     args = argparse.Namespace(config="quick", layouts=None, terminal=None, horizons=None, sensing_ranges=None,
-                              speeds=None, plants=" nominal, wind_x=2 ", model=None, workers=None, tracking_uri=None,
-                              set=None)  # fmt: skip
+                              speeds=None, plants=" nominal, wind_x=2 ", obstacle_speeds=None, model=None, workers=None,
+                              tracking_uri=None, set=None)  # fmt: skip
     assert _eval_config(args).plants == ("nominal", "wind_x=2")
 
 
