@@ -224,3 +224,26 @@ def test_at_obstacle_speed_keeps_where_and_when_each_crosses():
     assert at_obstacle_speed(lay, None) is lay
     static = generate_layouts("clutter", 1, 0, R)[0]
     assert at_obstacle_speed(static, 2.0) is static
+
+
+def test_approach_leans_the_obstacles_toward_the_vehicle_and_keeps_the_track_clear():
+    plain = generate_layouts("moving", 10, 3, R)
+    assert [a.model_dump() for a in generate_layouts("moving", 10, 3, R, approach=(0.0, 0.0))] == [
+        b.model_dump() for b in plain
+    ]  # the default draws nothing: the layouts are the same
+    leaning = generate_layouts("moving", 10, 3, R, approach=(30.0, 70.0))
+    for lay in leaning:
+        start, goal = np.array(lay.start), np.array(lay.goal)
+        u = (goal - start) / np.linalg.norm(goal - start)
+        for ob in lay.obstacles:
+            v = np.array(ob.velocity)
+            lean = np.degrees(np.arcsin(-np.dot(v, u) / np.linalg.norm(v)))
+            assert 30.0 - 1e-9 <= lean <= 70.0 + 1e-9  # toward the start, by an angle in the range
+        # the whole track (at every speed the axis may give) keeps start and goal clear
+        for speed in (None, 2.0, MAX_OBSTACLE_SPEED_MPS):
+            flown = at_obstacle_speed(lay, speed)
+            for t in np.linspace(0.0, 20.0, 401):
+                world = flown.obstacle_set().at(t)
+                assert world.clearance(flown.start, R).min() >= 0.1 and world.clearance(flown.goal, R).min() >= 0.1
+    with pytest.raises(ValueError, match="approach"):
+        generate_layouts("moving", 1, 3, R, approach=(10.0, 85.0))
