@@ -142,6 +142,11 @@ def _study_blocks(out: Path, episodes: pd.DataFrame, summary: dict, bench: dict 
     return blocks
 
 
+def _verdict_rows(checks: list[dict]) -> list[list]:
+    """Rows (target, measured, verdict) of a report's targets table from checks {target, result, met}."""
+    return [[c["target"], c["result"], {True: "met", False: "NOT met", None: "n/a"}[c["met"]]] for c in checks]
+
+
 def _claims_blocks(out: Path, episodes: pd.DataFrame, files: dict) -> list[tuple]:
     """The claims section of an evaluation with a speed axis (:mod:`vk.service.claims`)."""
     from vk.service.claims import claims_checks, claims_table, has_speed_axis, plot_claims
@@ -168,8 +173,7 @@ def _claims_blocks(out: Path, episodes: pd.DataFrame, files: dict) -> list[tuple
          _num(r.terminal_active_share, ".2f"), r.aborts, r.rf_failures, r.resumes]
         for r in table.sort_values(["horizon", "speed", "variant"]).itertuples()
     ]  # fmt: skip
-    checks = [[c["target"], c["result"], {True: "met", False: "NOT met", None: "n/a"}[c["met"]]]
-              for c in claims_checks(table, episodes=episodes)]  # fmt: skip
+    checks = _verdict_rows(claims_checks(table, episodes=episodes))
     return [
         ("h2", "The claims: safe and less conservative, against speed"),
         (
@@ -206,8 +210,7 @@ def _guarantee_blocks(out: Path, episodes: pd.DataFrame, files: dict) -> list[tu
          _num(r.time_to_goal_s, ".2f")]
         for r in table.itertuples()
     ]  # fmt: skip
-    checks = [[c["target"], c["result"], {True: "met", False: "NOT met", None: "n/a"}[c["met"]]]
-              for c in guarantee_checks(table)]  # fmt: skip
+    checks = _verdict_rows(guarantee_checks(table))
     return [
         ("h2", "Moving obstacles: the guarantee, cell by cell"),
         (
