@@ -309,7 +309,10 @@ def _terminal_h(data: dict, ca, x, p, custom_jacobian: bool = True, network: str
 # --- vk's compiled network as a CasADi external (benchmarks/peer_network.c) ---------------------
 
 ACTIVATIONS = {"gelu": 0, "relu": 1, "tanh": 2, "silu": 3, "softplus": 4}  # vk_act's codes
-NETWORK_FLAGS = ["-O3", "-march=native", "-fPIC", "-shared", "-fopenmp-simd"]
+# vk's own flags for its network (vk.viability.compiled_network._build): AVX2 + FMA (here -march=native) and erf / exp
+# from glibc's vector math library (libmvec); without libmvec the same source builds with scalar libm
+NETWORK_FLAGS = ["-O3", "-march=native", "-fPIC", "-shared", "-fopenmp-simd", "-fno-math-errno", "-DVK_MVEC"]
+NETWORK_LIBS = ["-lmvec", "-lm"]
 _VK_NET_C = Path(__file__).resolve().parents[1] / "vk" / "viability" / "compiled_network.c"
 _WRAPPER_C = Path(__file__).resolve().with_name("peer_network.c")
 
@@ -349,8 +352,12 @@ def network_library(data: dict, ca, folder: Path) -> Path:
     c_file.write_text(src)
     tmp = folder / f".libvk_peer_net.{os.getpid()}.so"
     # the soname lets the solver's DT_NEEDED entry find the copy loaded (globally) by NetworkWeights
-    cmd = [cc, *NETWORK_FLAGS, f"-Wl,-soname,{so.name}", "-o", str(tmp), str(c_file), "-lm"]
-    subprocess.run(cmd, check=True, capture_output=True)
+    cmd = [cc, *NETWORK_FLAGS, f"-Wl,-soname,{so.name}", "-o", str(tmp), str(c_file), *NETWORK_LIBS]
+    try:
+        subprocess.run(cmd, check=True, capture_output=True)
+    except subprocess.CalledProcessError:  # no libmvec: scalar erf / exp, as vk's own fallback
+        flags = [f for f in NETWORK_FLAGS if f != "-DVK_MVEC"]
+        subprocess.run([cc, *flags, f"-Wl,-soname,{so.name}", "-o", str(tmp), str(c_file), "-lm"], check=True)
     os.replace(tmp, so)
     stamp.write_text(digest)
     return so
@@ -360,7 +367,7 @@ class NetworkWeights:
     """The kernel's weights handed to the external's C by pointer (vk_peer_net_init): the arrays live here.
 
     The same arrays vk's :class:`vk.viability.compiled_network.CompiledNetwork` passes: the first layer
-    pre-scaled by the input normalisation (float64), the hidden layers float32, the biases and
+    pre-scaled by the input normalisation (float64, transposed), the hidden layers float32, the biases and
     output layer float64.
     """
 
@@ -369,7 +376,7 @@ class NetworkWeights:
         layers = kernel_layers(data)
         W0, c0 = layers[0]
         mean, std = data["kernel_mean"], data["kernel_std"]
-        self.W0 = np.ascontiguousarray(W0 / std, np.float64)
+        self.W0 = np.ascontiguousarray((W0 / std).T, np.float64)  # (nf, width): the C reads its columns
         self.c0 = np.ascontiguousarray(c0 - W0 @ (mean / std), np.float64)
         hidden = layers[1:-1]
         self.W = [np.ascontiguousarray(W, np.float32) for W, _ in hidden]
@@ -393,7 +400,7 @@ class NetworkWeights:
         dll.vk_peer_net_init.restype = i
         dll.vk_peer_net_init.argtypes = [i] * 6 + [vp] * 5 + [d] * 3 + [ctypes.c_longlong] * 2
         rc = dll.vk_peer_net_init(
-            self.W0.shape[1], self.W0.shape[0], len(hidden) + 1, ACTIVATIONS[kmeta["activation"]],
+            self.W0.shape[0], self.W0.shape[1], len(hidden) + 1, ACTIVATIONS[kmeta["activation"]],
             int(kmeta["output"] == "exp"), int(raw), self.W0.ctypes.data, self.c0.ctypes.data,
             ctypes.cast(self._Wp, vp), ctypes.cast(self._cp, vp), self.wout.ctypes.data,
             float(np.asarray(c_out).reshape(-1)[0]), float(kmeta["out_scale"]), float(kmeta["out_shift"]),

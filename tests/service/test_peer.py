@@ -316,6 +316,14 @@ def test_bench_peer_part_passes_the_report_through_with_both_ratios(monkeypatch,
     bare = _peer_part(base, type("M", (), {"problem": problem})(), cfg)
     assert np.isnan(bare["peer_solver_ratio"]) and bare["peer_ratio"] == pytest.approx(1.5 / 2.0)
     json.dumps(out)
+    # the text report states both ratios, the feedback, and which side is faster
+    from vk.cli.bench import _peer_lines
+
+    text = _peer_lines(out)
+    assert "whole step" in text and "acados 1.50x faster" in text  # vk 3.0 ms against acados' 2.0
+    assert "like for like" in text and "acados 1.60x faster" in text  # 2.0 ms of solver work against 1.25
+    assert "feedback" in text and "acados 2.00x faster" in text
+    assert "vk 1.33x faster" in _peer_lines(bare)  # 1.5 ms against 2.0: vk faster, said so
 
 
 def test_without_the_peer_it_is_none_with_the_message(tmp_path, monkeypatch, capsys, problem):

@@ -78,3 +78,25 @@ def test_a_kernel_that_cannot_be_compiled_falls_back_to_numpy_with_a_warning(ker
 def test_bad_inputs_are_refused(kernel):
     with pytest.raises(ValueError, match="15 entries"):
         CompiledNetwork(kernel)(np.zeros(14))
+
+
+@pytest.mark.parametrize("width", [12, 24, 40])  # the blocked AVX2 products need width % 8 == 0 (12: the scalar loops)
+def test_widths_off_the_blocked_path_and_the_scalar_build_give_the_same_phi(width, points, monkeypatch):
+    from vk.config import KernelArchConfig
+    from vk.viability.kernel import Kernel
+
+    rng = np.random.default_rng(width)
+    layers = [(rng.normal(size=(width, 15)) / 4, rng.normal(size=width) / 4)]
+    layers += [(rng.normal(size=(width, width)) / np.sqrt(width), rng.normal(size=width) / 4) for _ in range(2)]
+    layers += [(rng.normal(size=(1, width)) / np.sqrt(width), np.zeros(1))]
+    arch = KernelArchConfig(width=width, depth=3, activation="gelu", output="exp", features="raw")
+    k = Kernel(arch, tuple(layers), np.zeros(15), np.ones(15), 0.5, 0.3)
+    phi64, g64 = k.value_and_grad(points)
+    fast = CompiledNetwork(k)
+    monkeypatch.setattr(compiled_network, "cpu_has_avx2", lambda: False)  # no AVX2 code, no libmvec
+    scalar = CompiledNetwork(k)
+    for x, p, g in zip(points, phi64, g64, strict=True):
+        for net in (fast, scalar):
+            v, grad = net.value_and_grad(x)
+            assert abs(v - p) <= 1e-5 * p
+            assert np.abs(grad - g).max() <= 1e-4 * max(1.0, np.abs(g).max())

@@ -110,15 +110,41 @@ def _cmd_bench_mpc(args: argparse.Namespace) -> int:
             f"interior-point iterations median {report['qp_iterations_median']:.0f}, max {report['qp_iterations_max']}"
         )
         print("median per part (ms): " + ", ".join(f"{k} {v:.3f}" for k, v in report["breakdown_median_ms"].items()))
+        print(
+            f"split real-time iteration: feedback median {report['feedback_median_ms']:.3f} ms, p99 "
+            f"{report['feedback_p99_ms']:.3f}; preparation median {report['preparation_median_ms']:.3f}"
+        )
         if "peer_median_ms" in report:
-            print(
-                f"acados peer on {report['peer_steps']} of the same steps: median {report['peer_median_ms']:.2f} ms, "
-                f"p99 {report['peer_p99_ms']:.2f} -> vk / acados {report['peer_ratio']:.2f} (median), "
-                f"{report['peer_p99_ratio']:.2f} (p99)"
-            )
+            print(_peer_lines(report))
         else:
             print(f"acados peer: {report.get('peer', 'not run (--no-peer)')}")
     return 0
+
+
+def _faster(ratio: float) -> str:
+    """vk / acados as words: "vk 1.40x faster" or "acados 1.20x faster"."""
+    if not ratio == ratio:  # nan
+        return "n/a"
+    return f"vk {1 / ratio:.2f}x faster" if ratio <= 1 else f"acados {ratio:.2f}x faster"
+
+
+def _peer_lines(r: dict) -> str:
+    """The peer's two ratios (whole step, like for like), its feedback and the setting that gave them."""
+    st = r.get("peer_settings", {})
+    return "\n".join(
+        [
+            f"acados peer on {r['peer_steps']} of the same steps ({r['peer']}):",
+            f"  whole step: acados {r['peer_median_ms']:.3f} ms wall (its Python glue included) vs vk "
+            f"{r['peer_vk_median_ms']:.3f} -> {_faster(r['peer_ratio'])} (p99 {_faster(r['peer_p99_ratio'])})",
+            f"  like for like: acados time_tot {r['peer_time_tot_median_ms']:.3f} ms vs vk's solver work "
+            f"{r['peer_vk_solver_median_ms']:.3f} (its step less box, line search, check) -> "
+            f"{_faster(r['peer_solver_ratio'])}",
+            f"  feedback: acados rti_phase 2 {r['peer_feedback_median_ms']:.3f} ms vs vk "
+            f"{r['peer_vk_feedback_median_ms']:.3f} -> {_faster(r['peer_feedback_ratio'])}",
+            f"  first input vs vk: max |du| {r['peer_u0_abs_diff_max']:.1e} (u / u_max); settings: "
+            + ", ".join(f"{k} {st[k]}" for k in ("nlp_solver", "qp_solver", "hpipm_mode", "integrator") if k in st),
+        ]
+    )
 
 
 def add_parser(sub) -> None:

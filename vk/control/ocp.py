@@ -185,10 +185,17 @@ class OcpProblem:
         keep r + margin + e_k and its inputs [rho_k, 1 - rho_k].
         """
         lb, ub = self._static_bounds(inf)
-        xi = self.x_index()
         lo, hi = self.position_limits(x0, box, self.margin)
-        lb[xi[1:, 0:3]], ub[xi[1:, 0:3]] = lo, hi
-        lb[xi[0]], ub[xi[0]] = x0, x0
+        # w is stage-wise [x_0, u_0, x_1, ..., x_N] (18 per stage): the positions of x_1..x_N as strided views
+        N, ns = self.horizon, NX + NU
+        if lo.ndim == 2:  # a tube: limits per stage (N, 3)
+            parts = ((lb, lo[:-1], lo[-1]), (ub, hi[:-1], hi[-1]))
+        else:
+            parts = ((lb, lo, lo), (ub, hi, hi))
+        for v, mid, last in parts:
+            v[ns : ns * N].reshape(N - 1, ns)[:, 0:3] = mid
+            v[ns * N : ns * N + 3] = last
+        lb[:NX], ub[:NX] = x0, x0
         return lb, ub
 
     def position_limits(self, x0: np.ndarray, box: Box, margin: float) -> tuple[np.ndarray, np.ndarray]:

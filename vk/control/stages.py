@@ -18,13 +18,15 @@ from pathlib import Path
 
 import casadi as ca
 
-from vk.compiled import compile_library
+from vk.compiled import compile_library, cpu_has_avx2
 from vk.model.dynamics import NX, RigidBodyModel, discretize
 
 __all__ = ["CC_FLAGS", "compile_function", "linearised_stage", "stage_function"]
 
-# The stages' compiler flags (part of the cache key with the source and the compiler).
-CC_FLAGS = ["-O2", "-fPIC", "-shared"]
+# The stages' compiler flags (part of the cache key with the source and the compiler): AVX2 + FMA code where
+# the CPU has them (the horizon's linearisation 90 -> 66 us at N = 60; FMA contraction changes F in its last bits,
+# the rollout of vk.control.rti_pass is compiled with the same flags, so the two stay the same to the bit).
+CC_FLAGS = ["-O2", "-fPIC", "-shared", *(["-mavx2", "-mfma"] if cpu_has_avx2() else [])]
 
 
 def stage_function(model: RigidBodyModel, ts: float, substeps: int = 1, name: str = "F") -> ca.Function:

@@ -3,11 +3,20 @@
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
+#if defined(__AVX2__) && defined(__FMA__)
+#include <immintrin.h>
+#define VK_AVX2 1
+#endif
+
+/* the hidden matrices' storage (float32; float16 storage was measured 15-20 % faster per pass, not worth phi
+   moving by up to 1e-3 relative) */
+typedef float vk_w;
+#define VK_LOAD8(p) _mm256_loadu_ps(p)
 
 typedef struct {
     int nf, width, nhid, act, exp_out, raw;
-    const double *W0, *c0, *wout;      /* W0 (width, nf) row-major, c0 (width), wout (width) */
-    const float *const *W;             /* nhid - 1 hidden matrices (width, width) row-major, float32 */
+    const double *W0, *c0, *wout;      /* W0 (width, nf) column-major (nf rows of width), c0, wout (width) */
+    const vk_w *const *W;              /* nhid - 1 hidden matrices (width, width) row-major, vk_w */
     const double *const *c;            /* their biases */
     double cout, scale, shift;
     double *z, *h, *d, *g, *f, *J, *g0, *fw;
@@ -20,12 +29,34 @@ typedef struct {
 static double vk_softplus(double t) { return t > 30 ? t : log1p(exp(t)); }
 static double vk_sigmoid(double t) { return 1.0 / (1.0 + exp(-t)); }
 
+#ifdef VK_MVEC
+/* erf and exp through glibc's vector math library (libmvec: 4 doubles per call with AVX2, within 4 ulp) */
+__attribute__((__simd__("notinbranch"))) double erf(double);
+__attribute__((__simd__("notinbranch"))) double exp(double);
+#endif
+
+static void vk_gelu(const double *restrict z, double *restrict h, double *restrict d, int n) {
+    if (d) {
+        #pragma omp simd
+        for (int i = 0; i < n; i++) {
+            double x = z[i], P = 0.5 * (1.0 + erf(x * 0.70710678118654752440));
+            h[i] = x * P;
+            d[i] = P + x * exp(-0.5 * x * x) * 0.39894228040143267794;
+        }
+    } else {
+        #pragma omp simd
+        for (int i = 0; i < n; i++) {
+            double x = z[i];
+            h[i] = x * (0.5 * (1.0 + erf(x * 0.70710678118654752440)));
+        }
+    }
+}
+
 static void vk_act(int kind, const double *z, double *h, double *d, int n) {
+    if (kind == 0) { vk_gelu(z, h, d, n); return; }
     for (int i = 0; i < n; i++) {
         double x = z[i];
         switch (kind) {
-        case 0: { double P = 0.5 * (1.0 + erf(x * 0.70710678118654752440));
-                  h[i] = x * P; if (d) d[i] = P + x * exp(-0.5 * x * x) * 0.39894228040143267794; break; }
         case 1: h[i] = x > 0 ? x : 0; if (d) d[i] = x > 0 ? 1 : 0; break;
         case 2: { double t = tanh(x); h[i] = t; if (d) d[i] = 1 - t * t; break; }
         case 3: { double s = vk_sigmoid(x); h[i] = x * s; if (d) d[i] = s * (1 + x * (1 - s)); break; }
@@ -34,8 +65,74 @@ static void vk_act(int kind, const double *z, double *h, double *d, int n) {
     }
 }
 
+#ifdef VK_AVX2
+static inline float vk_hsum(__m256 a) {
+    __m128 v = _mm_add_ps(_mm256_castps256_ps128(a), _mm256_extractf128_ps(a, 1));
+    v = _mm_add_ps(v, _mm_movehl_ps(v, v));
+    return _mm_cvtss_f32(_mm_add_ss(v, _mm_shuffle_ps(v, v, 1)));
+}
+#endif
+
+/* zn = M x + c (M: n x n row-major, x float32, float32 accumulation); four rows at a time, each with its own
+   accumulator (one accumulator chain is bound by the FMA latency, not by the arithmetic) */
+static void vk_matvec(const vk_w *M, const float *x, const double *c, double *zn, int n) {
+    int i = 0;
+#ifdef VK_AVX2
+    if (n % 8 == 0)
+        for (; i + 4 <= n; i += 4) {
+            const vk_w *r0 = M + (size_t) i * n, *r1 = r0 + n, *r2 = r1 + n, *r3 = r2 + n;
+            __m256 a0 = _mm256_setzero_ps(), a1 = a0, a2 = a0, a3 = a0;
+            for (int j = 0; j < n; j += 8) {
+                const __m256 xv = _mm256_loadu_ps(x + j);
+                a0 = _mm256_fmadd_ps(VK_LOAD8(r0 + j), xv, a0);
+                a1 = _mm256_fmadd_ps(VK_LOAD8(r1 + j), xv, a1);
+                a2 = _mm256_fmadd_ps(VK_LOAD8(r2 + j), xv, a2);
+                a3 = _mm256_fmadd_ps(VK_LOAD8(r3 + j), xv, a3);
+            }
+            zn[i] = (double) vk_hsum(a0) + c[i];
+            zn[i + 1] = (double) vk_hsum(a1) + c[i + 1];
+            zn[i + 2] = (double) vk_hsum(a2) + c[i + 2];
+            zn[i + 3] = (double) vk_hsum(a3) + c[i + 3];
+        }
+#endif
+    for (; i < n; i++) {
+        const vk_w *row = M + (size_t) i * n;
+        float a = 0.0f;
+        #pragma omp simd reduction(+:a)
+        for (int j = 0; j < n; j++) a += (float) row[j] * x[j];
+        zn[i] = (double) a + c[i];
+    }
+}
+
+/* y = M' g (M: n x n row-major, float32); four rows of M per pass over y */
+static void vk_matvec_t(const vk_w *M, const float *g, float *y, int n) {
+    for (int j = 0; j < n; j++) y[j] = 0.0f;
+    int i = 0;
+#ifdef VK_AVX2
+    if (n % 8 == 0)
+        for (; i + 4 <= n; i += 4) {
+            const vk_w *r0 = M + (size_t) i * n, *r1 = r0 + n, *r2 = r1 + n, *r3 = r2 + n;
+            const __m256 g0 = _mm256_set1_ps(g[i]), g1 = _mm256_set1_ps(g[i + 1]);
+            const __m256 g2 = _mm256_set1_ps(g[i + 2]), g3 = _mm256_set1_ps(g[i + 3]);
+            for (int j = 0; j < n; j += 8) {
+                __m256 a = _mm256_fmadd_ps(g0, VK_LOAD8(r0 + j), _mm256_loadu_ps(y + j));
+                __m256 b = _mm256_mul_ps(g1, VK_LOAD8(r1 + j));
+                a = _mm256_fmadd_ps(g2, VK_LOAD8(r2 + j), a);
+                b = _mm256_fmadd_ps(g3, VK_LOAD8(r3 + j), b);
+                _mm256_storeu_ps(y + j, _mm256_add_ps(a, b));
+            }
+        }
+#endif
+    for (; i < n; i++) {
+        const vk_w *row = M + (size_t) i * n;
+        const float gi = g[i];
+        #pragma omp simd
+        for (int j = 0; j < n; j++) y[j] += gi * (float) row[j];
+    }
+}
+
 vk_net *vk_net_create(int nf, int width, int nhid, int act, int exp_out, int raw, const double *W0,
-                      const double *c0, const float *const *W, const double *const *c, const double *wout,
+                      const double *c0, const vk_w *const *W, const double *const *c, const double *wout,
                       double cout, double scale, double shift, long long fiw_n, long long fw_n) {
     vk_net *s = calloc(1, sizeof(vk_net));
     if (!s) return NULL;
@@ -71,26 +168,18 @@ double vk_net_eval(vk_net *s, const double *x, double *grad) {
         VK_FEATURES(s->farg, s->fres, (void *) s->fiw, s->fw, 0);
     }
     double *z = s->z, *h = s->h, *d = s->d;
-    for (int i = 0; i < W_; i++) {
-        const double *row = s->W0 + (size_t) i * nf;
-        double a = s->c0[i];
-        for (int j = 0; j < nf; j++) a += row[j] * s->f[j];
-        z[i] = a;
+    for (int i = 0; i < W_; i++) z[i] = s->c0[i];
+    for (int j = 0; j < nf; j++) {  /* W0 stored transposed: column j of the first layer is contiguous */
+        const double *col = s->W0 + (size_t) j * W_, fj = s->f[j];
+        #pragma omp simd
+        for (int i = 0; i < W_; i++) z[i] += col[i] * fj;
     }
     for (int l = 0; l < L; l++) {
         vk_act(s->act, z + (size_t) l * W_, h + (size_t) l * W_, der ? d + (size_t) l * W_ : NULL, W_);
         if (l + 1 < L) {
-            const float *M = s->W[l];
-            const double *hl = h + (size_t) l * W_, *cl = s->c[l];
+            const double *hl = h + (size_t) l * W_;
             for (int j = 0; j < W_; j++) s->h32[j] = (float) hl[j];
-            double *zn = z + (size_t) (l + 1) * W_;
-            for (int i = 0; i < W_; i++) {
-                const float *row = M + (size_t) i * W_;
-                float a = 0.0f;
-                #pragma omp simd reduction(+:a)
-                for (int j = 0; j < W_; j++) a += row[j] * s->h32[j];
-                zn[i] = (double) a + cl[i];
-            }
+            vk_matvec(s->W[l], s->h32, s->c[l], z + (size_t) (l + 1) * W_, W_);
         }
     }
     const double *hL = h + (size_t) (L - 1) * W_;
@@ -105,21 +194,16 @@ double vk_net_eval(vk_net *s, const double *x, double *grad) {
     for (int l = L - 1; l > 0; l--) {
         const double *dl = d + (size_t) l * W_;
         for (int i = 0; i < W_; i++) s->z32[i] = (float) (g[i] * dl[i]);
-        const float *M = s->W[l - 1];
-        for (int j = 0; j < W_; j++) s->h32[j] = 0.0f;
-        for (int i = 0; i < W_; i++) {
-            const float *row = M + (size_t) i * W_;
-            const float gi = s->z32[i];
-            #pragma omp simd
-            for (int j = 0; j < W_; j++) s->h32[j] += gi * row[j];
-        }
+        vk_matvec_t(s->W[l - 1], s->z32, s->h32, W_);
         for (int j = 0; j < W_; j++) g[j] = (double) s->h32[j];
     }
     for (int i = 0; i < W_; i++) g[i] *= d[i];
-    for (int j = 0; j < nf; j++) s->g0[j] = 0.0;
-    for (int i = 0; i < W_; i++) {
-        const double *row = s->W0 + (size_t) i * nf;
-        for (int j = 0; j < nf; j++) s->g0[j] += g[i] * row[j];
+    for (int j = 0; j < nf; j++) {
+        const double *col = s->W0 + (size_t) j * W_;
+        double a = 0.0;
+        #pragma omp simd reduction(+:a)
+        for (int i = 0; i < W_; i++) a += g[i] * col[i];
+        s->g0[j] = a;
     }
     if (s->raw) {
         memcpy(grad, s->g0, 15 * sizeof(double));

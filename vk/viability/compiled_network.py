@@ -21,6 +21,7 @@ failure to build falls back to the numpy evaluator with a warning (:meth:`vk.via
 from __future__ import annotations
 
 import ctypes
+import subprocess
 from importlib import resources
 
 import numpy as np
@@ -52,6 +53,22 @@ def _features_source(features: dict) -> tuple[str, str]:
     return cg.dump(), "vk_kernel_features"
 
 
+def _build(src: str):
+    """The library: AVX2 + FMA code where the CPU has them (four-row blocked float32 matrix-vector products), and
+    the activations' erf / exp through glibc's vector math library (libmvec) where it links; else without it
+    (scalar libm, the same values within libm's and libmvec's few ulp)."""
+    flags = ["-O3", "-fPIC", "-shared", "-fopenmp-simd", *(["-mavx2", "-mfma"] if cpu_has_avx2() else [])]
+    if cpu_has_avx2():
+        try:
+            so, _ = compile_library(src, "vk_kernel_net", flags=[*flags, "-fno-math-errno", "-DVK_MVEC"],
+                                    libs=["-lmvec", "-lm"])  # fmt: skip
+            return so
+        except (OSError, subprocess.CalledProcessError):
+            pass
+    so, _ = compile_library(src, "vk_kernel_net", flags=flags, libs=["-lm"])
+    return so
+
+
 class CompiledNetwork:
     """phi and dphi/dx of one kernel at one point (15,) in one C call; same interface as ``Float32Network``.
 
@@ -72,8 +89,7 @@ class CompiledNetwork:
         src = feat_src + "\n#define VK_FEATURES " + (feat_name or "(void)") + "\n" + _net_source()
         if raw:
             src = src.replace("VK_FEATURES(s->farg, s->fres, (void *) s->fiw, s->fw, 0);", "")
-        flags = ["-O3", "-fPIC", "-shared", "-fopenmp-simd", *(["-mavx2", "-mfma"] if cpu_has_avx2() else [])]
-        so, _ = compile_library(src, "vk_kernel_net", flags=flags, libs=["-lm"])
+        so = _build(src)
         self._dll = dll = ctypes.CDLL(str(so))
         fiw_n = fw_n = 0
         if not raw:
@@ -84,14 +100,14 @@ class CompiledNetwork:
             work(ctypes.byref(arg), ctypes.byref(res), ctypes.byref(n_iw), ctypes.byref(n_w))
             fiw_n, fw_n = n_iw.value, n_w.value
         # the weights, kept alive here: the C holds pointers to them
-        self._W0 = np.ascontiguousarray(kernel._W0s, np.float64)
+        self._W0 = np.ascontiguousarray(np.asarray(kernel._W0s, np.float64).T)  # (nf, width): columns contiguous
         self._c0 = np.ascontiguousarray(kernel._c0s, np.float64)
         hidden = kernel.layers[1:-1]
         self._W = [np.ascontiguousarray(W, np.float32) for W, _ in hidden]
         self._c = [np.ascontiguousarray(c, np.float64).reshape(-1) for _, c in hidden]
         w_out, c_out = kernel.layers[-1]
         self._wout = np.ascontiguousarray(np.asarray(w_out).reshape(-1), np.float64)
-        nf, width = self._W0.shape[1], self._W0.shape[0]
+        nf, width = self._W0.shape[0], self._W0.shape[1]
         n_hid = len(hidden) + 1
         self._Wp = (ctypes.c_void_p * max(1, len(self._W)))(*[w.ctypes.data for w in self._W])
         self._cp = (ctypes.c_void_p * max(1, len(self._c)))(*[c.ctypes.data for c in self._c])
