@@ -201,3 +201,22 @@ def test_dataset_generation_reports_a_worker_that_solves_uncompiled(ray_session,
     manifest = generate(cfg, progress=messages.append)
     assert manifest["complete"]
     assert [m for m in messages if "could not compile the VBOC NLP" in m and "a-file" in m]
+
+
+def test_the_tilt_range_is_computed_once_per_platform(monkeypatch):
+    """roll_pitch_range's grid search runs once per platform value (source_problem asks on every problem)."""
+    import vk.viability.vboc as vboc
+
+    calls = []
+    real = vboc.max_hover_tilt
+    monkeypatch.setattr(vboc, "max_hover_tilt", lambda model: calls.append(model.mass) or real(model))
+    vboc._hover_square.cache_clear()
+    sampling = VbocSamplingConfig()
+    first = roll_pitch_range(PLATFORM, sampling)
+    assert first == real(vboc.hexarotor_model(PLATFORM)).square
+    assert roll_pitch_range(PlatformConfig(), sampling) == first and len(calls) == 1  # an equal config: cached
+    heavier = PLATFORM.model_copy(update={"mass": 1.5 * PLATFORM.mass})
+    assert roll_pitch_range(heavier, sampling) < first and len(calls) == 2  # another platform: its own range
+    assert roll_pitch_range(PLATFORM, VbocSamplingConfig(roll_pitch_max_deg=10.0)) == pytest.approx(np.radians(10))
+    assert len(calls) == 2
+    vboc._hover_square.cache_clear()

@@ -111,3 +111,81 @@ def test_the_stage_derivatives_given_as_sx_are_casadis_own():
         args = [rng.normal(size=NX), rng.uniform(0, 1, 6), rng.normal(size=NX)]
         for a, b in zip(mine(*args), ref(*args), strict=True):
             np.testing.assert_allclose(np.array(a), np.array(b), rtol=1e-12, atol=1e-12)
+
+
+def test_the_joined_stage_derivatives_are_casadis_own():
+    """The stage on z = [x; u] (the fatrop NLP's layout): its Jacobian and Lagrangian Hessian are AD's."""
+    import casadi as ca
+
+    from vk.model.dynamics import NX, discretize
+    from vk.model.hexarotor import hexarotor_model
+    from vk.viability.vboc import stage_with_derivatives
+
+    step = discretize(hexarotor_model(PLATFORM), 0.04, 2, normalised=True, unrolled=True, io_names=False)
+    stage = stage_with_derivatives(step, joined=True)
+    assert stage.n_in() == 1 and stage.size1_in(0) == NX + 6
+    z, lam = ca.MX.sym("z", NX + 6), ca.MX.sym("lam", NX)
+    ref_out = step(z[:NX], z[NX:])
+    mine = ca.Function("mine", [z, lam], [ca.jacobian(stage(z), z), ca.hessian(ca.dot(lam, stage(z)), z)[0]])
+    ref = ca.Function("ref", [z, lam], [ca.jacobian(ref_out, z), ca.hessian(ca.dot(lam, ref_out), z)[0]])
+    rng = np.random.default_rng(1)
+    for _ in range(3):
+        args = [np.concatenate([rng.normal(size=NX), rng.uniform(0, 1, 6)]), rng.normal(size=NX)]
+        for a, b in zip(mine(*args), ref(*args), strict=True):
+            np.testing.assert_allclose(np.array(a), np.array(b), rtol=1e-12, atol=1e-12)
+
+
+def test_the_fatrop_nlps_jacobian_and_hessian_are_those_of_the_expanded_nlp():
+    """jac_g and hess_l, assembled from the stages' SX blocks, against plain SX AD of the same NLP expanded."""
+    import casadi as ca
+
+    solver = VbocSolver(PLATFORM, FATROP.model_copy(update={"horizon": 5}))
+    nlp = solver._nlp
+    sx = nlp.oracle().expand()  # every stage inlined: its custom derivatives gone, CasADi's own AD
+    w, p = sx.sx_in(0), sx.sx_in(1)
+    f, g = sx(w, p)
+    lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", g.numel())
+    lag = lam_f * f + ca.dot(lam_g, g)
+    ref = ca.Function("ref", [w, p, lam_f, lam_g], [ca.jacobian(g, w), ca.gradient(lag, w), ca.hessian(lag, w)[0]])
+    jac_g, hess_l = nlp.get_function("nlp_jac_g"), nlp.get_function("nlp_hess_l")
+    rng = np.random.default_rng(2)
+    for pr in problems(2, seed=7):
+        wv, lv = rng.normal(size=w.numel()), rng.normal(size=g.numel())
+        J, grad, H = (np.array(ca.densify(v)) for v in ref(wv, pr.vector, -1.0, lv))
+        np.testing.assert_allclose(np.array(ca.densify(jac_g(wv, pr.vector)[1])), J, rtol=1e-10, atol=1e-10)
+        mine_grad, mine_h = hess_l(wv, pr.vector, -1.0, lv)
+        np.testing.assert_allclose(np.array(mine_grad).ravel(), grad.ravel(), rtol=1e-10, atol=1e-10)
+        np.testing.assert_allclose(np.array(ca.densify(mine_h)), H, rtol=1e-10, atol=1e-10)  # the full symmetric H
+
+
+def test_the_hover_start_is_the_lps_input_and_falls_back_to_level_hover():
+    """The start's hover input, solved directly from the square wrench map, is hover_input's LP solution."""
+    from vk.model.equilibria import hover_input
+
+    solver = VbocSolver(PLATFORM, FATROP.model_copy(update={"horizon": 3}))
+    assert solver._wrench_inv is not None  # the hexarotor: six rotors, a square invertible wrench map
+    u_max = solver.model.u_max
+    for pr in problems(20, seed=11):
+        np.testing.assert_allclose(solver._hover(pr.eta0), hover_input(solver.model, pr.eta0), atol=1e-9 * u_max)
+    too_tilted = np.array([1.3, -0.4, 0.2])  # no admissible hover input: the level one, as before
+    with pytest.raises(ValueError):
+        hover_input(solver.model, too_tilted)
+    np.testing.assert_allclose(solver._hover(too_tilted), hover_input(solver.model), atol=1e-9 * u_max)
+
+
+def test_the_vboc_nlp_is_compiled_with_the_fast_flags(tmp_path, monkeypatch):
+    """-O3, with AVX2/FMA exactly where the CPU has them (the flags are part of the library's cache key)."""
+    import vk.viability.vboc as vboc
+    from vk.compiled import cpu_has_avx2
+
+    assert "-O3" in vboc.CC_FLAGS and ("-mavx2" in vboc.CC_FLAGS) == cpu_has_avx2()
+    seen = []
+
+    def fake_compile(src, name, force=False, flags=()):
+        seen.append(list(flags))
+        raise OSError("not compiling in this test")
+
+    monkeypatch.setattr(vboc, "compile_library", fake_compile)
+    with pytest.warns(UserWarning, match="could not compile the VBOC NLP"):
+        VbocSolver(PLATFORM, FATROP.model_copy(update={"horizon": 3, "jit": True}))
+    assert seen == [vboc.CC_FLAGS]

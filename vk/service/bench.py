@@ -156,11 +156,16 @@ def bench_vboc(
 
     Each worker count generates a fresh dataset of ``problems`` problems (the
     config's OCP and sampling, seed varied per run) in a temporary folder.
-    ``labelled_per_s`` excludes the one-off solver build (JIT compile) per worker.
+    ``labelled_per_s`` excludes the one-off solver build (JIT compile) per worker, not the Ray
+    workers' start (seconds, a large share of a short run's wall time); ``labelled_per_solve_s`` is
+    labels over the seconds inside the solver calls (one thread each: labels per core-second), and
+    ``solve_s``, ``mean_iterations`` and ``median_solve_ms`` (over every row, retries summed) say where
+    that time goes.
     """
     import tempfile
 
     from vk.config import load_vboc
+    from vk.service.datasets import load_dataset
     from vk.service.generate import generate
     from vk.service.pool import ensure_ray
 
@@ -178,6 +183,7 @@ def bench_vboc(
             wall = time.perf_counter() - t0
             build = float(np.mean(m.get("solver_build_seconds") or [0.0]))
             labelled = m["totals"]["labelled"]
+            table = load_dataset(m["path"], labelled_only=False)
             rows.append(
                 {
                     "workers": w,
@@ -188,6 +194,9 @@ def bench_vboc(
                     "build_s": build,
                     "labelled_per_s": labelled / max(wall - build, 1e-9),
                     "labelled_per_solve_s": m["totals"]["labelled_per_solve_second"],
+                    "solve_s": m["totals"]["solve_seconds"],
+                    "mean_iterations": float(table["iterations"].mean()),
+                    "median_solve_ms": 1e3 * float(table["solve_time_s"].median()),
                 }
             )
     one = next((r for r in rows if r["workers"] == 1), None)

@@ -21,16 +21,20 @@ IPOPT (MUMPS), with the variables as w = [gamma, x_1..x_M, u_0..u_{M-1}], or fat
 stage has no input), the constraints stage by stage (x_{k+1} - F(x_k, u_k) = 0, then the
 stage's own), and x_M = x_{M-1} written as the stage M-1 constraint F(x_{M-1}, u_{M-1})
 - x_{M-1} = 0 (the same set, given the dynamics).  Starts, bounds and solutions stay in
-IPOPT's order for both (one permutation inside :meth:`VbocSolver.solve`).  The default,
+IPOPT's order for both (one permutation inside :meth:`VbocSolver.solve`).  fatrop's variables
+are the stages' own inputs z_k = [x_k; u_k] (k = 1..M-1), with u_0 and x_M: the same vector, each
+stage one call on a variable (:func:`stage_with_derivatives`, ``joined``).  The default,
 fatrop, gives 1.5x IPOPT's labels per core-second compiled, with the same gammas
-(README "VBOC datasets").  With ``ocp.jit`` the NLP's functions (the oracle and every
-derivative the solver calls) are generated as C, compiled once into the user cache
-(``vk.files.cache_dir``, keyed by the source, compiler and flags) and loaded from there:
-only the first build on a machine pays the compile.
+(README "VBOC datasets"), about 45 per core-second on the paper grid (docs/datasets.md, issue 24).
+With ``ocp.jit`` the NLP's functions (the oracle and every derivative the solver calls) are
+generated as C, compiled once (:data:`CC_FLAGS`: -O3, AVX2/FMA where the CPU has them) into the
+user cache (``vk.files.cache_dir``, keyed by the source, compiler and flags) and loaded from
+there: only the first build on a machine pays the compile.
 """
 
 from __future__ import annotations
 
+import functools
 import subprocess
 import time
 import warnings
@@ -40,10 +44,10 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from vk.compiled import DEFAULT_FLAGS, compile_library
+from vk.compiled import compile_library, cpu_has_avx2
 from vk.config import PlatformConfig, VbocOcpConfig, VbocSamplingConfig
 from vk.ipopt import ipopt_options
-from vk.model.dynamics import NX, discretize
+from vk.model.dynamics import NX, discretize, rotation
 from vk.model.equilibria import hover_input, max_hover_tilt
 from vk.model.hexarotor import hexarotor_model
 
@@ -128,8 +132,10 @@ class VbocResult:
     U: np.ndarray = field(repr=False)
 
 
-# The compiler flags of the VBOC NLP: CasADi's JIT flags (the README's build and solve times are measured with them).
-CC_FLAGS = DEFAULT_FLAGS
+# The compiler flags of the VBOC NLP: -O3, with AVX2/FMA code where the CPU has them (vk.compiled.cpu_has_avx2;
+# the flags are part of the cache key, so a library built for one CPU is never loaded on one without them).
+# Against -O1 (vk.compiled.DEFAULT_FLAGS, the flags before issue 24): about 20 % less time in the NLP's functions.
+CC_FLAGS = ["-O3", "-fPIC", "-shared", *(["-mavx2", "-mfma"] if cpu_has_avx2() else [])]
 
 
 def nlp_source(nlp: ca.Function) -> str:
@@ -141,7 +147,7 @@ def nlp_source(nlp: ca.Function) -> str:
     return cg.dump()
 
 
-def stage_with_derivatives(step: ca.Function) -> ca.Function:
+def stage_with_derivatives(step: ca.Function, joined: bool = False) -> ca.Function:
     """``step`` (SX, (x, u) -> x_next) with its Jacobian and the Jacobian of its adjoint given as SX.
 
     CasADi differentiates an MX graph of calls to ``step`` by directional derivatives, one per
@@ -152,26 +158,40 @@ def stage_with_derivatives(step: ca.Function) -> ca.Function:
     its adjoint, whose blocks are the stage's Lagrangian Hessian d2(lam'F)/d(x, u)2 and dF/d(x, u)';
     both common subexpressions eliminated.  The same derivatives to rounding (gammas within 1e-13 of
     the mapped NLP's on 200 problems), in about 20 % less CPU time per label (hess_l and jac_g were
-    two thirds of a solve).
+    two thirds of a solve).  The Hessian is taken as one symmetric Hessian in z = (x, u) (its (u, x)
+    block the same expressions as the transpose of its (x, u) block) and dF/dz' as the stage's
+    Jacobian: 36,000 SX operations against 46,000 for the four blocks taken one by one.
+
+    ``joined``: the stage takes one input z = [x; u] (n_x + n_u) instead of two, with the Jacobian
+    dF/dz and the adjoint's blocks [H, 0, dF/dz'] each one output: the NLP's variables can then be the
+    stages' z themselves (:class:`VbocSolver`'s fatrop layout), so that CasADi assembles jac_g and
+    hess_l from the blocks without a sparse product per block and stage.
     """
     nx, nu = step.size1_in(0), step.size1_in(1)
     x, u, lam = ca.SX.sym("x", nx), ca.SX.sym("u", nu), ca.SX.sym("lam", nx)
+    z = ca.vertcat(x, u)
     xn = step(x, u)
     out = ca.SX.sym("out", nx)  # the nominal output, an input of every derivative function (unused)
-    jac = ca.Function("jac_stage", [x, u, out], ca.cse([ca.jacobian(xn, x), ca.jacobian(xn, u)]))
-    gx, gu = ca.gradient(ca.dot(lam, xn), x), ca.gradient(ca.dot(lam, xn), u)
+    # one symmetric Hessian of lam'F in z, and d(grad lam'F)/d lam = dF/dz' from the stage's Jacobian
+    hess = ca.hessian(ca.dot(lam, xn), z)[0]
+    jz = ca.jacobian(xn, z)
+    opts = {"jac_penalty": 0.5}
+    if joined:
+        adj_z = ca.SX.sym("adj_z", nx + nu)  # the adjoint's nominal output (unused)
+        jac = ca.Function("jac_stage", [z, out], ca.cse([jz]))
+        jac_adj = ca.Function("jac_adj1_stage", [z, out, lam, adj_z], ca.cse([hess, ca.SX(nx + nu, nx), jz.T]))
+        opts |= {"custom_jacobian": jac, "reverse_options": {"custom_jacobian": jac_adj, "jac_penalty": 0}}
+        return ca.Function("stage", [z], [xn], opts)
+    jac = ca.Function("jac_stage", [x, u, out], ca.cse([jz[:, :nx], jz[:, nx:]]))
     adj_x, adj_u = ca.SX.sym("adj_x", nx), ca.SX.sym("adj_u", nu)  # the adjoint's nominal outputs (unused)
+    jzt = jz.T
     blocks = [
-        *(ca.jacobian(gx, x), ca.jacobian(gx, u), ca.SX(nx, nx), ca.jacobian(gx, lam)),
-        *(ca.jacobian(gu, x), ca.jacobian(gu, u), ca.SX(nu, nx), ca.jacobian(gu, lam)),
+        *(hess[:nx, :nx], hess[:nx, nx:], ca.SX(nx, nx), jzt[:nx, :]),
+        *(hess[nx:, :nx], hess[nx:, nx:], ca.SX(nu, nx), jzt[nx:, :]),
     ]
     jac_adj = ca.Function("jac_adj1_stage", [x, u, out, lam, adj_x, adj_u], ca.cse(blocks))
-    return ca.Function(
-        "stage",
-        [x, u],
-        [xn],
-        {"custom_jacobian": jac, "jac_penalty": 0.5, "reverse_options": {"custom_jacobian": jac_adj, "jac_penalty": 0}},
-    )
+    opts |= {"custom_jacobian": jac, "reverse_options": {"custom_jacobian": jac_adj, "jac_penalty": 0}}
+    return ca.Function("stage", [x, u], [xn], opts)
 
 
 class VbocSolver:
@@ -190,26 +210,26 @@ class VbocSolver:
         x0 = ca.vertcat(ca.MX.zeros(3), P[0:3], gamma * P[3:9])
         self._order: np.ndarray | None = None  # fatrop's variables, as indices into IPOPT's w
         if ocp.solver == "fatrop":
-            Xs = [ca.MX.sym(f"x_{k + 1}", NX) for k in range(M)]
-            Us = [ca.MX.sym(f"u_{k}", NU) for k in range(M)]
-            X, U = ca.horzcat(*Xs), ca.horzcat(*Us)
+            # the variables are the stages' own inputs z_k = [x_k; u_k] (k = 1..M-1), with u_0 and x_M: one call
+            # node per stage on a variable (stage 0's on [x_0(gamma); u_0]), with the stage's first and second
+            # derivatives given as SX (see stage_with_derivatives): the NLP's jac_g and hess_l take them
+            # instead of AD through a map, and place them without a sparse product per block
+            stage = stage_with_derivatives(step, joined=True)
+            u0, xM = ca.MX.sym("u_0", NU), ca.MX.sym(f"x_{M}", NX)
+            Zs = [ca.MX.sym(f"z_{k}", NX + NU) for k in range(1, M)]
+            Xs = [z[:NX] for z in Zs] + [xM]  # x_1 .. x_M
+            Xnext = [stage(z) for z in [ca.vertcat(x0, u0), *Zs]]  # F(x_k, u_k), k = 0..M-1
         else:
             X = ca.MX.sym("X", NX, M)  # x_1 .. x_M
             U = ca.MX.sym("U", NU, M)  # u_0 .. u_{M-1}, scaled by u_max
-        Xin = ca.horzcat(x0, X[:, : M - 1])
-        if ocp.solver == "fatrop":
-            # one call node per stage, with the stage's first and second derivatives given as SX (see
-            # stage_with_derivatives): the NLP's jac_g and hess_l take them instead of AD through a map
-            stage = stage_with_derivatives(step)
-            Xnext = ca.horzcat(*[stage(Xin[:, k], U[:, k]) for k in range(M)])
-        else:
+            Xin = ca.horzcat(x0, X[:, : M - 1])
             Xnext = step.map(M, "serial")(Xin, U)
         t0 = time.perf_counter()
         if ocp.solver == "fatrop":
             # stage-wise: [gamma, u_0, x_1, u_1, ..., u_{M-1}, x_M]; the rows x_{k+1} - F(x_k, u_k) in order,
             # then stage M-1's own, F(x_{M-1}, u_{M-1}) - x_{M-1} (= x_M - x_{M-1} given the dynamics).
-            w = ca.vertcat(gamma, *[v for k in range(M) for v in (Us[k], Xs[k])])
-            g = ca.vertcat(ca.vec(X - Xnext), Xnext[:, M - 1] - X[:, M - 2])
+            w = ca.vertcat(gamma, u0, *Zs, xM)
+            g = ca.vertcat(*[Xs[k] - Xnext[k] for k in range(M)], Xnext[M - 1] - Xs[M - 2])
             opts = self._fatrop_options(g.numel())
             xi = 1 + np.arange(NX * M).reshape(M, NX)
             ui = 1 + NX * M + np.arange(NU * M).reshape(M, NU)
@@ -236,6 +256,9 @@ class VbocSolver:
         ui = 1 + NX * M + np.arange(NU * M)
         lbw[ui], ubw[ui] = 0.0, 1.0
         self._lbw, self._ubw = lbw, ubw
+        W = np.asarray(self.model.wrench_map, dtype=float)
+        square = W.shape == (NU, NU) and np.linalg.matrix_rank(W) == NU
+        self._wrench_inv = np.linalg.inv(W) if square else None  # see _hover
 
     def _fatrop_options(self, ng: int) -> dict:
         """fatrop with the stage structure given (manual): N = M stages; stage 0's state is gamma."""
@@ -260,7 +283,8 @@ class VbocSolver:
         src = nlp_source(self._nlp)
         for force in (False, True):
             try:
-                so, hit = compile_library(src, "vboc_nlp" if self.ocp.solver == "ipopt" else "vboc_fatrop", force=force)
+                name = "vboc_nlp" if self.ocp.solver == "ipopt" else "vboc_fatrop"
+                so, hit = compile_library(src, name, force=force, flags=CC_FLAGS)
             except (OSError, subprocess.CalledProcessError) as exc:
                 stderr = getattr(exc, "stderr", None)
                 self.compile_error = stderr.decode(errors="replace").strip()[:300] if stderr else str(exc)
@@ -294,15 +318,31 @@ class VbocSolver:
             lbw[0] = ubw[0] = fixed_gamma
         return lbw, ubw
 
+    def _hover(self, eta0: np.ndarray) -> np.ndarray:
+        """The hover input at eta0 (Hz^2), else at level attitude when none is admissible: :func:`hover_input`.
+
+        With a square invertible wrench map (the hexarotor's) the LP's equality constraints fix u, so it is
+        solved directly (as ``vk.model.equilibria``'s feasibility grid does) and the LP is left for an input
+        out of bounds: the same input to rounding, without the ~1.6 ms LP on every solve.
+        """
+        if self._wrench_inv is not None:
+            wrench = np.zeros(6)
+            wrench[:3] = self.model.mass * self.model.gravity * rotation(eta0)[2, :]
+            u = self._wrench_inv @ wrench
+            tol = 1e-9 * self.model.u_max
+            if np.all(u >= -tol) and np.all(u <= self.model.u_max + tol):
+                return np.clip(u, 0.0, self.model.u_max)
+        try:
+            return hover_input(self.model, eta0)
+        except ValueError:
+            return hover_input(self.model)
+
     def initial_guess(
         self, problem: VbocProblem, perturb: float = 0.0, rng: np.random.Generator | None = None
     ) -> np.ndarray:
         """At rest at (0, eta0), hovering, gamma = 0.1; ``perturb`` adds noise from ``rng`` (retries)."""
         M = self.ocp.horizon
-        try:
-            uh = hover_input(self.model, problem.eta0) / self.platform.u_max
-        except ValueError:
-            uh = hover_input(self.model) / self.platform.u_max
+        uh = self._hover(problem.eta0) / self.platform.u_max
         X = np.tile(np.concatenate([np.zeros(3), problem.eta0, np.zeros(6)]), (M, 1))
         U = np.tile(uh, (M, 1))
         gamma = 0.1
@@ -378,11 +418,21 @@ class VbocSolver:
         )
 
 
+@functools.lru_cache(maxsize=32)
+def _hover_square(platform: PlatformConfig) -> float:
+    """The hover-feasible square of a platform (a frozen config: cached by value)."""
+    return max_hover_tilt(hexarotor_model(platform)).square
+
+
 def roll_pitch_range(platform: PlatformConfig, sampling: VbocSamplingConfig) -> float:
-    """Sampling range for roll and pitch, rad: configured, or the hover-feasible square."""
+    """Sampling range for roll and pitch, rad: configured, or the hover-feasible square.
+
+    The square is a grid search over roll and pitch (~40 ms): it is computed once per platform and
+    process (:func:`vk.service.datasets.source_problem` asks for it on every problem; uncached it took
+    longer than the problem's solve)."""
     if sampling.roll_pitch_max_deg is not None:
         return float(np.radians(sampling.roll_pitch_max_deg))
-    return max_hover_tilt(hexarotor_model(platform)).square
+    return _hover_square(platform)
 
 
 def replay(platform: PlatformConfig, ocp: VbocOcpConfig, x0: np.ndarray, U: np.ndarray, plant_dt: float = 1e-4):
