@@ -80,16 +80,19 @@ def test_bad_inputs_are_refused(kernel):
         CompiledNetwork(kernel)(np.zeros(14))
 
 
-@pytest.mark.parametrize("width", [12, 24, 40])  # the blocked AVX2 products need width % 8 == 0 (12: the scalar loops)
-def test_widths_off_the_blocked_path_and_the_scalar_build_give_the_same_phi(width, points, monkeypatch):
+# the blocked AVX2 products need width % 8 == 0 (12: the scalar loops); depth 2 (one hidden matrix) takes the fused
+# forward-and-backward pass, depth 3 the two passes
+@pytest.mark.parametrize("depth", [2, 3])
+@pytest.mark.parametrize("width", [12, 24, 40])
+def test_widths_off_the_blocked_path_and_the_scalar_build_give_the_same_phi(width, depth, points, monkeypatch):
     from vk.config import KernelArchConfig
     from vk.viability.kernel import Kernel
 
     rng = np.random.default_rng(width)
     layers = [(rng.normal(size=(width, 15)) / 4, rng.normal(size=width) / 4)]
-    layers += [(rng.normal(size=(width, width)) / np.sqrt(width), rng.normal(size=width) / 4) for _ in range(2)]
+    layers += [(rng.normal(size=(width, width)) / np.sqrt(width), rng.normal(size=width) / 4) for _ in range(depth - 1)]
     layers += [(rng.normal(size=(1, width)) / np.sqrt(width), np.zeros(1))]
-    arch = KernelArchConfig(width=width, depth=3, activation="gelu", output="exp", features="raw")
+    arch = KernelArchConfig(width=width, depth=depth, activation="gelu", output="exp", features="raw")
     k = Kernel(arch, tuple(layers), np.zeros(15), np.ones(15), 0.5, 0.3)
     phi64, g64 = k.value_and_grad(points)
     fast = CompiledNetwork(k)

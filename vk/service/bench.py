@@ -258,7 +258,8 @@ def bench_mpc(
     The flight is the real one (MPC + safe abort, nominal plant; the controller of
     :func:`vk.service.controller.build_controller`, flown without its route, delay or real-time layers).  At every
     ``baseline_every``-th step the full NLP of the same OCP (same state, same box, warm-started
-    from the same shifted plan) is solved by IPOPT with an exact Hessian; ``speedup`` is the
+    from the same shifted plan) is solved by IPOPT with an exact Hessian, after the flight (nothing else runs
+    between two MPC steps, as on a vehicle); ``speedup`` is the
     IPOPT median over the real-time median.  The cold start (many SQP iterations from hover)
     runs before the loop, as before take-off, and is reported apart as ``prepare_ms``.  Each step is a split
     real-time iteration (:meth:`vk.control.mpc.MpcController.prepare_next`): ``feedback_median_ms`` /
@@ -290,6 +291,7 @@ def bench_mpc(
     guess: list[np.ndarray] = []
     warm: list[np.ndarray] = []
     peer_steps: list = []
+    baseline_steps: list = []
 
     def before_step(k: int, x: np.ndarray, _controller) -> None:
         if peer:
@@ -317,11 +319,15 @@ def bench_mpc(
                 PeerStep(rec.x, box.lo, box.hi, warm[0], rec.u / mpc.u_max, info.solve_ms, dict(info.timings))
             )
         if k and k % baseline_every == 0 and info.box is not None:
-            sol = ref.solve(rec.x, info.box, guess[0])
-            base.append((sol.solve_ms, sol.success))
+            baseline_steps.append((rec.x.copy(), info.box, guess[0]))
 
     episode = fly(controller.abort, plant, obstacles, steps, radius=scenario.platform.safety_radius,
                   before_step=before_step, on_step=on_step)  # fmt: skip
+    # IPOPT after the flight, on the recorded steps (state, box, warm start): solved in between, each of its
+    # solves left the caches cold for the next two or three MPC steps (the median step 0.71 -> 0.87 ms at N = 60)
+    for x, box, w in baseline_steps:
+        sol = ref.solve(x, box, w)
+        base.append((sol.solve_ms, sol.success))
     prepare_ms, base_ok = episode.prepare_ms, sum(ok for _, ok in base)
     ms_a, base_a = np.array(ms), np.array([t for t, _ in base])
     breakdown = {key: float(np.median([p.get(key, 0.0) for p in phases])) for key in phases[0]} if phases else {}

@@ -158,6 +158,44 @@ void vk_net_free(vk_net *s) {
     free(s->h32); free(s->z32); free(s->fiw); free(s->fw); free(s);
 }
 
+/* one hidden matrix (nhid == 2) with the gradient: the forward product zn = M x + c and the backward product
+   y = M' (wout .* act'(zn)) in one pass over M, four rows at a time (a row's backward weight needs only its own
+   zn: the output's derivative dphi is a common factor, applied by the caller); the activation's values and
+   derivatives of the four rows into hn, dn. Half the memory traffic of the two passes for the same products. */
+static void vk_fused(int act, const vk_w *M, const float *x, const double *c, const double *wout, double *zn,
+                     double *hn, double *dn, float *y, int n) {
+#ifdef VK_AVX2
+    for (int j = 0; j < n; j++) y[j] = 0.0f;
+    for (int i = 0; i < n; i += 4) {
+        const vk_w *r0 = M + (size_t) i * n, *r1 = r0 + n, *r2 = r1 + n, *r3 = r2 + n;
+        __m256 a0 = _mm256_setzero_ps(), a1 = a0, a2 = a0, a3 = a0;
+        for (int j = 0; j < n; j += 8) {
+            const __m256 xv = _mm256_loadu_ps(x + j);
+            a0 = _mm256_fmadd_ps(VK_LOAD8(r0 + j), xv, a0);
+            a1 = _mm256_fmadd_ps(VK_LOAD8(r1 + j), xv, a1);
+            a2 = _mm256_fmadd_ps(VK_LOAD8(r2 + j), xv, a2);
+            a3 = _mm256_fmadd_ps(VK_LOAD8(r3 + j), xv, a3);
+        }
+        zn[i] = (double) vk_hsum(a0) + c[i];
+        zn[i + 1] = (double) vk_hsum(a1) + c[i + 1];
+        zn[i + 2] = (double) vk_hsum(a2) + c[i + 2];
+        zn[i + 3] = (double) vk_hsum(a3) + c[i + 3];
+        vk_act(act, zn + i, hn + i, dn + i, 4);
+        const __m256 g0 = _mm256_set1_ps((float) (wout[i] * dn[i])), g1 = _mm256_set1_ps((float) (wout[i + 1] * dn[i + 1]));
+        const __m256 g2 = _mm256_set1_ps((float) (wout[i + 2] * dn[i + 2])), g3 = _mm256_set1_ps((float) (wout[i + 3] * dn[i + 3]));
+        for (int j = 0; j < n; j += 8) {  /* the rows are in L1 now */
+            __m256 a = _mm256_fmadd_ps(g0, VK_LOAD8(r0 + j), _mm256_loadu_ps(y + j));
+            __m256 b = _mm256_mul_ps(g1, VK_LOAD8(r1 + j));
+            a = _mm256_fmadd_ps(g2, VK_LOAD8(r2 + j), a);
+            b = _mm256_fmadd_ps(g3, VK_LOAD8(r3 + j), b);
+            _mm256_storeu_ps(y + j, _mm256_add_ps(a, b));
+        }
+    }
+#else
+    (void) act; (void) M; (void) x; (void) c; (void) wout; (void) zn; (void) hn; (void) dn; (void) y; (void) n;
+#endif
+}
+
 /* phi at x (15); with grad != NULL also dphi/dx (15) */
 double vk_net_eval(vk_net *s, const double *x, double *grad) {
     const int nf = s->nf, W_ = s->width, L = s->nhid, der = grad != NULL;
@@ -174,12 +212,20 @@ double vk_net_eval(vk_net *s, const double *x, double *grad) {
         #pragma omp simd
         for (int i = 0; i < W_; i++) z[i] += col[i] * fj;
     }
+    int fused = 0;
+#ifdef VK_AVX2
+    fused = der && L == 2 && W_ % 8 == 0;
+#endif
     for (int l = 0; l < L; l++) {
+        if (fused && l == 1) break;  /* the second layer's activations came with the fused products */
         vk_act(s->act, z + (size_t) l * W_, h + (size_t) l * W_, der ? d + (size_t) l * W_ : NULL, W_);
         if (l + 1 < L) {
             const double *hl = h + (size_t) l * W_;
             for (int j = 0; j < W_; j++) s->h32[j] = (float) hl[j];
-            vk_matvec(s->W[l], s->h32, s->c[l], z + (size_t) (l + 1) * W_, W_);
+            if (fused)
+                vk_fused(s->act, s->W[0], s->h32, s->c[0], s->wout, z + W_, h + W_, d + W_, s->z32, W_);
+            else
+                vk_matvec(s->W[l], s->h32, s->c[l], z + (size_t) (l + 1) * W_, W_);
         }
     }
     const double *hL = h + (size_t) (L - 1) * W_;
@@ -190,8 +236,13 @@ double vk_net_eval(vk_net *s, const double *x, double *grad) {
     if (s->exp_out) { phi = exp(t); dphi = phi; } else { phi = vk_softplus(t); dphi = vk_sigmoid(t); }
     if (!der) return phi;
     double *g = s->g;
-    for (int i = 0; i < W_; i++) g[i] = s->wout[i] * dphi * s->scale;
-    for (int l = L - 1; l > 0; l--) {
+    if (fused) {  /* z32 = M' (wout .* act'(z_1)): times the output's derivative */
+        const double k = dphi * s->scale;
+        for (int j = 0; j < W_; j++) g[j] = (double) s->z32[j] * k;
+    } else {
+        for (int i = 0; i < W_; i++) g[i] = s->wout[i] * dphi * s->scale;
+    }
+    for (int l = fused ? 0 : L - 1; l > 0; l--) {
         const double *dl = d + (size_t) l * W_;
         for (int i = 0; i < W_; i++) s->z32[i] = (float) (g[i] * dl[i]);
         vk_matvec_t(s->W[l - 1], s->z32, s->h32, W_);
