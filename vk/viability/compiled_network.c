@@ -71,29 +71,46 @@ static inline float vk_hsum(__m256 a) {
     v = _mm_add_ps(v, _mm_movehl_ps(v, v));
     return _mm_cvtss_f32(_mm_add_ss(v, _mm_shuffle_ps(v, v, 1)));
 }
+
+/* zn[q] = row_q . x + c[q] for the four rows row_q = r0 + q n (n % 8 == 0), each with its own accumulator (one
+   accumulator chain is bound by the FMA latency, not by the arithmetic) */
+static inline void vk_dot4(const vk_w *r0, const float *x, const double *c, double *zn, int n) {
+    const vk_w *r1 = r0 + n, *r2 = r1 + n, *r3 = r2 + n;
+    __m256 a0 = _mm256_setzero_ps(), a1 = a0, a2 = a0, a3 = a0;
+    for (int j = 0; j < n; j += 8) {
+        const __m256 xv = _mm256_loadu_ps(x + j);
+        a0 = _mm256_fmadd_ps(VK_LOAD8(r0 + j), xv, a0);
+        a1 = _mm256_fmadd_ps(VK_LOAD8(r1 + j), xv, a1);
+        a2 = _mm256_fmadd_ps(VK_LOAD8(r2 + j), xv, a2);
+        a3 = _mm256_fmadd_ps(VK_LOAD8(r3 + j), xv, a3);
+    }
+    zn[0] = (double) vk_hsum(a0) + c[0];
+    zn[1] = (double) vk_hsum(a1) + c[1];
+    zn[2] = (double) vk_hsum(a2) + c[2];
+    zn[3] = (double) vk_hsum(a3) + c[3];
+}
+
+/* y += g[0] row_0 + g[1] row_1 + g[2] row_2 + g[3] row_3 for the four rows row_q = r0 + q n (n % 8 == 0) */
+static inline void vk_axpy4(const vk_w *r0, const float *g, float *y, int n) {
+    const vk_w *r1 = r0 + n, *r2 = r1 + n, *r3 = r2 + n;
+    const __m256 g0 = _mm256_set1_ps(g[0]), g1 = _mm256_set1_ps(g[1]);
+    const __m256 g2 = _mm256_set1_ps(g[2]), g3 = _mm256_set1_ps(g[3]);
+    for (int j = 0; j < n; j += 8) {
+        __m256 a = _mm256_fmadd_ps(g0, VK_LOAD8(r0 + j), _mm256_loadu_ps(y + j));
+        __m256 b = _mm256_mul_ps(g1, VK_LOAD8(r1 + j));
+        a = _mm256_fmadd_ps(g2, VK_LOAD8(r2 + j), a);
+        b = _mm256_fmadd_ps(g3, VK_LOAD8(r3 + j), b);
+        _mm256_storeu_ps(y + j, _mm256_add_ps(a, b));
+    }
+}
 #endif
 
-/* zn = M x + c (M: n x n row-major, x float32, float32 accumulation); four rows at a time, each with its own
-   accumulator (one accumulator chain is bound by the FMA latency, not by the arithmetic) */
+/* zn = M x + c (M: n x n row-major, x float32, float32 accumulation); four rows at a time (vk_dot4) */
 static void vk_matvec(const vk_w *M, const float *x, const double *c, double *zn, int n) {
     int i = 0;
 #ifdef VK_AVX2
     if (n % 8 == 0)
-        for (; i + 4 <= n; i += 4) {
-            const vk_w *r0 = M + (size_t) i * n, *r1 = r0 + n, *r2 = r1 + n, *r3 = r2 + n;
-            __m256 a0 = _mm256_setzero_ps(), a1 = a0, a2 = a0, a3 = a0;
-            for (int j = 0; j < n; j += 8) {
-                const __m256 xv = _mm256_loadu_ps(x + j);
-                a0 = _mm256_fmadd_ps(VK_LOAD8(r0 + j), xv, a0);
-                a1 = _mm256_fmadd_ps(VK_LOAD8(r1 + j), xv, a1);
-                a2 = _mm256_fmadd_ps(VK_LOAD8(r2 + j), xv, a2);
-                a3 = _mm256_fmadd_ps(VK_LOAD8(r3 + j), xv, a3);
-            }
-            zn[i] = (double) vk_hsum(a0) + c[i];
-            zn[i + 1] = (double) vk_hsum(a1) + c[i + 1];
-            zn[i + 2] = (double) vk_hsum(a2) + c[i + 2];
-            zn[i + 3] = (double) vk_hsum(a3) + c[i + 3];
-        }
+        for (; i + 4 <= n; i += 4) vk_dot4(M + (size_t) i * n, x, c + i, zn + i, n);
 #endif
     for (; i < n; i++) {
         const vk_w *row = M + (size_t) i * n;
@@ -104,24 +121,13 @@ static void vk_matvec(const vk_w *M, const float *x, const double *c, double *zn
     }
 }
 
-/* y = M' g (M: n x n row-major, float32); four rows of M per pass over y */
+/* y = M' g (M: n x n row-major, float32); four rows of M per pass over y (vk_axpy4) */
 static void vk_matvec_t(const vk_w *M, const float *g, float *y, int n) {
     for (int j = 0; j < n; j++) y[j] = 0.0f;
     int i = 0;
 #ifdef VK_AVX2
     if (n % 8 == 0)
-        for (; i + 4 <= n; i += 4) {
-            const vk_w *r0 = M + (size_t) i * n, *r1 = r0 + n, *r2 = r1 + n, *r3 = r2 + n;
-            const __m256 g0 = _mm256_set1_ps(g[i]), g1 = _mm256_set1_ps(g[i + 1]);
-            const __m256 g2 = _mm256_set1_ps(g[i + 2]), g3 = _mm256_set1_ps(g[i + 3]);
-            for (int j = 0; j < n; j += 8) {
-                __m256 a = _mm256_fmadd_ps(g0, VK_LOAD8(r0 + j), _mm256_loadu_ps(y + j));
-                __m256 b = _mm256_mul_ps(g1, VK_LOAD8(r1 + j));
-                a = _mm256_fmadd_ps(g2, VK_LOAD8(r2 + j), a);
-                b = _mm256_fmadd_ps(g3, VK_LOAD8(r3 + j), b);
-                _mm256_storeu_ps(y + j, _mm256_add_ps(a, b));
-            }
-        }
+        for (; i + 4 <= n; i += 4) vk_axpy4(M + (size_t) i * n, g + i, y, n);
 #endif
     for (; i < n; i++) {
         const vk_w *row = M + (size_t) i * n;
@@ -167,29 +173,12 @@ static void vk_fused(int act, const vk_w *M, const float *x, const double *c, co
 #ifdef VK_AVX2
     for (int j = 0; j < n; j++) y[j] = 0.0f;
     for (int i = 0; i < n; i += 4) {
-        const vk_w *r0 = M + (size_t) i * n, *r1 = r0 + n, *r2 = r1 + n, *r3 = r2 + n;
-        __m256 a0 = _mm256_setzero_ps(), a1 = a0, a2 = a0, a3 = a0;
-        for (int j = 0; j < n; j += 8) {
-            const __m256 xv = _mm256_loadu_ps(x + j);
-            a0 = _mm256_fmadd_ps(VK_LOAD8(r0 + j), xv, a0);
-            a1 = _mm256_fmadd_ps(VK_LOAD8(r1 + j), xv, a1);
-            a2 = _mm256_fmadd_ps(VK_LOAD8(r2 + j), xv, a2);
-            a3 = _mm256_fmadd_ps(VK_LOAD8(r3 + j), xv, a3);
-        }
-        zn[i] = (double) vk_hsum(a0) + c[i];
-        zn[i + 1] = (double) vk_hsum(a1) + c[i + 1];
-        zn[i + 2] = (double) vk_hsum(a2) + c[i + 2];
-        zn[i + 3] = (double) vk_hsum(a3) + c[i + 3];
+        const vk_w *r0 = M + (size_t) i * n;
+        vk_dot4(r0, x, c + i, zn + i, n);
         vk_act(act, zn + i, hn + i, dn + i, 4);
-        const __m256 g0 = _mm256_set1_ps((float) (wout[i] * dn[i])), g1 = _mm256_set1_ps((float) (wout[i + 1] * dn[i + 1]));
-        const __m256 g2 = _mm256_set1_ps((float) (wout[i + 2] * dn[i + 2])), g3 = _mm256_set1_ps((float) (wout[i + 3] * dn[i + 3]));
-        for (int j = 0; j < n; j += 8) {  /* the rows are in L1 now */
-            __m256 a = _mm256_fmadd_ps(g0, VK_LOAD8(r0 + j), _mm256_loadu_ps(y + j));
-            __m256 b = _mm256_mul_ps(g1, VK_LOAD8(r1 + j));
-            a = _mm256_fmadd_ps(g2, VK_LOAD8(r2 + j), a);
-            b = _mm256_fmadd_ps(g3, VK_LOAD8(r3 + j), b);
-            _mm256_storeu_ps(y + j, _mm256_add_ps(a, b));
-        }
+        float g[4];
+        for (int q = 0; q < 4; q++) g[q] = (float) (wout[i + q] * dn[i + q]);
+        vk_axpy4(r0, g, y, n);  /* the four rows are in L1 now */
     }
 #else
     (void) act; (void) M; (void) x; (void) c; (void) wout; (void) zn; (void) hn; (void) dn; (void) y; (void) n;

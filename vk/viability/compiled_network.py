@@ -57,8 +57,9 @@ def _build(src: str):
     """The library: AVX2 + FMA code where the CPU has them (four-row blocked float32 matrix-vector products), and
     the activations' erf / exp through glibc's vector math library (libmvec) where it links; else without it
     (scalar libm, the same values within libm's and libmvec's few ulp)."""
-    flags = ["-O3", "-fPIC", "-shared", "-fopenmp-simd", *(["-mavx2", "-mfma"] if cpu_has_avx2() else [])]
-    if cpu_has_avx2():
+    avx2 = cpu_has_avx2()
+    flags = ["-O3", "-fPIC", "-shared", "-fopenmp-simd", *(["-mavx2", "-mfma"] if avx2 else [])]
+    if avx2:
         try:
             so, _ = compile_library(src, "vk_kernel_net", flags=[*flags, "-fno-math-errno", "-DVK_MVEC"],
                                     libs=["-lmvec", "-lm"])  # fmt: skip
