@@ -54,6 +54,15 @@ def test_tilted_hover_input_cancels_gravity_and_moments(platform, model):
     np.testing.assert_allclose(model.M @ u, 0, atol=1e-9)
 
 
+def test_the_direct_hover_input_is_the_lps(model):
+    """With the square wrench map hover_input solves the equality constraints directly: the LP's solution."""
+    from vk.model.equilibria import _hover_lp
+
+    rng, a = np.random.default_rng(11), 0.95 * max_hover_tilt(model).square  # within the hover-feasible square
+    for eta in rng.uniform([-a, -a, -np.pi], [a, a, np.pi], size=(20, 3)):
+        np.testing.assert_allclose(hover_input(model, eta), _hover_lp(model, eta), atol=1e-9 * model.u_max)
+
+
 def test_hover_infeasible_beyond_rotor_limits(model):
     with pytest.raises(ValueError, match="no admissible hover input"):
         hover_input(model, (0.0, np.radians(25), 0.0))

@@ -1,5 +1,6 @@
 """The VBOC NLP solved by fatrop (``ocp.solver: fatrop``, the default) and by IPOPT: the same labels."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -159,18 +160,22 @@ def test_the_fatrop_nlps_jacobian_and_hessian_are_those_of_the_expanded_nlp():
 
 
 def test_the_hover_start_is_the_lps_input_and_falls_back_to_level_hover():
-    """The start's hover input, solved directly from the square wrench map, is hover_input's LP solution."""
-    from vk.model.equilibria import hover_input
+    """The start's inputs are hover_input's (solved directly from the square wrench map: the LP's solution), and the
+    level hover where no admissible input holds the problem's attitude."""
+    from vk.model.equilibria import _hover_lp, hover_input
 
     solver = VbocSolver(PLATFORM, FATROP.model_copy(update={"horizon": 3}))
-    assert solver._wrench_inv is not None  # the hexarotor: six rotors, a square invertible wrench map
-    u_max = solver.model.u_max
+    u_max, M = solver.model.u_max, 3
+    start_inputs = lambda w: w[1 + 12 * M :].reshape(M, 6) * solver.platform.u_max  # noqa: E731
     for pr in problems(20, seed=11):
-        np.testing.assert_allclose(solver._hover(pr.eta0), hover_input(solver.model, pr.eta0), atol=1e-9 * u_max)
-    too_tilted = np.array([1.3, -0.4, 0.2])  # no admissible hover input: the level one, as before
+        np.testing.assert_allclose(start_inputs(solver.initial_guess(pr))[0], _hover_lp(solver.model, pr.eta0),
+                                   atol=1e-9 * u_max)  # fmt: skip
+    too_tilted = problems(1, seed=11)[0]
+    too_tilted = dataclasses.replace(too_tilted, eta0=np.array([1.3, -0.4, 0.2]))  # no admissible hover input
     with pytest.raises(ValueError):
-        hover_input(solver.model, too_tilted)
-    np.testing.assert_allclose(solver._hover(too_tilted), hover_input(solver.model), atol=1e-9 * u_max)
+        hover_input(solver.model, too_tilted.eta0)
+    np.testing.assert_allclose(start_inputs(solver.initial_guess(too_tilted))[0], _hover_lp(solver.model, (0, 0, 0)),
+                               atol=1e-9 * u_max)  # fmt: skip
 
 
 def test_the_vboc_nlp_is_compiled_with_the_fast_flags(tmp_path, monkeypatch):

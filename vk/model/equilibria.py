@@ -28,12 +28,35 @@ def _hover_wrench(model: RigidBodyModel, eta: Sequence[float]) -> np.ndarray:
     return w
 
 
+def _wrench_inverse(model: RigidBodyModel) -> np.ndarray | None:
+    """[F; M]^-1 when the wrench map is square and invertible (the hexarotor's), else None; computed once per model."""
+    cache = model.__dict__.get("_wrench_inverse")
+    if cache is None:
+        W = model.wrench_map
+        cache = (np.linalg.inv(W) if W.shape == (6, 6) and np.linalg.matrix_rank(W) == 6 else None,)
+        object.__setattr__(model, "_wrench_inverse", cache)
+    return cache[0]
+
+
 def hover_input(model: RigidBodyModel, eta: Sequence[float] = (0.0, 0.0, 0.0)) -> np.ndarray:
     """The least-total-effort input that holds attitude ``eta`` at rest (Hz^2 per rotor).
 
     Solves  min 1'u  s.t.  [F; M] u = [m g R(eta)' e3; 0],  0 <= u <= u_max.
+    With a square invertible wrench map the equality constraints fix u: it is solved directly (the LP's
+    solution to rounding, without the LP's ~1.6 ms), and the LP runs only for an input outside the bounds.
     Raises ``ValueError`` when no admissible input exists.
     """
+    inv = _wrench_inverse(model)
+    if inv is not None:
+        u = inv @ _hover_wrench(model, eta)
+        tol = 1e-9 * model.u_max
+        if np.all(u >= -tol) and np.all(u <= model.u_max + tol):
+            return np.clip(u, 0.0, model.u_max)
+    return _hover_lp(model, eta)
+
+
+def _hover_lp(model: RigidBodyModel, eta: Sequence[float]) -> np.ndarray:
+    """:func:`hover_input` by the LP (any wrench map)."""
     res = linprog(
         np.ones(model.nu),
         A_eq=model.wrench_map,
@@ -48,11 +71,11 @@ def hover_input(model: RigidBodyModel, eta: Sequence[float] = (0.0, 0.0, 0.0)) -
 
 def _feasible_grid(model: RigidBodyModel, phi: np.ndarray, theta: np.ndarray) -> np.ndarray:
     """Hover feasibility at each (phi, theta) pair (arrays of equal shape)."""
-    W = model.wrench_map
-    if W.shape == (6, 6) and np.linalg.matrix_rank(W) == 6:
+    inv = _wrench_inverse(model)
+    if inv is not None:
         # The LP's equality constraints fix u uniquely: solve them, then check the bounds.
         g = np.stack([-np.sin(theta), np.sin(phi) * np.cos(theta), np.cos(phi) * np.cos(theta)], axis=-1)
-        u = (model.mass * model.gravity * g) @ np.linalg.inv(W)[:, :3].T
+        u = (model.mass * model.gravity * g) @ inv[:, :3].T
         tol = 1e-9 * model.u_max
         return np.all((u >= -tol) & (u <= model.u_max + tol), axis=-1)
     out = np.empty(phi.shape, dtype=bool)

@@ -47,7 +47,7 @@ import numpy as np
 from vk.compiled import compile_library, cpu_has_avx2
 from vk.config import PlatformConfig, VbocOcpConfig, VbocSamplingConfig
 from vk.ipopt import ipopt_options
-from vk.model.dynamics import NX, discretize, rotation
+from vk.model.dynamics import NX, discretize
 from vk.model.equilibria import hover_input, max_hover_tilt
 from vk.model.hexarotor import hexarotor_model
 
@@ -256,9 +256,6 @@ class VbocSolver:
         ui = 1 + NX * M + np.arange(NU * M)
         lbw[ui], ubw[ui] = 0.0, 1.0
         self._lbw, self._ubw = lbw, ubw
-        W = np.asarray(self.model.wrench_map, dtype=float)
-        square = W.shape == (NU, NU) and np.linalg.matrix_rank(W) == NU
-        self._wrench_inv = np.linalg.inv(W) if square else None  # see _hover
 
     def _fatrop_options(self, ng: int) -> dict:
         """fatrop with the stage structure given (manual): N = M stages; stage 0's state is gamma."""
@@ -318,31 +315,15 @@ class VbocSolver:
             lbw[0] = ubw[0] = fixed_gamma
         return lbw, ubw
 
-    def _hover(self, eta0: np.ndarray) -> np.ndarray:
-        """The hover input at eta0 (Hz^2), else at level attitude when none is admissible: :func:`hover_input`.
-
-        With a square invertible wrench map (the hexarotor's) the LP's equality constraints fix u, so it is
-        solved directly (as ``vk.model.equilibria``'s feasibility grid does) and the LP is left for an input
-        out of bounds: the same input to rounding, without the ~1.6 ms LP on every solve.
-        """
-        if self._wrench_inv is not None:
-            wrench = np.zeros(6)
-            wrench[:3] = self.model.mass * self.model.gravity * rotation(eta0)[2, :]
-            u = self._wrench_inv @ wrench
-            tol = 1e-9 * self.model.u_max
-            if np.all(u >= -tol) and np.all(u <= self.model.u_max + tol):
-                return np.clip(u, 0.0, self.model.u_max)
-        try:
-            return hover_input(self.model, eta0)
-        except ValueError:
-            return hover_input(self.model)
-
     def initial_guess(
         self, problem: VbocProblem, perturb: float = 0.0, rng: np.random.Generator | None = None
     ) -> np.ndarray:
         """At rest at (0, eta0), hovering, gamma = 0.1; ``perturb`` adds noise from ``rng`` (retries)."""
         M = self.ocp.horizon
-        uh = self._hover(problem.eta0) / self.platform.u_max
+        try:
+            uh = hover_input(self.model, problem.eta0) / self.platform.u_max
+        except ValueError:
+            uh = hover_input(self.model) / self.platform.u_max
         X = np.tile(np.concatenate([np.zeros(3), problem.eta0, np.zeros(6)]), (M, 1))
         U = np.tile(uh, (M, 1))
         gamma = 0.1
