@@ -1,3 +1,4 @@
+import argparse
 import json
 import subprocess
 import sys
@@ -156,3 +157,24 @@ def test_job_entrypoints_accept_help(job):
     res = subprocess.run([sys.executable, str(ROOT / "jobs" / job), "--help"], capture_output=True, text=True)
     assert res.returncode == 0, res.stderr
     assert "--config" in res.stdout or "--scenario" in res.stdout
+
+
+def _parsers(parser, path=("vk",)):
+    yield path, parser
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                yield from _parsers(sub, (*path, name))
+
+
+def test_every_command_help_renders():
+    """``-h`` of every command and command group (a '%' in a help text once crashed ``vk kernel -h``)."""
+    from vk.cli import _parser
+
+    seen = []
+    for path, parser in _parsers(_parser()):
+        text = parser.format_help()
+        assert text.startswith("usage: "), path
+        seen.append(" ".join(path))
+    assert "vk kernel" in seen and "vk kernel certify" in seen
+    assert "95 % intervals" in dict(_parsers(_parser()))[("vk", "kernel")].format_help()

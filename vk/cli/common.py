@@ -226,7 +226,9 @@ EXIT_CODES = "exit codes: " + "; ".join(f"{code} {text}" for code, text in EXIT_
 
 
 def command(parent, name: str, func, text: str) -> argparse.ArgumentParser:
-    c = parent.add_parser(name, help=text, description=text, epilog=EXIT_CODES)
+    # argparse %-formats a subcommand's help in its parent's listing (not the description): "95 % intervals"
+    # would read as a "% i" conversion and crash ``vk kernel -h``
+    c = parent.add_parser(name, help=text.replace("%", "%%"), description=text, epilog=EXIT_CODES)
     c.set_defaults(func=func, command_parser=c)
     return c
 
