@@ -103,3 +103,26 @@ def test_widths_off_the_blocked_path_and_the_scalar_build_give_the_same_phi(widt
             v, grad = net.value_and_grad(x)
             assert abs(v - p) <= 1e-5 * p
             assert np.abs(grad - g).max() <= 1e-4 * max(1.0, np.abs(g).max())
+
+
+@pytest.mark.parametrize("kind", ["physics", "physics-frames"])
+def test_a_kernel_with_other_features_compiles_to_the_same_values(kind, points):
+    """The compiled path takes its feature count from the kernel: 27 or 42 inputs to the first layer."""
+    import torch
+
+    from vk.config import KernelArchConfig
+    from vk.viability.features import feature_params, n_features
+    from vk.viability.training import KernelNet
+
+    feats = feature_params(kind, r=0.557, dt=0.04, horizon=25, att_max=np.radians(60))
+    nf = n_features(feats)
+    rng = np.random.default_rng(7)
+    torch.manual_seed(7)
+    arch = KernelArchConfig(width=64, depth=2, activation="gelu", output="exp", features=kind)
+    kernel = KernelNet(arch, rng.normal(size=nf) * 0.1, rng.uniform(0.3, 2.0, nf), 1.2, 0.7, feats).to_kernel()
+    net = CompiledNetwork(kernel)
+    phi64, g64 = kernel.value_and_grad(points)
+    for x, p, g in zip(points, phi64, g64, strict=True):
+        v, grad = net.value_and_grad(x)
+        assert abs(v - p) <= 1e-5 * p
+        assert np.abs(grad - g).max() <= 1e-4 * max(1.0, np.abs(g).max())

@@ -22,15 +22,20 @@ ARCHS = [
     KernelArchConfig(width=24, depth=2, activation="relu", output="exp"),
     KernelArchConfig(width=40, depth=2, activation="gelu", output="exp", features="physics"),
     KernelArchConfig(width=20, depth=1, activation="silu", output="softplus", features="physics"),
+    KernelArchConfig(width=32, depth=2, activation="gelu", output="exp", features="physics-frames"),
 ]
-PHYSICS = feature_params("physics", r=0.557, dt=0.04, horizon=25, att_max=np.radians(60))
+FEATURES = {
+    kind: feature_params(kind, r=0.557, dt=0.04, horizon=25, att_max=np.radians(60))
+    for kind in ("physics", "physics-frames")
+}
+PHYSICS = FEATURES["physics"]
 
 
 def random_net(arch: KernelArchConfig, seed: int = 0) -> KernelNet:
     rng = np.random.default_rng(seed)
     torch.manual_seed(seed)
-    features = PHYSICS if arch.features == "physics" else None
-    nf = 27 if features else 15
+    features = FEATURES.get(arch.features)
+    nf = {"raw": 15, "physics": 27, "physics-frames": 42}[arch.features]
     net = KernelNet(arch, rng.normal(size=nf) * 0.1, rng.uniform(0.3, 2.0, nf), 1.2, 0.7, features)
     return net.double().eval()
 
@@ -142,8 +147,9 @@ def test_corrupt_or_foreign_kernel_folders_are_rejected(tmp_path):
         Kernel.load(folder)
 
 
-def test_physics_features_are_smooth_and_finite_outside_the_sampled_range():
-    kernel = random_net(ARCHS[5]).to_kernel()
+@pytest.mark.parametrize("arch", [ARCHS[5], ARCHS[7]], ids=["physics", "physics-frames"])
+def test_physics_features_are_smooth_and_finite_outside_the_sampled_range(arch):
+    kernel = random_net(arch).to_kernel()
     X = inputs(200, seed=9)
     X[:50, 9:15] *= 0.2  # boxes smaller than the safety radius: the position is outside the eroded box
     X[50:100, 3:9] = 0.0  # zero direction
@@ -165,7 +171,37 @@ def test_wrong_input_width_is_a_clear_error():
         kernel(np.zeros((3, 14)))
 
 
-@pytest.mark.parametrize("arch", [ARCHS[0], ARCHS[5]], ids=["raw", "physics"])
+def test_frame_features_are_the_dynamics_rotation_and_euler_rates():
+    """frames(x) = [R(eta) row-major, R^T d_v, T(eta) d_omega] of vk.model.dynamics, in numpy, torch and CasADi."""
+    from vk.model.dynamics import euler_rate_matrix, rotation
+    from vk.viability.features import N_FRAMES, feature_matrix, frame_features, n_features
+
+    X = inputs(20, seed=11)
+    F = feature_matrix(X, FEATURES["physics-frames"])
+    assert F.shape == (20, n_features(FEATURES["physics-frames"])) == (20, 15 + 12 + N_FRAMES)
+    np.testing.assert_array_equal(F[:, :27], feature_matrix(X, PHYSICS))  # physics' 27 columns first, unchanged
+    for x, f in zip(X, F[:, 27:], strict=True):
+        R, T = rotation(x[:3]), euler_rate_matrix(x[:3])
+        np.testing.assert_allclose(f, np.concatenate([R.ravel(), R.T @ x[3:6], T @ x[6:9]]), rtol=1e-12, atol=1e-14)
+    t = torch.stack(frame_features(list(torch.tensor(X).unbind(1)), torch), dim=1).numpy()
+    np.testing.assert_allclose(t, F[:, 27:], rtol=1e-12, atol=1e-14)
+    x = ca.SX.sym("x", 15)
+    fun = ca.Function("f", [x], [ca.vertcat(*frame_features([x[i] for i in range(15)], ca))])
+    np.testing.assert_allclose(np.asarray(fun(X[3])).ravel(), F[3, 27:], rtol=1e-12, atol=1e-14)
+
+
+def test_an_unknown_feature_kind_is_a_clear_error():
+    from vk.viability.features import n_features
+
+    with pytest.raises(ValueError, match="physics-frames"):
+        feature_params("frames", r=0.557, dt=0.04, horizon=25, att_max=1.0)
+    with pytest.raises(ValueError, match=r"features\.kind: 'body'"):
+        n_features({"kind": "body"})
+    with pytest.raises(ValueError, match="features"):
+        KernelArchConfig(features="body")
+
+
+@pytest.mark.parametrize("arch", [ARCHS[0], ARCHS[5], ARCHS[7]], ids=["raw", "physics", "physics-frames"])
 def test_the_numpy_backed_casadi_function_matches_torch(arch):
     net = random_net(arch, seed=5)
     kernel = net.to_kernel()

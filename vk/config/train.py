@@ -31,7 +31,9 @@ class KernelArchConfig(Frozen):
     ``output: exp`` predicts log gamma (errors are relative); ``softplus`` predicts gamma.
     ``features: raw`` feeds the 15 inputs to the network (the paper); ``physics`` appends 12
     smooth functions of them (distance to the wall ahead, stopping-speed bounds; see
-    :mod:`vk.viability.kernel`), computed inside the model.  Input normalisation (dataset mean and
+    :mod:`vk.viability.kernel`), computed inside the model; ``physics-frames`` also the attitude's
+    frames (R(eta), the linear direction in the body frame, the Euler rates of the angular direction;
+    :mod:`vk.viability.features`).  Input normalisation (dataset mean and
     std) is part of the model and is not configured here.
     """
 
@@ -39,7 +41,7 @@ class KernelArchConfig(Frozen):
     depth: Annotated[int, Field(strict=True, ge=1, le=8)] = 2
     activation: Literal["gelu", "relu", "tanh", "silu", "softplus"] = "gelu"
     output: Literal["exp", "softplus"] = "exp"
-    features: Literal["raw", "physics"] = "raw"
+    features: Literal["raw", "physics", "physics-frames"] = "raw"
 
 
 class KernelOptimConfig(Frozen):

@@ -12,7 +12,15 @@ smooth switch sw_i = 1 / (1 + exp(-k d_i)) between them,
 and the same for roll and pitch against the attitude bound (a -> a_w); the 12 physics
 features are d_i^2 / (s_i + 1e-3) (3), -log of the combined speed bounds (linear; linear and
 angular) (2), log(v_i + 1e-3) (3), omega_j^2 (3), and -log of the bound that also counts
-stopping within the horizon T (1).  :func:`physics_features` is written once over an ``ops``
+stopping within the horizon T (1).
+
+         | [x, physics(x), frames(x)]  (features: physics-frames, 15 + 12 + 15 values)
+
+frames(x) are the attitude's frames, which the thrust and attitude limits live in: the nine entries of
+R(eta) (body to world, ZYX; row-major), the linear direction in the body frame R(eta)^T d_v (3), and the
+Euler-angle rates of the angular direction T(eta) d_omega (3), with d_omega body rates (the roll / pitch
+bound is on the angles).  On the fatrop data they cut the spread of log(phi / gamma*) by a sixth at the
+same training budget (docs/kernel.md).  :func:`physics_features` is written once over an ``ops``
 namespace (numpy, torch or casadi), so every backend computes the same expressions.
 """
 
@@ -23,6 +31,8 @@ import numpy as np
 from vk.viability.vboc import INPUT_COLUMNS
 
 __all__ = [
+    "FEATURE_KINDS",
+    "N_FRAMES",
     "N_INPUTS",
     "N_PHYSICS",
     "PHYSICS_DEFAULTS",
@@ -39,12 +49,15 @@ N_INPUTS = len(INPUT_COLUMNS)
 # linear and angular deceleration (m/s^2, rad/s^2) and the sharpness of the direction switch.
 PHYSICS_DEFAULTS = {"accel": 4.0, "ang_accel": 20.0, "sharpness": 50.0}
 N_PHYSICS = 12
+N_FRAMES = 15
+FEATURE_KINDS = ("raw", "physics", "physics-frames")  # the values of KernelArchConfig.features
 
 
 def physics_features(c: list, ops, p: dict) -> list:
-    """12 features from the 15 input columns ``c`` (numpy/torch arrays or CasADi scalars).
+    """12 features from the 15 input columns ``c`` (numpy/torch arrays or CasADi scalars), 27 when ``p["kind"]`` is
+    ``physics-frames`` (then the 15 of :func:`frame_features` follow).
 
-    ``ops`` supplies ``exp``, ``log``, ``sqrt`` (numpy, torch or casadi).  ``p`` holds the safety
+    ``ops`` supplies ``exp``, ``log``, ``sqrt``, ``sin``, ``cos`` (numpy, torch or casadi).  ``p`` holds the safety
     radius ``r``, the OCP step ``dt`` and horizon time ``T``, the attitude bound ``att_max`` (rad), and ``accel``,
     ``ang_accel``, ``sharpness``.  For each axis i the distance s_i from the eroded box face
     that the linear direction d_i points to (a smooth switch between the two faces), and the
@@ -55,6 +68,31 @@ def physics_features(c: list, ops, p: dict) -> list:
     (2), log v_i (3), the squared angular components (3), and -log of the bound that also
     counts stopping within the horizon (1).  All smooth; exact in every backend.
     """
+    feats = _physics(c, ops, p)
+    return [*feats, *frame_features(c, ops)] if p.get("kind") == "physics-frames" else feats
+
+
+def frame_features(c: list, ops) -> list:
+    """R(eta) row-major (9), R(eta)^T d_v (3), T(eta) d_omega (3); the maths of vk.model.dynamics.rotation and
+    euler_rate_matrix, written over ``ops`` (``sin``, ``cos``) so that torch computes it too."""
+    cf, sf, ct, st = ops.cos(c[0]), ops.sin(c[0]), ops.cos(c[1]), ops.sin(c[1])
+    cp, sp = ops.cos(c[2]), ops.sin(c[2])
+    R = [
+        [cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf],
+        [sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf],
+        [-st, ct * sf, ct * cf],
+    ]
+    dv, dw = c[3:6], c[6:9]
+    body = [R[0][j] * dv[0] + R[1][j] * dv[1] + R[2][j] * dv[2] for j in range(3)]
+    rates = [
+        dw[0] + (sf * dw[1] + cf * dw[2]) * st / ct,
+        cf * dw[1] - sf * dw[2],
+        (sf * dw[1] + cf * dw[2]) / ct,
+    ]
+    return [*R[0], *R[1], *R[2], *body, *rates]
+
+
+def _physics(c: list, ops, p: dict) -> list:
     r, dt, a, aw, att, k = p["r"], p["dt"], p["accel"], p["ang_accel"], p["att_max"], p["sharpness"]
     T = p["T"]
     eta, dv, dw, b = c[0:3], c[3:6], c[6:9], c[9:15]
@@ -95,19 +133,24 @@ def physics_features(c: list, ops, p: dict) -> list:
 
 
 def feature_params(kind: str, r: float, dt: float, horizon: int, att_max: float) -> dict:
-    """The stored feature description of a kernel (``kind`` raw or physics) for an OCP (dt, horizon M)."""
+    """The stored feature description of a kernel (``kind`` one of FEATURE_KINDS) for an OCP (dt, horizon M)."""
+    if kind not in FEATURE_KINDS:
+        raise ValueError(f"features: {kind!r} is not one of {', '.join(FEATURE_KINDS)}")
     if kind == "raw":
         return {"kind": "raw"}
     consts = {"r": float(r), "dt": float(dt), "T": float(dt * horizon), "att_max": float(att_max)}
-    return {"kind": "physics", **consts, **PHYSICS_DEFAULTS}
+    return {"kind": kind, **consts, **PHYSICS_DEFAULTS}
 
 
 def n_features(params: dict) -> int:
-    return N_INPUTS + (N_PHYSICS if params["kind"] == "physics" else 0)
+    kind = params["kind"]
+    if kind not in FEATURE_KINDS:
+        raise ValueError(f"features.kind: {kind!r} is not one of {', '.join(FEATURE_KINDS)}")
+    return N_INPUTS + (N_PHYSICS if kind != "raw" else 0) + (N_FRAMES if kind == "physics-frames" else 0)
 
 
 def feature_matrix(X: np.ndarray, params: dict) -> np.ndarray:
-    """f(x) for rows of x in numpy, (n, 15) -> (n, 15 or 27)."""
+    """f(x) for rows of x in numpy, (n, 15) -> (n, n_features(params))."""
     if params["kind"] == "raw":
         return X
     return np.column_stack([X, *physics_features(list(X.T), np, params)])
