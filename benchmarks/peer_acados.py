@@ -120,7 +120,7 @@ class _Ops:
     """numpy or casadi elementwise functions for the shared feature formulas."""
 
     def __init__(self, mod):
-        self.exp, self.log, self.sqrt = mod.exp, mod.log, mod.sqrt
+        self.exp, self.log, self.sqrt, self.sin, self.cos = mod.exp, mod.log, mod.sqrt, mod.sin, mod.cos
 
 
 def physics_features(c: list, ops, p: dict) -> list:
@@ -161,6 +161,33 @@ def physics_features(c: list, ops, p: dict) -> list:
     ]
 
 
+def frame_features(c: list, ops) -> list:
+    """The 15 frame features of ``features: physics-frames`` (the formulas of ``vk.viability.features``): R(eta)
+    row-major (ZYX, body to world), the linear direction in the body frame R^T d_v, and T(eta) d_omega."""
+    cf, sf, ct, st, cp, sp = (ops.cos(c[0]), ops.sin(c[0]), ops.cos(c[1]), ops.sin(c[1]), ops.cos(c[2]),
+                              ops.sin(c[2]))  # fmt: skip
+    R = [
+        [cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf],
+        [sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf],
+        [-st, ct * sf, ct * cf],
+    ]
+    dv, dw = c[3:6], c[6:9]
+    body = [R[0][j] * dv[0] + R[1][j] * dv[1] + R[2][j] * dv[2] for j in range(3)]
+    yz = sf * dw[1] + cf * dw[2]
+    return [*R[0], *R[1], *R[2], *body, dw[0] + yz * st / ct, cf * dw[1] - sf * dw[2], yz / ct]
+
+
+def kernel_features(c: list, ops, fmeta: dict) -> list:
+    """The features the kernel appends to its 15 inputs (none for ``raw``)."""
+    kind = fmeta["kind"]
+    if kind == "raw":
+        return []
+    if kind not in ("physics", "physics-frames"):
+        raise ValueError(f"kernel features {kind!r}: this peer knows raw, physics and physics-frames")
+    extra = physics_features(c, ops, fmeta)
+    return [*extra, *frame_features(c, ops)] if kind == "physics-frames" else extra
+
+
 def _erf_np(z: np.ndarray) -> np.ndarray:
     return np.vectorize(math.erf, otypes=[float])(z)
 
@@ -188,9 +215,7 @@ def kernel_phi(data: dict, z: np.ndarray) -> float:
     """phi at the 15 kernel inputs z = [eta, d, b], from the exported weights (numpy, float64)."""
     kmeta = data["meta"]["kernel"]
     z = np.asarray(z, float)
-    f = z
-    if kmeta["features"]["kind"] == "physics":
-        f = np.concatenate([z, np.array(physics_features(list(z), _Ops(np), kmeta["features"]), float)])
+    f = np.concatenate([z, np.array(kernel_features(list(z), _Ops(np), kmeta["features"]), float)])
     h = (f - data["kernel_mean"]) / data["kernel_std"]
     layers = kernel_layers(data)
     for W, c in layers[:-1]:
@@ -299,9 +324,7 @@ def _terminal_h(data: dict, ca, x, p, custom_jacobian: bool = True, network: str
             raise ValueError("network='external' needs the compiled network library")
         phi = ca.external("vk_peer_phi", str(library))(z)
         return (1.0 - kmeta["alpha"]) * phi - s
-    f = z
-    if kmeta["features"]["kind"] == "physics":
-        f = ca.vertcat(z, *physics_features([z[i] for i in range(15)], _Ops(ca), kmeta["features"]))
+    f = ca.vertcat(z, *kernel_features([z[i] for i in range(15)], _Ops(ca), kmeta["features"]))
     phi = _network(data, ca, custom_jacobian)(f)
     return (1.0 - kmeta["alpha"]) * phi - s
 
@@ -323,9 +346,9 @@ def network_source(data: dict, ca) -> str:
     external-function wrapper ``benchmarks/peer_network.c``."""
     kmeta = data["meta"]["kernel"]
     feat, name = "", "(void)"
-    if kmeta["features"]["kind"] == "physics":
+    if kmeta["features"]["kind"] != "raw":
         z = ca.SX.sym("x", 15)
-        F = ca.vertcat(z, *physics_features([z[i] for i in range(15)], _Ops(ca), kmeta["features"]))
+        F = ca.vertcat(z, *kernel_features([z[i] for i in range(15)], _Ops(ca), kmeta["features"]))
         fun = ca.Function("vk_kernel_features", [z], [F, ca.densify(ca.jacobian(F, z))])
         cg = ca.CodeGenerator("vk_kernel_features.c", {"with_header": False, "casadi_int": "long long"})
         cg.add(fun)
@@ -385,7 +408,7 @@ class NetworkWeights:
         self.wout = np.ascontiguousarray(np.asarray(w_out).reshape(-1), np.float64)
         self.library = Path(library)
         self.dll = dll = ctypes.CDLL(str(library), mode=ctypes.RTLD_GLOBAL)
-        raw = kmeta["features"]["kind"] != "physics"
+        raw = kmeta["features"]["kind"] == "raw"
         fiw_n = fw_n = 0
         if not raw:
             n = [ctypes.c_longlong() for _ in range(4)]

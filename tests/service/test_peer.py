@@ -398,3 +398,20 @@ def test_the_peer_solves_the_same_problem_as_vk(problem):
     calls = report["network_calls"]
     assert calls["forward_passes"] == calls["jacobian_reuses"] > 0  # one forward + backward per linearisation
     json.dumps(report)
+
+
+@pytest.mark.parametrize("kind", ["raw", "physics", "physics-frames"])
+def test_the_scripts_features_are_vks_for_every_kind(script, kind):
+    """The peer's own copy of the feature formulas (it runs without vk) against vk.viability.features."""
+    from vk.viability.features import feature_matrix, feature_params
+
+    params = feature_params(kind, r=0.557, dt=0.04, horizon=25, att_max=np.radians(60))
+    rng = np.random.default_rng(5)
+    for _ in range(8):
+        d = rng.normal(size=6)
+        z = np.concatenate([rng.uniform(-0.4, 0.4, 2), rng.uniform(-np.pi, np.pi, 1), d / np.linalg.norm(d),
+                            np.ravel([[-rng.uniform(0.6, 2), rng.uniform(0.6, 2)] for _ in range(3)])])  # fmt: skip
+        ours = np.array(script.kernel_features(list(z), script._Ops(np), params), float)
+        np.testing.assert_allclose(ours, feature_matrix(z[None], params)[0, 15:], rtol=1e-12, atol=1e-14)
+    with pytest.raises(ValueError, match="physics-frames"):
+        script.kernel_features(list(z), script._Ops(np), {"kind": "body"})
