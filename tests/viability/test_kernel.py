@@ -232,15 +232,41 @@ def test_the_absolute_path_scan_finds_what_it_should():
     assert absolute_paths(fine | {"o": "phi: norm ||[v; omega]|| along d", "s": "http://127.0.0.1:5000"}) == []
 
 
-def test_the_shipped_kernel_names_no_absolute_path_and_its_commit():
+def test_the_shipped_kernel_names_no_absolute_path_and_a_clean_commit():
+    import subprocess
+
     from vk.service.models import SHIPPED, load_kernel
 
     doc = json.loads((SHIPPED / "kernel.json").read_text())
     assert absolute_paths(doc) == []
-    kernel = load_kernel()  # the weights' checksum verifies: re-stamping the metadata left them alone
-    assert kernel.meta["dataset"]["path"] == "paper-1fd572141ada"
-    assert kernel.meta["dataset"]["path"] == f"{doc['dataset']['name']}-{doc['dataset']['config_hash']}"
-    assert kernel.meta["mlflow"]["tracking_uri"] == "sqlite:///mlflow.db"
+    kernel = load_kernel()  # the weights' checksum verifies
+    assert kernel.arch.features == "physics-frames" and kernel.meta["mlflow"]["tracking_uri"] == "sqlite:///mlflow.db"
+    # every dataset by name and hash (the folder is <name>-<hash>), a counterexample part by the model it came from
+    parts = kernel.meta["dataset"]["parts"]
+    assert [p["name"] for p in parts] == ["fatrop60k", "fatrop150k-nw", "fatrop60k-cex"]
+    assert all(p["path"] == f"{p['name']}-{p['config_hash']}" and len(p["manifest_sha256"]) == 64 for p in parts)
+    assert sum(p["labelled"] for p in parts) == kernel.meta["dataset"]["labelled"]
+    assert parts[2]["source_model"] == "models:/vk-kernel/3"
+    # trained at a clean commit of this repository
+    code = kernel.meta["code"]
+    assert (
+        code["dirty"] is False
+        and code["changed"] == []
+        and kernel.meta["code_version"] == f"0.1.0+g{code['commit'][:12]}"
+    )
+    root = Path(__file__).resolve().parents[2]
+    if (root / ".git").exists():
+        res = subprocess.run(["git", "cat-file", "-t", code["commit"]], cwd=root, capture_output=True, text=True)
+        assert res.stdout.strip() == "commit", res.stderr
+
+
+def test_the_previous_kernel_stays_loadable_with_its_history():
+    from vk.service.models import SHIPPED_KERNELS, load_kernel
+
+    doc = json.loads((SHIPPED_KERNELS["shipped-ipopt"] / "kernel.json").read_text())
+    assert absolute_paths(doc) == []
+    kernel = load_kernel("shipped-ipopt")
+    assert kernel.arch.features == "physics" and kernel.meta["dataset"]["path"] == "paper-1fd572141ada"
     # the commit it was trained at, and honestly that the tree had local changes then
     assert kernel.meta["code_version"] == "0.1.0+g5b212818cd81"
     assert kernel.meta["code"]["commit"].startswith("5b212818cd81") and kernel.meta["code"]["dirty"] is True

@@ -253,7 +253,7 @@ def model_options(c: argparse.ArgumentParser) -> None:
     c.add_argument(
         "--model",
         metavar="REF",
-        help="kernel: a kernel folder, 'shipped', runs:/<run_id>, models:/<name>@<alias> or "
+        help="kernel: a kernel folder, 'shipped', 'shipped-ipopt', runs:/<run_id>, models:/<name>@<alias> or "
         "models:/<name>/<version> (default: the config's, else the shipped kernel)",
     )
     tracking_option(c)

@@ -80,7 +80,15 @@ def _cmd_kernel_info(args: argparse.Namespace) -> int:
         f"kernel {info['model']}: {a['depth']} x {a['width']} {a['activation']}, features {a.get('features', 'raw')}, "
         f"output {a['output']}, {info['n_params']} parameters"
     )
-    if d:
+    if d and d.get("parts"):  # a union of datasets: each part by name, hash and folder
+        print(f"trained on a union of {len(d['parts'])} datasets ({d.get('union_hash')}, {d.get('labelled')} labels) "
+              "in folders under the dataset root (data/vboc by default):")  # fmt: skip
+        for part in d["parts"]:
+            src = f", counterexamples of {part['source_model']}" if part.get("source_model") else ""
+            print(f"  {part.get('name')} ({part.get('config_hash')}, {part.get('labelled')} labels{src}) "
+                  f"in folder {part.get('path')}")  # fmt: skip
+        print(f"  labelled with OCP horizon M = {d.get('horizon')}, dt = {d.get('dt')} s; platform {d.get('platform')}")
+    elif d:
         print(
             f"trained on dataset {d.get('name')} ({d.get('config_hash')}, {d.get('labelled')} labels) "
             f"in folder {d.get('path')} under the dataset root (data/vboc by default)\n"
@@ -315,7 +323,8 @@ def _add_kernel(sub) -> None:
     kc.add_argument(
         "model",
         metavar="MODEL",
-        help="kernel: a folder, 'shipped', runs:/<run_id>, models:/<name>@<alias> or models:/<name>/<n>",
+        help="kernel: a folder, 'shipped', 'shipped-ipopt', runs:/<run_id>, models:/<name>@<alias> or "
+        "models:/<name>/<n>",
     )
     src = kc.add_mutually_exclusive_group(required=True)
     src.add_argument("--dataset", metavar="REF",

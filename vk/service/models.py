@@ -3,6 +3,8 @@
 A model reference is one of
 
 - ``None`` or ``"shipped"``: the kernel committed with vk (``vk/kernels/alpha-ted6r``),
+- ``"shipped-ipopt"``: the kernel shipped before it, trained on the IPOPT ``paper`` dataset
+  (``vk/kernels/alpha-ted6r-ipopt``; the kernel of the measurements made before issue 25),
 - a path to a kernel folder (``kernel.json`` + ``weights.safetensors``),
 - ``runs:/<run_id>`` (the run's ``kernel`` artifact folder) or ``runs:/<run_id>/<path>``,
 - ``models:/<name>@<alias>`` or ``models:/<name>/<version>`` (e.g. ``models:/vk-kernel@champion``).
@@ -23,6 +25,7 @@ from vk.viability.kernel import Kernel
 
 __all__ = [
     "SHIPPED",
+    "SHIPPED_KERNELS",
     "ModelRefError",
     "experiment_id",
     "load_kernel",
@@ -32,6 +35,7 @@ __all__ = [
 ]
 
 SHIPPED = Path(__file__).resolve().parents[1] / "kernels" / "alpha-ted6r"
+SHIPPED_KERNELS = {"shipped": SHIPPED, "shipped-ipopt": SHIPPED.with_name("alpha-ted6r-ipopt")}
 ARTIFACT = "kernel"  # the artifact folder of a training run that holds the kernel
 
 
@@ -93,18 +97,19 @@ def recorded_tracking_uri(uri: str) -> str:
 
 def load_kernel(ref: str | os.PathLike | None = None, tracking_uri: str | None = None) -> Kernel:
     """Load a kernel from any reference (see the module docstring)."""
-    if ref is None or str(ref) == "shipped":
-        if not (SHIPPED / "kernel.json").is_file():
-            raise ModelRefError(f"the shipped kernel is missing at {SHIPPED} (broken install?)")
-        return Kernel.load(SHIPPED)
-    text = str(ref)
+    text = "shipped" if ref is None else str(ref)
+    if text in SHIPPED_KERNELS:
+        folder = SHIPPED_KERNELS[text]
+        if not (folder / "kernel.json").is_file():
+            raise ModelRefError(f"the {text} kernel is missing at {folder} (broken install?)")
+        return Kernel.load(folder)
     if text.startswith(("runs:/", "models:/")):
         return _load_mlflow(text, resolve_tracking_uri(tracking_uri))
     path = Path(text)
     if path.is_dir():
         return Kernel.load(path)
     raise ModelRefError(
-        f"model {text!r}: not a kernel folder, 'shipped', runs:/<run_id> "
+        f"model {text!r}: not a kernel folder, 'shipped', 'shipped-ipopt', runs:/<run_id> "
         "or models:/<name>@<alias> / models:/<name>/<version>"
     )
 
