@@ -177,3 +177,36 @@ def test_certify_on_episodes_re_solves_the_kernel_viable_visited_states(evaluati
     assert res["metrics"]["all"]["solved"] == int(ok.sum())
     assert res["metrics"]["all"]["falsesafe_0_count"] == int(np.sum(phi[ok] > gamma[ok]))
     assert res["episodes"]["states"] == 10 and res["ocp"]["horizon"] == 8
+
+
+def test_certifications_on_two_sets_keep_their_numbers_apart_on_the_version(tmp_path):
+    """A version certified on a probe set and then on the gate's test set keeps both sets' metrics and tags
+    (one set's numbers once overwrote the other's under the same keys)."""
+    from mlflow.tracking import MlflowClient
+
+    from vk.service.certification import COUNTEREXAMPLES, _log_to_mlflow, metric_label
+
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    client = MlflowClient(tracking_uri=uri, registry_uri=uri)
+    exp = client.create_experiment("k", artifact_location=(tmp_path / "art").as_uri())
+    run = client.create_run(exp)
+    client.create_registered_model("vk-kernel")
+    version = client.create_model_version("vk-kernel", (tmp_path / "art").as_uri(), run.info.run_id)
+    near = np.array([True, False, False, True])
+    gamma = np.array([1.0, 2.0, 3.0, 4.0])
+    for label, phi in (("paper-probe-4cead8eb53cf", gamma * 1.1), ("gate", gamma * 0.9)):
+        out = tmp_path / label
+        out.mkdir()
+        for name in ("certify.json", "certify.md", COUNTEREXAMPLES):
+            (out / name).write_text("x")
+        metrics = certify_metrics(phi, gamma, near, (0.0, 0.05))
+        result = {"metrics": metrics, "alphas": [0.0, 0.05], "counterexamples": 1, "near_wall_gap": 0.1}
+        _log_to_mlflow(version, uri, result, out, label)
+    tags = client.get_model_version("vk-kernel", version.version).tags
+    assert tags["certify.last"] == "gate"
+    assert tags["certify.paper-probe-4cead8eb53cf.all.falsesafe_0"] == "1"  # 1.1 gamma: every problem
+    assert tags["certify.gate.all.falsesafe_0"] == "0"
+    logged = client.get_run(run.info.run_id).data.metrics
+    assert logged["certify_paper-probe-4cead8eb53cf_all_falsesafe_0"] == 1.0
+    assert logged["certify_gate_all_falsesafe_0"] == 0.0 and "certify_all_falsesafe_0" not in logged
+    assert metric_label("episodes-my eval/1") == "episodes-my_eval_1"

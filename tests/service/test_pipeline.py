@@ -90,6 +90,7 @@ def test_pipeline_runs_the_counterexample_loop_and_the_gate(tmp_path, monkeypatc
 
     client = MlflowClient(uri)
     v = client.get_model_version_by_alias("vk-kernel", "champion")
-    assert str(v.version) == "2" and v.tags["gate.passed"] == "true" and "certify.all.falsesafe_5" in v.tags
+    assert str(v.version) == "2" and v.tags["gate.passed"] == "true"
+    assert "certify.test-round-1.all.falsesafe_5" in v.tags and v.tags["certify.last"] == "test-round-1"
     assert client.get_model_version("vk-kernel", "1").tags.get("gate.passed") is None  # round 0: never gated
     assert client.get_metric_history(v.run_id, "pipeline_rel_err_median")

@@ -24,14 +24,17 @@ refused; the same run again rewrites its own outputs), ``certify.json``, ``certi
 ``counterexamples.parquet`` (the problems false-safe at ``counterexample_alpha``, default 0: the 15
 inputs, gamma*, phi, clearance, near_wall; the input of ``vk generate --from-certify``).  When the model
 is an MLflow model version (``models:/name/version`` or ``models:/name@alias``), the metrics are logged
-on its run (``certify_<subset>_<metric>``), the files as its artifacts under ``certify/<label>`` and the
-headline numbers as tags on the version (``certify.*``).
+on its run (``certify_<label>_<subset>_<metric>``), the files as its artifacts under ``certify/<label>`` and
+the headline numbers as tags on the version (``certify.<label>.*``; ``certify.last`` names the latest label).
+Every key holds the label (the dataset folder's name, ``gate``, or ``episodes-<evaluation>``): a version
+certified on several sets keeps each set's numbers apart.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import re
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -51,6 +54,7 @@ __all__ = [
     "certify",
     "certify_metrics",
     "certify_table",
+    "metric_label",
     "model_version",
     "read_certify",
 ]
@@ -421,6 +425,11 @@ def certify(
     return result
 
 
+def metric_label(label: str) -> str:
+    """``label`` as a part of an MLflow metric / tag key: letters, digits, '-', '.'; anything else '_'."""
+    return re.sub(r"[^A-Za-z0-9.-]", "_", label) or "_"
+
+
 def _log_to_mlflow(version, uri: str, result: dict, out: Path, label: str) -> None:
     """Metrics on the version's run, the files as its artifacts, the headline numbers as the version's tags."""
     import time
@@ -429,8 +438,9 @@ def _log_to_mlflow(version, uri: str, result: dict, out: Path, label: str) -> No
     from mlflow.tracking import MlflowClient
 
     client = MlflowClient(tracking_uri=uri, registry_uri=uri)
+    key = metric_label(label)
     values = {
-        f"certify_{s}_{k}": v
+        f"certify_{key}_{s}_{k}": v
         for s, m in result["metrics"].items()
         for k, v in m.items()
         if isinstance(v, int | float) and v is not None
@@ -443,13 +453,14 @@ def _log_to_mlflow(version, uri: str, result: dict, out: Path, label: str) -> No
             client.log_artifact(version.run_id, str(out / name), f"certify/{label}")
     m = result["metrics"]
     tags = {
-        "certify.label": label,
-        "certify.counterexamples": str(result["counterexamples"]),
-        "certify.near_wall_gap": f"{result['near_wall_gap']:g}",
+        "certify.last": key,
+        f"certify.{key}.label": label,
+        f"certify.{key}.counterexamples": str(result["counterexamples"]),
+        f"certify.{key}.near_wall_gap": f"{result['near_wall_gap']:g}",
     }
     for s in SUBSETS:
-        tags[f"certify.{s}.rel_err_median"] = f"{m[s]['rel_err_median']:.6g}"
+        tags[f"certify.{key}.{s}.rel_err_median"] = f"{m[s]['rel_err_median']:.6g}"
         for a in result["alphas"]:
-            tags[f"certify.{s}.falsesafe_{_akey(a)}"] = f"{m[s][f'falsesafe_{_akey(a)}']:.6g}"
+            tags[f"certify.{key}.{s}.falsesafe_{_akey(a)}"] = f"{m[s][f'falsesafe_{_akey(a)}']:.6g}"
     for k, v in tags.items():
         client.set_model_version_tag(version.name, version.version, k, v)
