@@ -38,16 +38,20 @@ def main() -> None:
     b = X[:, 9:]
     near = np.minimum(-b[:, 0::2], b[:, 1::2]).min(axis=1) - args.radius < args.gap
     print(f"{args.dataset}: {len(gamma)} labelled problems, {int(near.sum())} near a wall\n")
-    print("| kernel | median rel. err. | signed median | spread of log(phi/gamma*) | shift to meet both safety "
-          "targets | median rel. err. after it |")
+    print(
+        "| kernel | median rel. err. | signed median | spread of log(phi/gamma*) | shift to meet both safety "
+        "targets | median rel. err. after it |"
+    )
     print("|---|---|---|---|---|---|")
     for ref in args.models:
         r = np.log(load_kernel(ref, tracking_uri=args.tracking_uri)(X) / gamma)
         q25, q50, q75 = np.quantile(r, [0.25, 0.5, 0.75])
         shift = max(np.quantile(r[near], 0.98), np.quantile(r, 0.99) + np.log(0.95))
         after = np.median(np.abs(np.expm1(r - shift)))
-        print(f"| {ref} | {100 * np.median(np.abs(np.expm1(r))):.2f} % | {100 * q50:+.2f} % | "
-              f"{100 * (q75 - q25) / 1.349:.2f} % | {100 * shift:+.2f} % | {100 * after:.2f} % |")
+        print(
+            f"| {ref} | {100 * np.median(np.abs(np.expm1(r))):.2f} % | {100 * q50:+.2f} % | "
+            f"{100 * (q75 - q25) / 1.349:.2f} % | {100 * shift:+.2f} % | {100 * after:.2f} % |"
+        )
 
 
 if __name__ == "__main__":
