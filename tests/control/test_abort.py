@@ -252,7 +252,11 @@ def receding(setup):
             "solver": cfg.solver.model_copy(update={"recover_iterations": 0}),
         }
     )
-    mpc = MpcController(rc_cfg, scenario.platform, np.array(scenario.target), scenario.box, load_kernel("shipped"))
+    # the kernel decides where the solves fail and how far the stored plan's safe stage falls short of N: this
+    # flight was chosen with the IPOPT kernel (a nominal step 6 with safe stage 14); with the fatrop kernel every
+    # solve from step 2 fails and the stored plan is safe to N - 1, which leaves no countdown short of N to test
+    kernel = load_kernel("shipped-ipopt")
+    mpc = MpcController(rc_cfg, scenario.platform, np.array(scenario.target), scenario.box, kernel)
     return scenario, rc_cfg, mpc, obstacles
 
 
