@@ -19,8 +19,8 @@ stopping within the horizon T (1).
 frames(x) are the attitude's frames, which the thrust and attitude limits live in: the nine entries of
 R(eta) (body to world, ZYX; row-major), the linear direction in the body frame R(eta)^T d_v (3), and the
 Euler-angle rates of the angular direction T(eta) d_omega (3), with d_omega body rates (the roll / pitch
-bound is on the angles).  On the fatrop data they cut the spread of log(phi / gamma*) by a sixth at the
-same training budget (docs/kernel.md).  :func:`physics_features` is written once over an ``ops``
+bound is on the angles).  On the fatrop data they took the fresh test set's median error from 6.73 to 5.78 %
+at the same data and budget (docs/kernel.md).  :func:`physics_features` is written once over an ``ops``
 namespace (numpy, torch or casadi), so every backend computes the same expressions.
 """
 
