@@ -12,12 +12,12 @@ error is <= 3 %: a statement about the spread, which no shift of the same networ
 from __future__ import annotations
 
 import argparse
-import glob
 
 import numpy as np
-import pandas as pd
 
+from vk.service.datasets import load_dataset
 from vk.service.models import load_kernel
+from vk.viability.certify import clearance
 from vk.viability.vboc import INPUT_COLUMNS
 
 
@@ -29,14 +29,9 @@ def main() -> None:
     ap.add_argument("--radius", type=float, default=0.557, help="the safety radius r (m) of 'near a wall'")
     ap.add_argument("--gap", type=float, default=0.1, help="near a wall: min_j |b_j| - r below this (m)")
     args = ap.parse_args()
-    shards = sorted(glob.glob(f"{args.dataset}/shard-*.parquet"))
-    if not shards:
-        raise SystemExit(f"{args.dataset}: no shard-*.parquet (not a dataset folder)")
-    d = pd.concat([pd.read_parquet(f) for f in shards])
-    d = d[d.success & np.isfinite(d.gamma) & (d.gamma > 0)]
+    d = load_dataset(args.dataset)  # the labelled rows, each shard checked against the manifest
     X, gamma = d[INPUT_COLUMNS].to_numpy(), d.gamma.to_numpy()
-    b = X[:, 9:]
-    near = np.minimum(-b[:, 0::2], b[:, 1::2]).min(axis=1) - args.radius < args.gap
+    near = clearance(X[:, 9:15], args.radius) < args.gap  # certify's definition of "near a wall"
     print(f"{args.dataset}: {len(gamma)} labelled problems, {int(near.sum())} near a wall\n")
     print(
         "| kernel | median rel. err. | signed median | spread of log(phi/gamma*) | shift to meet both safety "

@@ -87,13 +87,11 @@ def _cmd_kernel_info(args: argparse.Namespace) -> int:
             src = f", counterexamples of {part['source_model']}" if part.get("source_model") else ""
             print(f"  {part.get('name')} ({part.get('config_hash')}, {part.get('labelled')} labels{src}) "
                   f"in folder {part.get('path')}")  # fmt: skip
-        print(f"  labelled with OCP horizon M = {d.get('horizon')}, dt = {d.get('dt')} s; platform {d.get('platform')}")
     elif d:
-        print(
-            f"trained on dataset {d.get('name')} ({d.get('config_hash')}, {d.get('labelled')} labels) "
-            f"in folder {d.get('path')} under the dataset root (data/vboc by default)\n"
-            f"  labelled with OCP horizon M = {d.get('horizon')}, dt = {d.get('dt')} s; platform {d.get('platform')}"
-        )
+        print(f"trained on dataset {d.get('name')} ({d.get('config_hash')}, {d.get('labelled')} labels) "
+              f"in folder {d.get('path')} under the dataset root (data/vboc by default)")  # fmt: skip
+    if d:
+        print(f"  labelled with OCP horizon M = {d.get('horizon')}, dt = {d.get('dt')} s; platform {d.get('platform')}")
     test = info.get("metrics", {}).get("test")
     if test:
         print(

@@ -84,12 +84,8 @@ def frame_features(c: list, ops) -> list:
     ]
     dv, dw = c[3:6], c[6:9]
     body = [R[0][j] * dv[0] + R[1][j] * dv[1] + R[2][j] * dv[2] for j in range(3)]
-    rates = [
-        dw[0] + (sf * dw[1] + cf * dw[2]) * st / ct,
-        cf * dw[1] - sf * dw[2],
-        (sf * dw[1] + cf * dw[2]) / ct,
-    ]
-    return [*R[0], *R[1], *R[2], *body, *rates]
+    yz = sf * dw[1] + cf * dw[2]  # T(eta)'s rows 1 and 3 share it
+    return [*R[0], *R[1], *R[2], *body, dw[0] + yz * st / ct, cf * dw[1] - sf * dw[2], yz / ct]
 
 
 def _physics(c: list, ops, p: dict) -> list:
@@ -132,20 +128,22 @@ def _physics(c: list, ops, p: dict) -> list:
     ]
 
 
+def _check_kind(kind: str, field: str) -> str:
+    if kind not in FEATURE_KINDS:
+        raise ValueError(f"{field}: {kind!r} is not one of {', '.join(FEATURE_KINDS)}")
+    return kind
+
+
 def feature_params(kind: str, r: float, dt: float, horizon: int, att_max: float) -> dict:
     """The stored feature description of a kernel (``kind`` one of FEATURE_KINDS) for an OCP (dt, horizon M)."""
-    if kind not in FEATURE_KINDS:
-        raise ValueError(f"features: {kind!r} is not one of {', '.join(FEATURE_KINDS)}")
-    if kind == "raw":
+    if _check_kind(kind, "features") == "raw":
         return {"kind": "raw"}
     consts = {"r": float(r), "dt": float(dt), "T": float(dt * horizon), "att_max": float(att_max)}
     return {"kind": kind, **consts, **PHYSICS_DEFAULTS}
 
 
 def n_features(params: dict) -> int:
-    kind = params["kind"]
-    if kind not in FEATURE_KINDS:
-        raise ValueError(f"features.kind: {kind!r} is not one of {', '.join(FEATURE_KINDS)}")
+    kind = _check_kind(params["kind"], "features.kind")
     return N_INPUTS + (N_PHYSICS if kind != "raw" else 0) + (N_FRAMES if kind == "physics-frames" else 0)
 
 
